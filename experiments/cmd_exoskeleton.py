@@ -1,0 +1,95 @@
+"""``prevlane exoskeleton``: the paper's Section IV-A comparison, table, JSON and figures."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+TABLE_COLUMNS = [
+    ("filter", "filter"),
+    ("u_max", "u_max"),
+    ("a_max", "a_max"),
+    ("feasible", "feasible"),
+    ("safe", "safe"),
+    ("max_abs_y", "max|e|"),
+    ("first_intervention_time", "first interv. (s)"),
+    ("intervention_l1", "|u-k| L1"),
+    ("stopping_time_median", "T_s median (s)"),
+    ("infeasible_steps", "infeasible"),
+    ("intervention_toggles", "toggles"),
+    ("filter_us_median", "filter us"),
+]
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from experiments.exoskeleton import FILTERS, PAPER_U_MAX
+
+    parser = subparsers.add_parser(
+        "exoskeleton",
+        help="paper IV-A: exoskeleton with torque preview, no filter vs standard CBF vs Prev-CBF",
+        description=__doc__,
+    )
+    parser.add_argument("--u-max", type=float, nargs="+", default=list(PAPER_U_MAX),
+                        help="input bounds (N m), default: the paper's set")
+    parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
+    parser.add_argument("--alpha", type=float, default=None,
+                        help="gain gamma of alpha(h) = gamma h (1/s), default 10")
+    parser.add_argument("--dt", type=float, default=1e-3, help="control period (s)")
+    parser.add_argument("--duration", type=float, default=20.0, help="simulated time (s)")
+    parser.add_argument("--preview-horizon", type=float, default=3.0, help="preview (s)")
+    parser.add_argument("--out", type=Path, default=Path("results/exoskeleton"),
+                        help="output directory for records and figures")
+    parser.add_argument("--json", action="store_true", help="print the records as JSON")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments.exo_figures import figure_interventions, figure_trajectories
+    from experiments.exoskeleton import ExoskeletonExperiment
+    from experiments.tables import format_table
+    from prevlane.classk import DEFAULT_GAMMA
+
+    experiment = ExoskeletonExperiment(
+        u_max_values=tuple(args.u_max), filters=tuple(args.filters),
+        alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
+        duration=args.duration, preview_horizon=args.preview_horizon,
+    )  # fmt: skip
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "records.jsonl"
+    partial.write_text("")
+
+    def progress(done: int, total: int) -> None:
+        print(f"\r  run {done}/{total}", end="", file=sys.stderr, flush=True)
+
+    records, trajectories = [], {}
+    pairs = [(u, f) for u in experiment.u_max_values for f in experiment.filters]
+    for i, (u_max, name) in enumerate(pairs):
+        record, traj = experiment.run_one(name, u_max)
+        records.append(record)
+        with partial.open("a") as fh:  # results are kept as they come
+            fh.write(json.dumps(record) + "\n")
+        if traj is not None:
+            trajectories[(name, u_max)] = traj
+        progress(i + 1, len(pairs))
+    print(file=sys.stderr)
+    (out / "records.json").write_text(json.dumps(records, indent=1))
+    figures = [
+        figure_trajectories(trajectories, records, experiment.params.y_max,
+                            out / "exo_trajectories.png"),
+        figure_interventions(records, trajectories, out / "exo_interventions.png"),
+    ]  # fmt: skip
+    if args.json:
+        print(json.dumps(records))
+        return 0
+    print(f"Exoskeleton (paper IV-A): tau_e = 0.43 sin(0.2 pi t), k = 0, from rest, "
+          f"dt = {experiment.dt:g} s, {experiment.duration:g} s, alpha(h) = "
+          f"{experiment.alpha:g} h, edot_max = {experiment.derived_edot_max:g} rad/s")
+    print(format_table(records, TABLE_COLUMNS))
+    print(f"records: {out / 'records.json'}")
+    for path in figures:
+        print(f"figure:  {path}")
+    return 0

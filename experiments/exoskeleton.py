@@ -1,0 +1,141 @@
+"""Reproduction of the paper's Section IV-A: the shoulder exoskeleton with torque preview.
+
+For each input bound ``u_max`` and each filter (``none``, ``standard``, ``prev``) the joint is
+simulated from rest with ``tau_e = 0.43 sin(0.2 pi t)`` and the legacy input ``k = 0``; the
+records carry DESIGN.md's metrics plus the run's parameters. The standard CBF's ``a_max`` comes
+from eq. (18); where it is not positive the standard CBF is infeasible for that ``u_max`` and
+appears as such, without a trajectory (as in the paper).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+
+from experiments.metrics import trajectory_metrics
+from prevlane.classk import DEFAULT_GAMMA
+from prevlane.errors import ConfigurationError
+from prevlane.filter import SafetyFilter
+from prevlane.plants import exoskeleton as exo
+from prevlane.prevcbf import PreviewCBF
+from prevlane.sim import SimulationConfig, Trajectory, simulate
+from prevlane.standard import StandardCBF
+from prevlane.system import LinearSystem
+
+FILTERS = ("none", "standard", "prev")
+#: The input bounds of the paper's Section IV-A claims.
+PAPER_U_MAX = (1.0, 1.05, 1.1, 1.115, 1.2, 1.5, 1.8, 2.0, 3.0)
+
+
+@dataclass(frozen=True)
+class ExoskeletonExperiment:
+    """Parameters of the exoskeleton comparison (SI units).
+
+    ``edot_max``: bound on ``|e'|`` for eq. (18); None derives it from the uncontrolled run
+    (0.13269 rad/s, the paper's 0.1326 rounded up). ``e_max`` and ``tau_max`` likewise
+    (defaults ``y_max`` and the torque amplitude).
+    """
+
+    u_max_values: tuple[float, ...] = PAPER_U_MAX
+    filters: tuple[str, ...] = FILTERS
+    alpha: float = DEFAULT_GAMMA
+    dt: float = 1e-3
+    duration: float = 20.0
+    preview_horizon: float = 3.0
+    preview_step: float = 0.01
+    params: exo.ExoskeletonParams = field(default_factory=exo.ExoskeletonParams)
+    edot_max: float | None = exo.EDOT_MAX
+    tau_amplitude: float = exo.TAU_AMPLITUDE
+
+    def __post_init__(self) -> None:
+        unknown = [f for f in self.filters if f not in FILTERS]
+        if unknown:
+            raise ConfigurationError(f"filters must be among {FILTERS}, got {unknown}")
+        if not self.u_max_values or any(not u > 0 for u in self.u_max_values):
+            raise ConfigurationError(f"u_max values must be > 0, got {self.u_max_values}")
+        # validates dt, duration and the preview grid
+        object.__setattr__(self, "u_max_values", tuple(float(u) for u in self.u_max_values))
+        self.config()
+
+    def config(self) -> SimulationConfig:
+        return SimulationConfig(self.dt, self.duration, self.preview_horizon, self.preview_step)
+
+    def torque(self, t: Any) -> Any:
+        return self.tau_amplitude * np.sin(2.0 * np.pi * exo.TAU_FREQUENCY * np.asarray(t))
+
+    @cached_property
+    def derived_edot_max(self) -> float:
+        """``edot_max`` used by eq. (18): given, or the uncontrolled run's largest ``|e'|``."""
+        if self.edot_max is not None:
+            return float(self.edot_max)
+        traj = self.run_trajectory("none", 1.0)
+        return float(np.max(np.abs(traj.x[:, exo.JointState.E_DOT])))
+
+    def a_max(self, u_max: float) -> float:
+        """Eq. (18): ``(u_max - B_j edot_max - K_j e_max - tau_max) / I_j``."""
+        return float(
+            exo.standard_cbf_a_max(
+                u_max, self.params, edot_max=self.derived_edot_max,
+                e_max=self.params.y_max, tau_max=self.tau_amplitude,
+            )
+        )  # fmt: skip
+
+    def make_filter(self, name: str, u_max: float) -> SafetyFilter | None:
+        system = self.system
+        if name == "none":
+            return None
+        if name == "standard":
+            barrier = StandardCBF(system, self.params.y_max, u_max, self.a_max(u_max), self.alpha)
+        else:
+            barrier = PreviewCBF(system, self.params.y_max, u_max, self.alpha)
+        return SafetyFilter(barrier, solver="exact")
+
+    @cached_property
+    def system(self) -> LinearSystem:
+        return exo.joint_system(self.params)
+
+    def run_trajectory(self, name: str, u_max: float) -> Trajectory:
+        flt = self.make_filter(name, u_max)
+        return simulate(
+            self.system, np.zeros(2), self.torque, lambda t, x, p: np.zeros(1),
+            self.config(), flt, u_max=u_max,
+        )  # fmt: skip
+
+    def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
+        """One record (metrics and parameters) and its trajectory (None if infeasible)."""
+        record: dict[str, Any] = {
+            "plant": "exoskeleton",
+            "filter": name,
+            "u_max": u_max,
+            "y_max": self.params.y_max,
+            "alpha": self.alpha,
+            "dt": self.dt,
+            "duration": self.duration,
+            "preview_horizon": self.preview_horizon,
+            "preview_step": self.preview_step,
+            "a_max": self.a_max(u_max) if name == "standard" else None,
+            "edot_max": self.derived_edot_max if name == "standard" else None,
+        }
+        if name == "standard" and record["a_max"] <= 0.0:
+            record.update(feasible=False, reason="a_max <= 0: no authority at this u_max")
+            return record, None
+        traj = self.run_trajectory(name, u_max)
+        metrics = trajectory_metrics(traj, self.params.y_max)
+        record.update(feasible=metrics["infeasible_steps"] == 0, reason=None, **metrics)
+        return record, traj
+
+    def run(self, progress=None) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
+        """Every (u_max, filter) pair; ``progress(done, total)`` is called after each run."""
+        records, trajectories = [], {}
+        pairs = [(u, f) for u in self.u_max_values for f in self.filters]
+        for i, (u_max, name) in enumerate(pairs):
+            record, traj = self.run_one(name, u_max)
+            records.append(record)
+            if traj is not None:
+                trajectories[(name, u_max)] = traj
+            if progress is not None:
+                progress(i + 1, len(pairs))
+        return records, trajectories

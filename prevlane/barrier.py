@@ -1,0 +1,109 @@
+"""What a barrier tells the safety filter at one instant: values, constraint rows, braking input."""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import NamedTuple, Protocol
+
+import numpy as np
+
+from prevlane._validation import positive_float, positive_vector
+from prevlane.classk import as_class_k
+from prevlane.errors import PreviewError, ShapeError
+from prevlane.prediction import StopStatus
+from prevlane.preview import Preview
+from prevlane.system import LinearSystem
+
+
+class BarrierStatus(Enum):
+    """Whether the barrier could certify the current state."""
+
+    CERTIFIED = "certified"
+    """Barrier values and constraint rows are defined."""
+    NO_STOPPING_TIME = "no_stopping_time"
+    """The braking input cannot stop the output within the preview: no barrier value exists."""
+    NO_AUTHORITY = "no_authority"
+    """The barrier has no input authority at this input bound (standard CBF with a_max <= 0)."""
+
+
+class BarrierEvaluation(NamedTuple):
+    """A barrier evaluated at one state and preview.
+
+    ``G`` (k, m) and ``b`` (k,) give the linear condition ``G u <= b`` equivalent to
+    ``hdot_i(u) >= -alpha(h_i)`` for the two barriers (rows 0: upper, 1: lower) and any extra
+    input restrictions (further rows). ``hdot_offset[i]`` is ``hdot_i`` at ``u = 0``, so
+    ``hdot_i(u) = hdot_offset[i] - G[i] u`` for the two barrier rows. ``u_brake`` (m,) is the
+    braking input, applied when the condition cannot be met. ``stopping_time`` (s) is NaN when
+    none exists.
+    """
+
+    status: BarrierStatus
+    h_up: float
+    h_lo: float
+    G: np.ndarray
+    b: np.ndarray
+    hdot_offset: tuple[float, float]
+    u_brake: np.ndarray
+    y: float
+    ydot: float
+    stopping_time: float
+    stop_status: StopStatus
+    y_stop: float
+
+    @property
+    def certified(self) -> bool:
+        return self.status is BarrierStatus.CERTIFIED
+
+    @property
+    def h(self) -> float:
+        """``min(h_up, h_lo)``: the certified set is ``h >= 0``."""
+        return min(self.h_up, self.h_lo)
+
+    def hdot(self, u: np.ndarray) -> tuple[float, float]:
+        """``(hdot_up, hdot_lo)`` under input ``u`` (m,), from the constraint rows."""
+        g_u = self.G[:2] @ np.asarray(u, dtype=float).reshape(-1)
+        return (self.hdot_offset[0] - float(g_u[0]), self.hdot_offset[1] - float(g_u[1]))
+
+
+class Barrier(Protocol):
+    """What :class:`prevlane.filter.SafetyFilter` needs from a barrier."""
+
+    system: LinearSystem
+    u_max: np.ndarray
+    y_max: float
+    n_constraints: int
+
+    def evaluate(self, x: np.ndarray, preview: Preview) -> BarrierEvaluation: ...
+
+
+class BarrierBase:
+    """Validated parameters and input checks shared by the barriers.
+
+    ``system``: a :class:`LinearSystem`; ``y_max`` (> 0): the output bound ``|y| <= y_max``;
+    ``u_max`` (> 0, scalar or (m,)): the input box ``|u| <= u_max``; ``alpha``: a gain
+    ``gamma > 0`` of ``alpha(h) = gamma h`` or an extended class-K callable.
+    """
+
+    n_constraints = 2
+
+    def __init__(self, system: LinearSystem, y_max: float, u_max: object, alpha: object) -> None:
+        if not isinstance(system, LinearSystem):
+            raise ShapeError(f"system must be a prevlane.LinearSystem, got {type(system).__name__}")
+        self.system = system
+        self.y_max = positive_float("y_max", y_max)
+        self.u_max = positive_vector("u_max", u_max, system.n_inputs)
+        self.alpha = as_class_k(alpha)  # type: ignore[arg-type]
+        self.braking_input = -system.braking_direction * self.u_max  # u_b for ydot > 0
+
+    def _check_inputs(self, x: object, preview: object) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.system.n_states,):
+            raise ShapeError(f"x must have shape ({self.system.n_states},), got {x.shape}")
+        if not isinstance(preview, Preview):
+            raise PreviewError(f"preview must be a prevlane.Preview, got {type(preview).__name__}")
+        if preview.values.shape[1] != self.system.n_disturbances:
+            raise ShapeError(
+                f"preview must carry {self.system.n_disturbances} disturbance(s) per sample to "
+                f"match Bd, got {preview.values.shape[1]}"
+            )
+        return x

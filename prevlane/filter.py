@@ -1,0 +1,157 @@
+"""The optimisation-based safety filter (paper Proposition 2, eq. 16).
+
+``u = argmin 1/2 ||u - k||^2  s.t.  G u <= b,  |u| <= u_max`` with the rows ``G u <= b`` of a
+barrier (:class:`prevlane.PreviewCBF` or :class:`prevlane.StandardCBF`).
+
+Defined behaviour when the condition cannot be met: the filter applies the barrier's braking
+input ``u_b`` (the input that certifies the Prev-CBF whenever ``h >= 0``), sets
+``feasible=False`` and says why in ``status``. It never passes the legacy input through.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from enum import Enum
+from typing import NamedTuple
+
+import numpy as np
+
+from prevlane.barrier import Barrier, BarrierEvaluation, BarrierStatus
+from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError
+from prevlane.preview import Preview
+from prevlane.qp import OsqpProjection, solve_interval
+
+#: ``|u - sat(k)|`` above this counts as an intervention (DESIGN.md section 5).
+INTERVENTION_TOL = 1e-6
+
+SOLVERS = ("auto", "exact", "osqp")
+
+
+class FilterStatus(Enum):
+    """Outcome of one filter step."""
+
+    OK = "ok"
+    """The QP was solved; ``u`` satisfies the barrier condition."""
+    H_NEGATIVE = "h_negative"
+    """Empty constraint set: the state is outside the certified set (``h < 0``), too little input
+    authority for what lies ahead. ``u`` is the braking input."""
+    NO_STOPPING_TIME = "no_stopping_time"
+    """The braking input cannot stop the output within the preview. ``u`` is the braking input."""
+    NO_AUTHORITY = "no_authority"
+    """The barrier has no authority at this input bound (standard CBF, ``a_max <= 0``)."""
+    SOLVER_FAILED = "solver_failed"
+    """OSQP stopped without a solution or an infeasibility certificate; ``u`` is the braking
+    input."""
+
+
+class FilterResult(NamedTuple):
+    """One filter step. ``u``, ``u_legacy``: (m,); ``solve_time`` (s) covers the whole step
+    (stopping time, barrier, constraint, QP); ``intervened``: ``|u - sat(k)| > tol`` (saturation
+    of the legacy input to the box is not counted as an intervention)."""
+
+    u: np.ndarray
+    u_legacy: np.ndarray
+    intervened: bool
+    feasible: bool
+    status: FilterStatus
+    h_up: float
+    h_lo: float
+    stopping_time: float
+    solve_time: float
+    evaluation: BarrierEvaluation
+
+
+_STATUS_OF_BARRIER = {
+    BarrierStatus.NO_STOPPING_TIME: FilterStatus.NO_STOPPING_TIME,
+    BarrierStatus.NO_AUTHORITY: FilterStatus.NO_AUTHORITY,
+}
+
+
+class SafetyFilter:
+    """Minimal modification of a legacy input so that the barrier condition holds.
+
+    Parameters
+    ----------
+    barrier : a barrier (``evaluate(x, preview) -> BarrierEvaluation``, ``u_max``, ``system``).
+    solver : ``"exact"`` (closed-form interval clip, one input only), ``"osqp"`` (any number of
+        inputs) or ``"auto"`` (exact for one input, OSQP otherwise).
+    intervention_tol : threshold on ``|u - sat(k)|`` for ``intervened``.
+    """
+
+    def __init__(
+        self, barrier: Barrier, solver: str = "auto", intervention_tol: float = INTERVENTION_TOL
+    ) -> None:
+        if not hasattr(barrier, "evaluate") or not hasattr(barrier, "u_max"):
+            raise ConfigurationError(
+                f"barrier must be a PreviewCBF, StandardCBF or provide evaluate(x, preview) and "
+                f"u_max, got {type(barrier).__name__}"
+            )
+        if solver not in SOLVERS:
+            raise ConfigurationError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        m = barrier.system.n_inputs
+        if solver == "exact" and m != 1:
+            raise ConfigurationError(
+                f"solver 'exact' handles one input; the system has m = {m}: use 'osqp' or 'auto'"
+            )
+        if not (isinstance(intervention_tol, int | float) and intervention_tol > 0):
+            raise ConfigurationError(f"intervention_tol must be > 0, got {intervention_tol!r}")
+        self.barrier = barrier
+        self.solver = "exact" if solver == "auto" and m == 1 else "osqp" if solver == "auto" else solver
+        self.intervention_tol = float(intervention_tol)
+        self._m = m
+        self._u_max = barrier.u_max
+        self._u_max_scalar = float(barrier.u_max[0])
+        self._osqp = (
+            OsqpProjection(barrier.n_constraints, barrier.u_max) if self.solver == "osqp" else None
+        )
+
+    def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
+        """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
+        start = time.perf_counter()
+        k = np.asarray(u_legacy, dtype=float).reshape(-1)
+        if k.shape != (self._m,):
+            raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
+        if not math.isfinite(k.sum()):
+            raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
+        ev = self.barrier.evaluate(x, preview)
+        if ev.status is not BarrierStatus.CERTIFIED:
+            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
+        if self._osqp is None:
+            u_max = self._u_max_scalar
+            k0 = float(k[0])
+            saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
+            u0, feasible = solve_interval(saturated, ev.G[:, 0].tolist(), ev.b.tolist(), u_max)
+            if not feasible:
+                return self._fallback(k, ev, FilterStatus.H_NEGATIVE, start)
+            u = np.array([u0])
+            intervened = abs(u0 - saturated) > self.intervention_tol
+        else:
+            saturated_k = np.clip(k, -self._u_max, self._u_max)
+            if np.all(ev.G @ saturated_k <= ev.b):
+                u = saturated_k
+            else:
+                u, feasible = self._osqp.solve(k, ev.G, ev.b)
+                if u is None:
+                    return self._fallback(k, ev, FilterStatus.H_NEGATIVE, start)
+            intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
+        return FilterResult(
+            u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
+            time.perf_counter() - start, ev,
+        )  # fmt: skip
+
+    def _fallback(
+        self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
+    ) -> FilterResult:
+        u = np.array(ev.u_brake, dtype=float)
+        saturated = np.clip(k, -self._u_max, self._u_max)
+        intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
+        return FilterResult(
+            u, k, intervened, False, status, ev.h_up, ev.h_lo, ev.stopping_time,
+            time.perf_counter() - start, ev,
+        )  # fmt: skip
+
+    def __repr__(self) -> str:
+        return f"SafetyFilter({self.barrier!r}, solver={self.solver!r})"
+
+

@@ -1,0 +1,415 @@
+"""Exact prediction of the output under the braking input, and the stopping time.
+
+Paper Definition 6 and Lemma 2: from the current state ``x`` the braking input
+``u_b = -s diag(sgn(C A B)) u_max`` (``s = sgn(ydot)``) is held, the disturbance follows the
+preview (piecewise linear between samples), and the stopping time ``T_s`` is the first time at
+which the predicted ``ydot`` vanishes. Lemma 2's equation (13) is this condition written as an
+integral; here it is evaluated exactly instead of by ``fsolve``.
+
+Method
+------
+Over a cell of length ``h`` in which ``d`` is linear, the augmented state
+``z = [x; u; d; d']`` (``d'`` the cell's slope) obeys ``zdot = M z`` with
+``M = [[A, B, Bd, 0], [0, 0, 0, 0], [0, 0, 0, I], [0, 0, 0, 0]]`` (Van Loan), so
+``z(t_k + sigma) = expm(M sigma) z(t_k)`` exactly. Cells longer than ``0.5 / ||A||`` are split
+into equal sub-cells (the *internal grid*), so that on every internal cell the Taylor series of
+``expm(M sigma)`` converges fast; its truncation order ``J`` is chosen so that the dropped terms
+are below 1e-17 of the largest.
+
+Everything that does not depend on ``(x, d)`` is precomputed once per (system, preview grid,
+u_max) in a :class:`BrakingPlan`. The internal grid is split into chunks of growing length
+(16, 32, 64, ... knots); for each chunk one matrix maps ``[x(chunk start); d samples in the
+chunk]`` to ``ydot`` at its knots, ``y`` at its start and ``x`` at its end, with the braking
+input entering as ``s`` times a fixed column. A filter step therefore costs one small
+matrix-vector product per chunk until ``s ydot`` changes sign, then a Newton iteration (with
+bisection safeguard) on the exact-to-rounding Taylor polynomial of ``y`` over the bracketing
+internal cell, refined to 1e-13 s.
+
+Limitation: a zero of ``ydot`` that enters and leaves inside one internal cell (a double
+crossing narrower than the grid) is not seen; with internal cells of at most ``0.5 / ||A||``
+seconds this needs a disturbance that changes faster than the grid resolves.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from typing import NamedTuple
+
+import numpy as np
+from scipy.linalg import expm
+
+from prevlane.preview import PreviewGrid
+from prevlane.system import LinearSystem
+
+#: Largest ``||A||_2 * h`` allowed on an internal cell (sub-cells are used beyond it).
+MAX_NORM_STEP = 0.5
+#: Knots per chunk of the internal grid; the last size repeats.
+CHUNK_SIZES = (16, 32, 64, 128, 256)
+#: Newton stops when the bracket or the step is below this many seconds.
+ROOT_TOL = 1e-13
+#: A Newton step this small (s) is taken as the last: the error after it is of order
+#: ``step**2 * |yddd / yddot|``, below 1e-11 s unless yddot nearly vanishes at the root.
+LAST_STEP = 1e-7
+
+
+class StopStatus(Enum):
+    """Outcome of the stopping-time search."""
+
+    AT_REST = "at_rest"
+    """``ydot = 0``: ``T_s = 0`` and the braked extreme is ``y`` itself."""
+    FOUND = "found"
+    """The braked ``ydot`` reaches 0 inside the preview."""
+    NOT_IN_PREVIEW = "not_in_preview"
+    """The braking input cannot stop the output within the preview: no ``T_s``, no barrier."""
+
+
+class BrakingPrediction(NamedTuple):
+    """What the braking input does from the current state (all in SI units).
+
+    ``direction`` is ``s = sgn(ydot)`` (-1, 0 or +1); ``stopping_time`` is ``T_s`` (s, NaN when
+    ``status`` is NOT_IN_PREVIEW); ``y_stop`` the predicted output at ``T_s`` (the braked
+    extreme); ``c_T = C expm(A T_s) B`` with shape (m,) (NaN when not found).
+    """
+
+    direction: int
+    y: float
+    ydot: float
+    status: StopStatus
+    stopping_time: float
+    y_stop: float
+    c_T: np.ndarray
+    u_brake: np.ndarray
+
+
+def augmented_matrix(system: LinearSystem) -> np.ndarray:
+    """Van Loan matrix ``M`` of the first-order-hold augmented state ``[x; u; d; d']``."""
+    n, m, l = system.n_states, system.n_inputs, system.n_disturbances
+    dim = n + m + 2 * l
+    M = np.zeros((dim, dim))
+    M[:n, :n] = system.A
+    M[:n, n : n + m] = system.B
+    M[:n, n + m : n + m + l] = system.Bd
+    M[n + m : n + m + l, n + m + l :] = np.eye(l)
+    return M
+
+
+def _taylor_order(M: np.ndarray, h: float) -> int:
+    """Smallest order ``J`` whose dropped Taylor terms of ``expm(M sigma)``, ``sigma <= h``, are
+    below 1e-17 of the largest term and shrinking at least by half per order."""
+    term = np.eye(M.shape[0])
+    norms = [1.0]
+    for j in range(1, 80):
+        term = term @ M * (h / j)
+        norms.append(float(np.linalg.norm(term, 2)))
+        biggest = max(norms)
+        if (
+            j >= 3
+            and norms[-1] <= 1e-17 * biggest
+            and norms[-2] <= 1e-16 * biggest
+            and norms[-1] <= 0.5 * norms[-2]
+        ):
+            return j
+    raise RuntimeError("Taylor series did not converge; internal cells are too long")
+
+
+class _Chunk(NamedTuple):
+    first: int  # internal knot index where the chunk starts
+    size: int  # internal cells in the chunk
+    d_first: int  # first preview sample used
+    d_count: int  # preview samples used
+    rows: np.ndarray  # (size + 2 + n, w) rows: ydot at knots, y at start, x at end
+    brake: list[float]  # ydot rows' coefficient of s (a Python list for the sign search)
+    taylor: np.ndarray  # (size, J+1, w): Taylor coefficients of y on each cell
+
+
+class BrakingPlan:
+    """Precomputed exact braking prediction for one (system, preview grid, u_max).
+
+    ``predict(x, d)`` gives the :class:`BrakingPrediction` for state ``x`` (n,) and preview
+    samples ``d`` (N+1, l) on this grid. Build through :func:`braking_plan` (cached).
+    """
+
+    def __init__(self, system: LinearSystem, grid: PreviewGrid, u_max: np.ndarray) -> None:
+        self.system = system
+        self.grid = grid
+        self.u_max = np.array(u_max, dtype=float)
+        n, m, l = system.n_states, system.n_inputs, system.n_disturbances
+        self._n, self._m, self._l = n, m, l
+        unit_brake = -system.braking_direction * self.u_max  # u_b for s = +1
+        self.unit_brake = unit_brake
+        self._brake = {1: unit_brake, -1: -unit_brake}
+        times = grid.times
+        cell = np.diff(times)
+        norm_a = float(np.linalg.norm(system.A, 2))
+        splits = np.maximum(1, np.ceil(norm_a * cell / MAX_NORM_STEP - 1e-12)).astype(int)
+        parent = np.repeat(np.arange(cell.size), splits)
+        offset = np.concatenate(
+            [np.arange(q) * (h / q) for q, h in zip(splits.tolist(), cell.tolist(), strict=True)]
+        )
+        sub = cell[parent] / splits[parent]
+        self.internal_times = np.append(times[parent] + offset, times[-1])
+        self._parent, self._offset, self._sub = parent, offset, sub
+        self._sub_list = sub.tolist()
+        self._knot_list = self.internal_times.tolist()
+        M = augmented_matrix(system)
+        self.order = _taylor_order(M, float(sub.max()))
+        J = self.order
+        # rows of y(sigma) = sum_j coeff_j sigma^j: C_aug M^j / j!
+        c_aug = np.zeros(M.shape[0])
+        c_aug[:n] = system.C[0]
+        rows = [c_aug]
+        for j in range(1, J + 1):
+            rows.append(rows[-1] @ M / j)
+        self._taylor_rows = np.array(rows)  # (J+1, dim)
+        self._step_cache: dict[float, np.ndarray] = {}
+        for h in np.unique(sub):
+            self._step_cache[float(h)] = expm(M * h)[:n, :]
+        self._chunks = self._build_chunks()
+        self._build_response_table()
+
+    # -- precomputation ---------------------------------------------------------------------
+
+    def _build_chunks(self) -> list[_Chunk]:
+        n, l = self._n, self._l
+        system = self.system
+        n_cells = self._parent.size
+        chunks = []
+        first = 0
+        index = 0
+        while first < n_cells:
+            size = min(CHUNK_SIZES[min(index, len(CHUNK_SIZES) - 1)], n_cells - first)
+            chunks.append(self._build_chunk(first, size, system, n, l))
+            first += size
+            index += 1
+        return chunks
+
+    def _build_chunk(self, first: int, size: int, system: LinearSystem, n: int, l: int) -> _Chunk:
+        m = self._m
+        times = self.grid.times
+        cells = range(first, first + size)
+        d_first = int(self._parent[first])
+        d_last = int(self._parent[first + size - 1]) + 1
+        d_count = d_last - d_first + 1
+        w = n + l * d_count + 1  # [x; d samples; s]
+
+        def d_weights(j: int, tau_offset: float) -> np.ndarray:
+            """Symbolic d at (cell start of preview cell j) + tau_offset: (l, w)."""
+            h = times[j + 1] - times[j]
+            lam = tau_offset / h
+            out = np.zeros((l, w))
+            col = n + l * (j - d_first)
+            out[:, col : col + l] = (1.0 - lam) * np.eye(l)
+            out[:, col + l : col + 2 * l] = lam * np.eye(l)
+            return out
+
+        def slope_weights(j: int) -> np.ndarray:
+            h = times[j + 1] - times[j]
+            out = np.zeros((l, w))
+            col = n + l * (j - d_first)
+            out[:, col : col + l] = -np.eye(l) / h
+            out[:, col + l : col + 2 * l] = np.eye(l) / h
+            return out
+
+        u_sym = np.zeros((m, w))
+        u_sym[:, -1] = self.unit_brake
+        x_sym = np.zeros((n, w))
+        x_sym[:, :n] = np.eye(n)
+        ca = system.CA[0]
+        cbd = system.C[0] @ system.Bd
+        ydot_rows = []
+        taylor = []
+        y_start = system.C[0] @ x_sym
+        for p in cells:
+            j = int(self._parent[p])
+            off = float(self._offset[p])
+            h = float(self._sub[p])
+            d_now = d_weights(j, off)
+            if p == first:
+                ydot_rows.append(ca @ x_sym + cbd @ d_now)
+            z_sym = np.vstack([x_sym, u_sym, d_now, slope_weights(j)])
+            taylor.append(self._taylor_rows @ z_sym)
+            x_sym = self._step_cache[h] @ z_sym
+            ydot_rows.append(ca @ x_sym + cbd @ d_weights(j, off + h))
+        ydot_block = np.array(ydot_rows)
+        return _Chunk(
+            first=first,
+            size=size,
+            d_first=d_first,
+            d_count=d_count,
+            rows=np.vstack([ydot_block, y_start[None, :], x_sym]),
+            brake=ydot_block[:, -1].tolist(),
+            taylor=np.array(taylor),
+        )
+
+    def _build_response_table(self) -> None:
+        """``C A^j expm(A tau_p) B / j!`` for every internal knot p: c_T by Taylor in the cell."""
+        system = self.system
+        n, J = self._n, self.order
+        rows = [system.C[0]]
+        for j in range(1, J + 1):
+            rows.append(rows[-1] @ system.A / j)
+        c_powers = np.array(rows)  # (J+1, n)
+        e_b = system.B.copy()  # expm(A tau_p) B
+        table = [c_powers @ e_b]
+        for p in range(self._parent.size):
+            step = self._step_cache[float(self._sub[p])][:, :n]
+            e_b = step @ e_b
+            table.append(c_powers @ e_b)
+        self._response_table = np.array(table)  # (P+1, J+1, m)
+        self._response_lists = [row[:, 0].tolist() for row in table] if self._m == 1 else None
+
+    # -- per step ------------------------------------------------------------------------------
+
+    def predict(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
+        """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l)."""
+        n, m, l = self._n, self._m, self._l
+        d_flat = d.reshape(-1)
+        chunks = self._chunks
+        chunk = chunks[0]
+        w = chunk.rows.shape[1]
+        z = np.empty(w)
+        z[:n] = x
+        z[n : w - 1] = d_flat[: l * chunk.d_count]
+        z[w - 1] = 0.0
+        values = (chunk.rows @ z).tolist()
+        ydot = values[0]
+        y = values[chunk.size + 1]
+        if ydot == 0.0:
+            zeros = np.zeros(m)
+            return BrakingPrediction(0, y, ydot, StopStatus.AT_REST, 0.0, y, zeros, zeros)
+        s = 1 if ydot > 0.0 else -1
+        z[w - 1] = s
+        brake = chunk.brake
+        previous = s * ydot
+        for k in range(1, chunk.size + 1):
+            current = s * values[k] + brake[k]
+            if current <= 0.0:
+                return self._refine(chunk, k - 1, z, s, y, ydot, previous, current)
+            previous = current
+        for index in range(1, len(chunks)):
+            x_end = chunk.rows[chunk.size + 2 :] @ z
+            chunk = chunks[index]
+            w = chunk.rows.shape[1]
+            z = np.empty(w)
+            z[:n] = x_end
+            z[n : w - 1] = d_flat[l * chunk.d_first : l * (chunk.d_first + chunk.d_count)]
+            z[w - 1] = s
+            values = (chunk.rows[: chunk.size + 1] @ z).tolist()
+            for k in range(1, chunk.size + 1):
+                current = s * values[k]
+                if current <= 0.0:
+                    return self._refine(chunk, k - 1, z, s, y, ydot, previous, current)
+                previous = current
+        nan = math.nan
+        return BrakingPrediction(
+            s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(m, nan), self._brake[s]
+        )
+
+    def _refine(
+        self,
+        chunk: _Chunk,
+        local_cell: int,
+        z: np.ndarray,
+        s: int,
+        y: float,
+        ydot: float,
+        f_lo: float,
+        f_hi: float,
+    ) -> BrakingPrediction:
+        """Stopping time inside internal cell ``local_cell`` of ``chunk`` (``s ydot``: f_lo > 0
+        at its start, f_hi <= 0 at its end)."""
+        coeffs = (chunk.taylor[local_cell] @ z).tolist()
+        p = chunk.first + local_cell
+        sigma = _first_zero_of_rate(coeffs, s, self._sub_list[p], f_lo, f_hi)
+        y_stop = _horner(coeffs, sigma)
+        if self._response_lists is not None:
+            c_t = np.array([_horner(self._response_lists[p], sigma)])
+        else:
+            powers = sigma ** np.arange(self.order + 1)
+            c_t = powers @ self._response_table[p]
+        t_stop = self._knot_list[p] + sigma
+        return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
+
+
+def _horner(coeffs: list[float], sigma: float) -> float:
+    value = 0.0
+    for c in reversed(coeffs):
+        value = value * sigma + c
+    return value
+
+
+def _rate_and_accel(coeffs: list[float], sigma: float) -> tuple[float, float]:
+    """First and second derivative of ``sum_j coeffs[j] sigma^j`` at ``sigma`` (Horner)."""
+    rate = 0.0
+    accel = 0.0
+    for j in range(len(coeffs) - 1, 0, -1):
+        accel = accel * sigma + rate
+        rate = rate * sigma + j * coeffs[j]
+    return rate, accel
+
+
+def _first_zero_of_rate(coeffs: list[float], s: int, h: float, f_lo: float, f_hi: float) -> float:
+    """First root in ``[0, h]`` of ``ydot(sigma) = d/dsigma sum_j coeffs[j] sigma^j``.
+
+    ``f_lo = s ydot(0) > 0`` and ``f_hi = s ydot(h) <= 0`` are the exact knot values. The first
+    guess is the root of the quadratic through ``f(0)``, ``f'(0)`` and ``f(h)`` (error of order
+    ``h^3``), then safeguarded Newton (a step leaving the bracket is replaced by bisection).
+    """
+    if f_hi == 0.0:
+        return h
+    lo, hi = 0.0, h
+    slope = 2.0 * s * coeffs[2]
+    curv = (f_hi - f_lo - slope * h) / (h * h)
+    sigma = h * f_lo / (f_lo - f_hi)  # secant guess, replaced by the quadratic's root if valid
+    if curv != 0.0:
+        disc = slope * slope - 4.0 * curv * f_lo
+        if disc >= 0.0:
+            root = math.sqrt(disc)
+            # stable form of the smaller positive root of curv s^2 + slope s + f_lo = 0
+            q = -0.5 * (slope + math.copysign(root, slope))
+            candidates = [r for r in (f_lo / q if q else -1.0, q / curv) if 0.0 < r < h]
+            if candidates:
+                sigma = min(candidates)
+    for _ in range(200):
+        f, fp = _rate_and_accel(coeffs, sigma)
+        f *= s
+        if f == 0.0:
+            return sigma
+        if f > 0.0:
+            lo = sigma
+        else:
+            hi = sigma
+        step = f / (s * fp) if fp != 0.0 else math.inf
+        candidate = sigma - step
+        if lo <= candidate <= hi:
+            if abs(step) <= LAST_STEP:
+                return candidate
+        else:
+            candidate = 0.5 * (lo + hi)
+        if hi - lo <= ROOT_TOL:
+            return candidate
+        sigma = candidate
+    return sigma
+
+
+_PLAN_CACHE_SIZE = 16
+
+
+class PlanCache:
+    """Small LRU cache of :class:`BrakingPlan` keyed on the preview grid's sample times."""
+
+    def __init__(self, system: LinearSystem, u_max: np.ndarray) -> None:
+        self.system = system
+        self.u_max = u_max
+        self._plans: dict[tuple[int, bytes], BrakingPlan] = {}
+
+    def get(self, grid: PreviewGrid) -> BrakingPlan:
+        key = grid.key
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = BrakingPlan(self.system, grid, self.u_max)
+            if len(self._plans) >= _PLAN_CACHE_SIZE:
+                self._plans.pop(next(iter(self._plans)))
+            self._plans[key] = plan
+        return plan
