@@ -31,16 +31,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="paper IV-A: exoskeleton with torque preview, no filter vs standard CBF vs Prev-CBF",
         description=__doc__,
     )
-    parser.add_argument("--u-max", type=float, nargs="+", default=list(PAPER_U_MAX),
-                        help="input bounds (N m), default: the paper's set")
+    parser.add_argument(
+        "--u-max",
+        type=float,
+        nargs="+",
+        default=list(PAPER_U_MAX),
+        help="input bounds (N m), default: the paper's set",
+    )
     parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
-    parser.add_argument("--alpha", type=float, default=None,
-                        help="gain gamma of alpha(h) = gamma h (1/s), default 10")
+    parser.add_argument(
+        "--alpha",
+        type=float,
+        default=None,
+        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
+    )
     parser.add_argument("--dt", type=float, default=1e-3, help="control period (s)")
     parser.add_argument("--duration", type=float, default=20.0, help="simulated time (s)")
     parser.add_argument("--preview-horizon", type=float, default=3.0, help="preview (s)")
-    parser.add_argument("--out", type=Path, default=Path("results/exoskeleton"),
-                        help="output directory for records and figures")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/exoskeleton"),
+        help="output directory for records and figures",
+    )
     parser.add_argument("--json", action="store_true", help="print the records as JSON")
     parser.set_defaults(func=run)
     return parser
@@ -85,9 +98,11 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(records))
         return 0
-    print(f"Exoskeleton (paper IV-A): tau_e = 0.43 sin(0.2 pi t), k = 0, from rest, "
-          f"dt = {experiment.dt:g} s, {experiment.duration:g} s, alpha(h) = "
-          f"{experiment.alpha:g} h, edot_max = {experiment.derived_edot_max:g} rad/s")
+    print(
+        f"Exoskeleton (paper IV-A): tau_e = 0.43 sin(0.2 pi t), k = 0, from rest, "
+        f"dt = {experiment.dt:g} s, {experiment.duration:g} s, alpha(h) = "
+        f"{experiment.alpha:g} h, edot_max = {experiment.derived_edot_max:g} rad/s"
+    )
     print(format_table(records, TABLE_COLUMNS))
     print(f"records: {out / 'records.json'}")
     for path in figures:

@@ -54,9 +54,14 @@ def figure_trajectories(
     for ax in (ax_e, ax_u):
         if t_violation is not None:
             ax.axvline(t_violation, color="0.5", ls="-.", lw=1)
-            ax.annotate(f"first violation\nwithout filter: {t_violation:.3f} s",
-                        (t_violation, 0.97), xycoords=("data", "axes fraction"),
-                        ha="left", va="top", fontsize=8)
+            ax.annotate(
+                f"first violation\nwithout filter: {t_violation:.3f} s",
+                (t_violation, 0.97),
+                xycoords=("data", "axes fraction"),
+                ha="left",
+                va="top",
+                fontsize=8,
+            )
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
     ax_e.set_ylabel("angular error e (rad)")
@@ -78,16 +83,28 @@ def figure_interventions(
     """Fig. 2 analogue: first intervention time vs u_max, and stopping times as box plots."""
     fig, (ax_t, ax_s) = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
     for name in ("standard", "prev"):
-        rows = [r for r in records if r["filter"] == name and u_range[0] <= r["u_max"] <= u_range[1]]
-        pts = [(r["u_max"], r["first_intervention_time"]) for r in rows
-               if r.get("first_intervention_time") is not None]
+        rows = [
+            r for r in records if r["filter"] == name and u_range[0] <= r["u_max"] <= u_range[1]
+        ]
+        pts = [
+            (r["u_max"], r["first_intervention_time"])
+            for r in rows
+            if r.get("first_intervention_time") is not None
+        ]
         if pts:
             u, t = zip(*pts, strict=True)
             ax_t.plot(u, t, marker="o", **_style(name))
-        infeasible = [r["u_max"] for r in rows if r.get("feasible") is False and "max_abs_y" not in r]
+        infeasible = [
+            r["u_max"] for r in rows if r.get("feasible") is False and "max_abs_y" not in r
+        ]
         if infeasible:
-            ax_t.plot(infeasible, [0.0] * len(infeasible), "x", color=STYLE[name]["color"],
-                      label=f"{STYLE[name]['label']} infeasible")
+            ax_t.plot(
+                infeasible,
+                [0.0] * len(infeasible),
+                "x",
+                color=STYLE[name]["color"],
+                label=f"{STYLE[name]['label']} infeasible",
+            )
     t_violation = _violation_time(records)
     if t_violation is not None:
         ax_t.axhline(t_violation, color="0.5", ls="-.", lw=1, label="violation without filter")
@@ -108,13 +125,21 @@ def figure_interventions(
                 data.append(st)
                 pos.append(i + offsets[name])
         if data:
-            box = ax_s.boxplot(data, positions=pos, widths=0.3, patch_artist=True,
-                               showfliers=False, manage_ticks=False, whis=(5, 95))
+            box = ax_s.boxplot(
+                data,
+                positions=pos,
+                widths=0.3,
+                patch_artist=True,
+                showfliers=False,
+                manage_ticks=False,
+                whis=(5, 95),
+            )
             for patch in box["boxes"]:
                 patch.set_facecolor(STYLE[name]["color"])
                 patch.set_alpha(0.45)
-            ax_s.plot([], [], color=STYLE[name]["color"], lw=6, alpha=0.45,
-                      label=STYLE[name]["label"])
+            ax_s.plot(
+                [], [], color=STYLE[name]["color"], lw=6, alpha=0.45, label=STYLE[name]["label"]
+            )
     ax_s.set_xticks(range(len(u_values)), [f"{u:g}" for u in u_values])
     ax_s.set_xlabel("u_max (N m)")
     ax_s.set_ylabel("stopping time T_s (s)")

@@ -98,6 +98,15 @@ class ExoskeletonExperiment:
         return exo.joint_system(self.params)
 
     def run_trajectory(self, name: str, u_max: float) -> Trajectory:
+        if name == "none":  # k = 0 is never saturated: one run serves every u_max
+            return self._uncontrolled
+        return self._simulate(name, u_max)
+
+    @cached_property
+    def _uncontrolled(self) -> Trajectory:
+        return self._simulate("none", 1.0)
+
+    def _simulate(self, name: str, u_max: float) -> Trajectory:
         flt = self.make_filter(name, u_max)
         return simulate(
             self.system, np.zeros(2), self.torque, lambda t, x, p: np.zeros(1),
@@ -127,7 +136,9 @@ class ExoskeletonExperiment:
         record.update(feasible=metrics["infeasible_steps"] == 0, reason=None, **metrics)
         return record, traj
 
-    def run(self, progress=None) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
+    def run(
+        self, progress=None
+    ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
         """Every (u_max, filter) pair; ``progress(done, total)`` is called after each run."""
         records, trajectories = [], {}
         pairs = [(u, f) for u in self.u_max_values for f in self.filters]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -36,14 +35,15 @@ METRIC_NAMES = (
 SAFE_TOL = 1e-3
 
 
-
 def first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
     """First ``t`` where ``mask`` holds, or None."""
     hits = np.flatnonzero(mask)
     return float(t[hits[0]]) if hits.size else None
 
 
-def trajectory_metrics(traj: Trajectory, y_max: float, safe_tol: float = SAFE_TOL) -> dict[str, Any]:
+def trajectory_metrics(
+    traj: Trajectory, y_max: float, safe_tol: float = SAFE_TOL
+) -> dict[str, Any]:
     """All metrics of DESIGN.md section 5 (plus ``first_violation_time``) for one run.
 
     Intervention is measured against the saturated legacy input (``u_nominal``): saturation at

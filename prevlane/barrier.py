@@ -85,6 +85,8 @@ class BarrierBase:
     """
 
     n_constraints = 2
+    #: True if ``evaluate`` takes the saturated legacy input as a third argument.
+    uses_nominal_input = False
 
     def __init__(self, system: LinearSystem, y_max: float, u_max: object, alpha: object) -> None:
         if not isinstance(system, LinearSystem):

@@ -36,6 +36,9 @@ class FilterStatus(Enum):
     H_NEGATIVE = "h_negative"
     """Empty constraint set: the state is outside the certified set (``h < 0``), too little input
     authority for what lies ahead. ``u`` is the braking input."""
+    EMPTY_SET = "empty_set"
+    """Empty constraint set although ``h >= 0`` (possible for the sampled-data condition, whose
+    braking input after a hold need not meet it). ``u`` is the braking input."""
     NO_STOPPING_TIME = "no_stopping_time"
     """The braking input cannot stop the output within the preview. ``u`` is the braking input."""
     NO_AUTHORITY = "no_authority"
@@ -97,9 +100,12 @@ class SafetyFilter:
         if not (isinstance(intervention_tol, int | float) and intervention_tol > 0):
             raise ConfigurationError(f"intervention_tol must be > 0, got {intervention_tol!r}")
         self.barrier = barrier
-        self.solver = "exact" if solver == "auto" and m == 1 else "osqp" if solver == "auto" else solver
+        self.solver = (
+            "exact" if solver == "auto" and m == 1 else "osqp" if solver == "auto" else solver
+        )
         self.intervention_tol = float(intervention_tol)
         self._m = m
+        self._uses_nominal = bool(getattr(barrier, "uses_nominal_input", False))
         self._u_max = barrier.u_max
         self._u_max_scalar = float(barrier.u_max[0])
         self._osqp = (
@@ -109,12 +115,15 @@ class SafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
-        k = np.asarray(u_legacy, dtype=float).reshape(-1)
+        k = np.array(u_legacy, dtype=float, ndmin=1)
         if k.shape != (self._m,):
             raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
-        if not math.isfinite(k.sum()):
+        if not math.isfinite(k.sum() if self._m > 1 else k[0]):
             raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
-        ev = self.barrier.evaluate(x, preview)
+        if self._uses_nominal:
+            ev = self.barrier.evaluate(x, preview, np.clip(k, -self._u_max, self._u_max))
+        else:
+            ev = self.barrier.evaluate(x, preview)
         if ev.status is not BarrierStatus.CERTIFIED:
             return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
         if self._osqp is None:
@@ -123,7 +132,7 @@ class SafetyFilter:
             saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
             u0, feasible = solve_interval(saturated, ev.G[:, 0].tolist(), ev.b.tolist(), u_max)
             if not feasible:
-                return self._fallback(k, ev, FilterStatus.H_NEGATIVE, start)
+                return self._fallback(k, ev, self._empty_status(ev), start)
             u = np.array([u0])
             intervened = abs(u0 - saturated) > self.intervention_tol
         else:
@@ -133,12 +142,16 @@ class SafetyFilter:
             else:
                 u, feasible = self._osqp.solve(k, ev.G, ev.b)
                 if u is None:
-                    return self._fallback(k, ev, FilterStatus.H_NEGATIVE, start)
+                    return self._fallback(k, ev, self._empty_status(ev), start)
             intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
         return FilterResult(
             u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
             time.perf_counter() - start, ev,
         )  # fmt: skip
+
+    @staticmethod
+    def _empty_status(ev: BarrierEvaluation) -> FilterStatus:
+        return FilterStatus.H_NEGATIVE if ev.h < 0.0 else FilterStatus.EMPTY_SET
 
     def _fallback(
         self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
@@ -153,5 +166,3 @@ class SafetyFilter:
 
     def __repr__(self) -> str:
         return f"SafetyFilter({self.barrier!r}, solver={self.solver!r})"
-
-

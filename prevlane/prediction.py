@@ -69,7 +69,8 @@ class BrakingPrediction(NamedTuple):
 
     ``direction`` is ``s = sgn(ydot)`` (-1, 0 or +1); ``stopping_time`` is ``T_s`` (s, NaN when
     ``status`` is NOT_IN_PREVIEW); ``y_stop`` the predicted output at ``T_s`` (the braked
-    extreme); ``c_T = C expm(A T_s) B`` with shape (m,) (NaN when not found).
+    extreme); ``c_T = C expm(A T_s) R`` with shape (q,), ``R = B`` unless the plan was built
+    with another ``response`` (NaN when not found); ``u_brake`` (m,) the braking input.
     """
 
     direction: int
@@ -84,13 +85,13 @@ class BrakingPrediction(NamedTuple):
 
 def augmented_matrix(system: LinearSystem) -> np.ndarray:
     """Van Loan matrix ``M`` of the first-order-hold augmented state ``[x; u; d; d']``."""
-    n, m, l = system.n_states, system.n_inputs, system.n_disturbances
-    dim = n + m + 2 * l
+    n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
+    dim = n + m + 2 * nd
     M = np.zeros((dim, dim))
     M[:n, :n] = system.A
     M[:n, n : n + m] = system.B
-    M[:n, n + m : n + m + l] = system.Bd
-    M[n + m : n + m + l, n + m + l :] = np.eye(l)
+    M[:n, n + m : n + m + nd] = system.Bd
+    M[n + m : n + m + nd, n + m + nd :] = np.eye(nd)
     return M
 
 
@@ -130,12 +131,20 @@ class BrakingPlan:
     samples ``d`` (N+1, l) on this grid. Build through :func:`braking_plan` (cached).
     """
 
-    def __init__(self, system: LinearSystem, grid: PreviewGrid, u_max: np.ndarray) -> None:
+    def __init__(
+        self,
+        system: LinearSystem,
+        grid: PreviewGrid,
+        u_max: np.ndarray,
+        response: np.ndarray | None = None,
+    ) -> None:
         self.system = system
+        #: ``R`` (n, q) of the reported ``c_T = C expm(A T_s) R``; default ``B``.
+        self.response = system.B if response is None else np.asarray(response, dtype=float)
         self.grid = grid
         self.u_max = np.array(u_max, dtype=float)
-        n, m, l = system.n_states, system.n_inputs, system.n_disturbances
-        self._n, self._m, self._l = n, m, l
+        n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
+        self._n, self._m, self._l = n, m, nd
         unit_brake = -system.braking_direction * self.u_max  # u_b for s = +1
         self.unit_brake = unit_brake
         self._brake = {1: unit_brake, -1: -unit_brake}
@@ -162,16 +171,25 @@ class BrakingPlan:
         for j in range(1, J + 1):
             rows.append(rows[-1] @ M / j)
         self._taylor_rows = np.array(rows)  # (J+1, dim)
+        # one matrix exponential per distinct internal step; steps that differ by rounding
+        # only (uniform grids built by arange) share it
         self._step_cache: dict[float, np.ndarray] = {}
-        for h in np.unique(sub):
-            self._step_cache[float(h)] = expm(M * h)[:n, :]
+        shared: dict[float, np.ndarray] = {}
+        for h in np.unique(sub).tolist():
+            key = float(f"{h:.12e}")
+            if key not in shared:
+                shared[key] = expm(M * h)[:n, :]
+            self._step_cache[h] = shared[key]
         self._chunks = self._build_chunks()
+        first = self._chunks[0]
+        self._first_taylor_start = first.rows.shape[0]
+        self._first_rows = np.vstack([first.rows, first.taylor.reshape(-1, first.rows.shape[1])])
         self._build_response_table()
 
     # -- precomputation ---------------------------------------------------------------------
 
     def _build_chunks(self) -> list[_Chunk]:
-        n, l = self._n, self._l
+        n, nd = self._n, self._l
         system = self.system
         n_cells = self._parent.size
         chunks = []
@@ -179,36 +197,36 @@ class BrakingPlan:
         index = 0
         while first < n_cells:
             size = min(CHUNK_SIZES[min(index, len(CHUNK_SIZES) - 1)], n_cells - first)
-            chunks.append(self._build_chunk(first, size, system, n, l))
+            chunks.append(self._build_chunk(first, size, system, n, nd))
             first += size
             index += 1
         return chunks
 
-    def _build_chunk(self, first: int, size: int, system: LinearSystem, n: int, l: int) -> _Chunk:
+    def _build_chunk(self, first: int, size: int, system: LinearSystem, n: int, nd: int) -> _Chunk:
         m = self._m
         times = self.grid.times
         cells = range(first, first + size)
         d_first = int(self._parent[first])
         d_last = int(self._parent[first + size - 1]) + 1
         d_count = d_last - d_first + 1
-        w = n + l * d_count + 1  # [x; d samples; s]
+        w = n + nd * d_count + 1  # [x; d samples; s]
 
         def d_weights(j: int, tau_offset: float) -> np.ndarray:
             """Symbolic d at (cell start of preview cell j) + tau_offset: (l, w)."""
             h = times[j + 1] - times[j]
             lam = tau_offset / h
-            out = np.zeros((l, w))
-            col = n + l * (j - d_first)
-            out[:, col : col + l] = (1.0 - lam) * np.eye(l)
-            out[:, col + l : col + 2 * l] = lam * np.eye(l)
+            out = np.zeros((nd, w))
+            col = n + nd * (j - d_first)
+            out[:, col : col + nd] = (1.0 - lam) * np.eye(nd)
+            out[:, col + nd : col + 2 * nd] = lam * np.eye(nd)
             return out
 
         def slope_weights(j: int) -> np.ndarray:
             h = times[j + 1] - times[j]
-            out = np.zeros((l, w))
-            col = n + l * (j - d_first)
-            out[:, col : col + l] = -np.eye(l) / h
-            out[:, col + l : col + 2 * l] = np.eye(l) / h
+            out = np.zeros((nd, w))
+            col = n + nd * (j - d_first)
+            out[:, col : col + nd] = -np.eye(nd) / h
+            out[:, col + nd : col + 2 * nd] = np.eye(nd) / h
             return out
 
         u_sym = np.zeros((m, w))
@@ -243,92 +261,102 @@ class BrakingPlan:
         )
 
     def _build_response_table(self) -> None:
-        """``C A^j expm(A tau_p) B / j!`` for every internal knot p: c_T by Taylor in the cell."""
+        """``C A^j expm(A tau_p) R / j!`` for every internal knot p: c_T by Taylor in the cell."""
         system = self.system
         n, J = self._n, self.order
         rows = [system.C[0]]
         for j in range(1, J + 1):
             rows.append(rows[-1] @ system.A / j)
         c_powers = np.array(rows)  # (J+1, n)
-        e_b = system.B.copy()  # expm(A tau_p) B
+        e_b = self.response.copy()  # expm(A tau_p) R
         table = [c_powers @ e_b]
         for p in range(self._parent.size):
             step = self._step_cache[float(self._sub[p])][:, :n]
             e_b = step @ e_b
             table.append(c_powers @ e_b)
-        self._response_table = np.array(table)  # (P+1, J+1, m)
-        self._response_lists = [row[:, 0].tolist() for row in table] if self._m == 1 else None
+        self._response_table = np.array(table)  # (P+1, J+1, q)
+        self._q = self.response.shape[1]
+        single = self.response.shape[1] == 1
+        self._response_lists = [row[:, 0].tolist() for row in table] if single else None
 
     # -- per step ------------------------------------------------------------------------------
 
     def predict(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
         """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l)."""
-        n, m, l = self._n, self._m, self._l
+        n, nd = self._n, self._l
         d_flat = d.reshape(-1)
-        chunks = self._chunks
-        chunk = chunks[0]
-        w = chunk.rows.shape[1]
+        chunk = self._chunks[0]
+        size, w = chunk.size, chunk.rows.shape[1]
         z = np.empty(w)
         z[:n] = x
-        z[n : w - 1] = d_flat[: l * chunk.d_count]
+        z[n : w - 1] = d_flat[: nd * chunk.d_count]
         z[w - 1] = 0.0
-        values = (chunk.rows @ z).tolist()
-        ydot = values[0]
-        y = values[chunk.size + 1]
+        ydot = float(chunk.rows[0] @ z)
         if ydot == 0.0:
-            zeros = np.zeros(m)
-            return BrakingPrediction(0, y, ydot, StopStatus.AT_REST, 0.0, y, zeros, zeros)
+            y = float(chunk.rows[size + 1] @ z)
+            return BrakingPrediction(
+                0,
+                y,
+                ydot,
+                StopStatus.AT_REST,
+                0.0,
+                y,
+                self.system.C[0] @ self.response,
+                np.zeros(self._m),
+            )
         s = 1 if ydot > 0.0 else -1
         z[w - 1] = s
-        brake = chunk.brake
+        # first chunk: one product gives ydot at its knots, y, x at its end and the Taylor
+        # coefficients of y on each of its cells
+        full = self._first_rows @ z
+        values = full[: size + 2].tolist()
+        y = values[size + 1]
         previous = s * ydot
-        for k in range(1, chunk.size + 1):
-            current = s * values[k] + brake[k]
+        for k in range(1, size + 1):
+            current = s * values[k]
             if current <= 0.0:
-                return self._refine(chunk, k - 1, z, s, y, ydot, previous, current)
+                start = self._first_taylor_start + (k - 1) * (self.order + 1)
+                coeffs = full[start : start + self.order + 1].tolist()
+                return self._refine(k - 1, coeffs, s, y, ydot, previous, current)
             previous = current
-        for index in range(1, len(chunks)):
-            x_end = chunk.rows[chunk.size + 2 :] @ z
-            chunk = chunks[index]
+        x_end = full[size + 2 : size + 2 + n]
+        for chunk in self._chunks[1:]:
             w = chunk.rows.shape[1]
             z = np.empty(w)
             z[:n] = x_end
-            z[n : w - 1] = d_flat[l * chunk.d_first : l * (chunk.d_first + chunk.d_count)]
+            z[n : w - 1] = d_flat[nd * chunk.d_first : nd * (chunk.d_first + chunk.d_count)]
             z[w - 1] = s
             values = (chunk.rows[: chunk.size + 1] @ z).tolist()
             for k in range(1, chunk.size + 1):
                 current = s * values[k]
                 if current <= 0.0:
-                    return self._refine(chunk, k - 1, z, s, y, ydot, previous, current)
+                    coeffs = (chunk.taylor[k - 1] @ z).tolist()
+                    return self._refine(chunk.first + k - 1, coeffs, s, y, ydot, previous, current)
                 previous = current
+            x_end = chunk.rows[chunk.size + 2 :] @ z
         nan = math.nan
         return BrakingPrediction(
-            s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(m, nan), self._brake[s]
+            s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(self._q, nan), self._brake[s]
         )
 
     def _refine(
         self,
-        chunk: _Chunk,
-        local_cell: int,
-        z: np.ndarray,
+        cell: int,
+        coeffs: list[float],
         s: int,
         y: float,
         ydot: float,
         f_lo: float,
         f_hi: float,
     ) -> BrakingPrediction:
-        """Stopping time inside internal cell ``local_cell`` of ``chunk`` (``s ydot``: f_lo > 0
-        at its start, f_hi <= 0 at its end)."""
-        coeffs = (chunk.taylor[local_cell] @ z).tolist()
-        p = chunk.first + local_cell
-        sigma = _first_zero_of_rate(coeffs, s, self._sub_list[p], f_lo, f_hi)
-        y_stop = _horner(coeffs, sigma)
+        """Stopping time inside internal ``cell``, whose Taylor coefficients of ``y`` are
+        ``coeffs``; ``s ydot`` is ``f_lo > 0`` at its start and ``f_hi <= 0`` at its end."""
+        sigma, y_stop = _stop_in_cell(coeffs, s, self._sub_list[cell], f_lo, f_hi)
         if self._response_lists is not None:
-            c_t = np.array([_horner(self._response_lists[p], sigma)])
+            c_t = np.array([_horner(self._response_lists[cell], sigma)])
         else:
-            powers = sigma ** np.arange(self.order + 1)
-            c_t = powers @ self._response_table[p]
-        t_stop = self._knot_list[p] + sigma
+            c_t = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
+        t_stop = self._knot_list[cell] + sigma
         return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
 
 
@@ -339,25 +367,19 @@ def _horner(coeffs: list[float], sigma: float) -> float:
     return value
 
 
-def _rate_and_accel(coeffs: list[float], sigma: float) -> tuple[float, float]:
-    """First and second derivative of ``sum_j coeffs[j] sigma^j`` at ``sigma`` (Horner)."""
-    rate = 0.0
-    accel = 0.0
-    for j in range(len(coeffs) - 1, 0, -1):
-        accel = accel * sigma + rate
-        rate = rate * sigma + j * coeffs[j]
-    return rate, accel
-
-
-def _first_zero_of_rate(coeffs: list[float], s: int, h: float, f_lo: float, f_hi: float) -> float:
-    """First root in ``[0, h]`` of ``ydot(sigma) = d/dsigma sum_j coeffs[j] sigma^j``.
+def _stop_in_cell(
+    coeffs: list[float], s: int, h: float, f_lo: float, f_hi: float
+) -> tuple[float, float]:
+    """First root ``sigma`` in ``[0, h]`` of ``ydot`` and ``y(sigma)``, for the polynomial
+    ``y(sigma) = sum_j coeffs[j] sigma^j``.
 
     ``f_lo = s ydot(0) > 0`` and ``f_hi = s ydot(h) <= 0`` are the exact knot values. The first
     guess is the root of the quadratic through ``f(0)``, ``f'(0)`` and ``f(h)`` (error of order
-    ``h^3``), then safeguarded Newton (a step leaving the bracket is replaced by bisection).
+    ``h^3``), then safeguarded Newton (a step leaving the bracket is replaced by bisection). The
+    last step's correction of ``y`` is second order: ``y(sigma - step) = y - ydot step``.
     """
     if f_hi == 0.0:
-        return h
+        return h, _horner(coeffs, h)
     lo, hi = 0.0, h
     slope = 2.0 * s * coeffs[2]
     curv = (f_hi - f_lo - slope * h) / (h * h)
@@ -365,32 +387,37 @@ def _first_zero_of_rate(coeffs: list[float], s: int, h: float, f_lo: float, f_hi
     if curv != 0.0:
         disc = slope * slope - 4.0 * curv * f_lo
         if disc >= 0.0:
-            root = math.sqrt(disc)
-            # stable form of the smaller positive root of curv s^2 + slope s + f_lo = 0
-            q = -0.5 * (slope + math.copysign(root, slope))
-            candidates = [r for r in (f_lo / q if q else -1.0, q / curv) if 0.0 < r < h]
-            if candidates:
-                sigma = min(candidates)
+            q = -0.5 * (slope + math.copysign(math.sqrt(disc), slope))
+            if q != 0.0:
+                r1, r2 = f_lo / q, q / curv
+                r = min(r1 if 0.0 < r1 < h else h, r2 if 0.0 < r2 < h else h)
+                if r < h:
+                    sigma = r
+    last = len(coeffs) - 1
     for _ in range(200):
-        f, fp = _rate_and_accel(coeffs, sigma)
-        f *= s
+        value = rate = accel = 0.0
+        for j in range(last, -1, -1):  # Horner for y, y' and y''/2 at once
+            accel = accel * sigma + rate
+            rate = rate * sigma + value
+            value = value * sigma + coeffs[j]
+        f = s * rate
         if f == 0.0:
-            return sigma
+            return sigma, value
         if f > 0.0:
             lo = sigma
         else:
             hi = sigma
-        step = f / (s * fp) if fp != 0.0 else math.inf
+        step = rate / (2.0 * accel) if accel != 0.0 else math.inf
         candidate = sigma - step
         if lo <= candidate <= hi:
             if abs(step) <= LAST_STEP:
-                return candidate
+                return candidate, value - rate * step
         else:
             candidate = 0.5 * (lo + hi)
         if hi - lo <= ROOT_TOL:
-            return candidate
+            return candidate, _horner(coeffs, candidate)
         sigma = candidate
-    return sigma
+    return sigma, _horner(coeffs, sigma)
 
 
 _PLAN_CACHE_SIZE = 16
@@ -399,16 +426,19 @@ _PLAN_CACHE_SIZE = 16
 class PlanCache:
     """Small LRU cache of :class:`BrakingPlan` keyed on the preview grid's sample times."""
 
-    def __init__(self, system: LinearSystem, u_max: np.ndarray) -> None:
+    def __init__(
+        self, system: LinearSystem, u_max: np.ndarray, response: np.ndarray | None = None
+    ) -> None:
         self.system = system
         self.u_max = u_max
+        self.response = response
         self._plans: dict[tuple[int, bytes], BrakingPlan] = {}
 
     def get(self, grid: PreviewGrid) -> BrakingPlan:
         key = grid.key
         plan = self._plans.get(key)
         if plan is None:
-            plan = BrakingPlan(self.system, grid, self.u_max)
+            plan = BrakingPlan(self.system, grid, self.u_max, self.response)
             if len(self._plans) >= _PLAN_CACHE_SIZE:
                 self._plans.pop(next(iter(self._plans)))
             self._plans[key] = plan

@@ -112,17 +112,23 @@ class PreviewCBF(BarrierBase):
                 raise ConfigurationError(f"horizon must be a finite number > 0 s, got {horizon}")
         self.horizon = horizon
         self._plans = PlanCache(system, self.u_max)
+        self._last_grid: object = None
+        self._last_plan: BrakingPlan | None = None
 
     def plan(self, preview: Preview) -> BrakingPlan:
         """The precomputed prediction for this preview's time grid (cached)."""
-        return self._plans.get(preview.grid)
+        grid = preview.grid
+        if grid is not self._last_grid:
+            if self.horizon is not None:
+                preview.require_horizon(self.horizon)
+            self._last_plan = self._plans.get(grid)
+            self._last_grid = grid
+        return self._last_plan
 
     def predict_braking(self, x: np.ndarray, preview: Preview) -> BrakingPrediction:
         """Stopping time and braked extreme from state ``x`` (n,) with ``preview``."""
         x = self._check_inputs(x, preview)
-        if self.horizon is not None:
-            preview.require_horizon(self.horizon)
-        return self._plans.get(preview.grid).predict(x, preview.values)
+        return self.plan(preview).predict(x, preview.values)
 
     def evaluate(self, x: np.ndarray, preview: Preview) -> BarrierEvaluation:
         """Barrier values and the constraint rows ``G u <= b`` at state ``x`` (n,)."""

@@ -29,7 +29,9 @@ class PreviewGrid:
         except (TypeError, ValueError) as exc:
             raise PreviewError(f"times must be numeric, got {_describe(times)}") from exc
         if t.ndim != 1 or t.size < 2:
-            raise ShapeError(f"times must be a 1-D array of at least 2 samples, got shape {t.shape}")
+            raise ShapeError(
+                f"times must be a 1-D array of at least 2 samples, got shape {t.shape}"
+            )
         if not np.all(np.isfinite(t)):
             raise NonFiniteError(f"times must be finite, got {_describe(times)}")
         if t[0] != 0.0:
@@ -53,7 +55,8 @@ class PreviewGrid:
         cells = round(horizon / step)
         if cells < 1 or abs(cells * step - horizon) > 1e-9 * horizon:
             raise PreviewError(
-                f"horizon must be a positive multiple of step, got horizon = {horizon}, step = {step}"
+                f"horizon must be a positive multiple of step, got horizon = {horizon}, "
+                f"step = {step}"
             )
         return cls(np.arange(cells + 1) * step)
 

@@ -39,14 +39,16 @@ class ExactStepper:
     def __init__(self, system: LinearSystem, dt: float) -> None:
         self.system = system
         self.dt = positive_float("dt", dt)
-        n, m, l = system.n_states, system.n_inputs, system.n_disturbances
+        n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
         block = expm(augmented_matrix(system) * self.dt)[:n, :]
         self.Phi = np.ascontiguousarray(block[:, :n])
         self.Gu = np.ascontiguousarray(block[:, n : n + m])
-        self.Gd = np.ascontiguousarray(block[:, n + m : n + m + l])
-        self.Gs = np.ascontiguousarray(block[:, n + m + l :] / self.dt)
+        self.Gd = np.ascontiguousarray(block[:, n + m : n + m + nd])
+        self.Gs = np.ascontiguousarray(block[:, n + m + nd :] / self.dt)
 
-    def step(self, x: np.ndarray, u: np.ndarray, d_now: np.ndarray, d_next: np.ndarray) -> np.ndarray:
+    def step(
+        self, x: np.ndarray, u: np.ndarray, d_now: np.ndarray, d_next: np.ndarray
+    ) -> np.ndarray:
         """State after one period from ``x`` (n,) with input ``u`` (m,) held and ``d`` going
         linearly from ``d_now`` to ``d_next`` (l,)."""
         return self.Phi @ x + self.Gu @ u + self.Gd @ d_now + self.Gs @ (d_next - d_now)
@@ -152,7 +154,7 @@ def simulate(
         bound = np.broadcast_to(np.asarray(u_max, dtype=float), (system.n_inputs,))
     stepper = ExactStepper(system, config.dt)
     grid = config.grid
-    K, n, m, l = config.n_steps, system.n_states, system.n_inputs, system.n_disturbances
+    K, n, m = config.n_steps, system.n_states, system.n_inputs
     dt = config.dt
     t = t0 + dt * np.arange(K)
     d_at_steps = signal.sample(np.append(t, t0 + dt * K))

@@ -110,9 +110,7 @@ class StandardCBF(BarrierBase):
             offsets = (0.0, 0.0)
             rows = [zero, zero]
         G = np.array([rows[0], rows[1], self._cab, -self._cab])
-        b = np.array(
-            [alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1], a_max - f0, a_max + f0]
-        )
+        b = np.array([alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1], a_max - f0, a_max + f0])
         stop = speed / a_max
         status = StopStatus.FOUND if s else StopStatus.AT_REST
         y_stop = y + s * ydot * ydot / (2.0 * a_max)

@@ -46,7 +46,9 @@ class LinearSystem:
         n = a.shape[0]
         expect_shape("A", a, (n, n), "square state matrix")
         if b.shape[0] != n:
-            raise ShapeError(f"B must have shape ({n}, m) to match A of shape {a.shape}, got {b.shape}")
+            raise ShapeError(
+                f"B must have shape ({n}, m) to match A of shape {a.shape}, got {b.shape}"
+            )
         if bd.shape[0] != n:
             raise ShapeError(
                 f"Bd must have shape ({n}, l) to match A of shape {a.shape}, got {bd.shape}"
@@ -64,7 +66,8 @@ class LinearSystem:
         scale_cab = scale_cb * max(np.linalg.norm(a), np.finfo(float).tiny)
         if np.max(np.abs(cb)) > scale_cb:
             raise RelativeDegreeError(
-                f"relative degree 1: C B must be 0 for relative degree 2, got C B = {cb.ravel().tolist()}"
+                "relative degree 1: C B must be 0 for relative degree 2, got "
+                f"C B = {cb.ravel().tolist()}"
             )
         if np.max(np.abs(cab)) <= scale_cab:
             raise RelativeDegreeError(
@@ -123,7 +126,10 @@ class LinearSystem:
 
     @cached_property
     def braking_direction(self) -> np.ndarray:
-        """``diag(sgn(C A B))`` as a vector (m,): ``u_b = -sgn(ydot) * braking_direction * u_max``."""
+        """``diag(sgn(C A B))`` as a vector (m,).
+
+        The braking input is ``u_b = -sgn(ydot) * braking_direction * u_max``.
+        """
         return np.sign(self.CAB.ravel())
 
     def output(self, x: np.ndarray) -> float:

@@ -1,0 +1,296 @@
+r"""The sampled-data Prev-CBF: the input is held for one control period, then the car brakes.
+
+Why
+---
+The continuous-time constraint of :mod:`prevlane.prevcbf` is ``s c_T u <= alpha(h) - ...`` with
+``c_T = C e^{A T_s} B``. Because ``C B = 0``, ``c_T ~ C A B T_s -> 0`` whenever ``ydot`` crosses
+zero, e.g. while the filter holds the output at the bound: the constraint loses its grip on
+``u``. A sampled-data loop that holds each input for a period ``tau`` then alternates between
+"inactive" and "active" (measured on the lane-keeping model: about 600 switches per second)
+and creeps past ``y_max`` by an amount proportional to ``tau``.
+
+Formulation
+-----------
+Treat the held input as what it is. For a candidate input ``u`` held on ``[t, t + tau]``:
+
+* ``x1(u) = Phi x + Gamma_u u + (disturbance terms)`` is the exact state at ``t + tau``;
+* from ``x1`` the braking input of ``sgn(ydot(t + tau))`` is applied, with the preview shifted by
+  ``tau``, giving the braked extremes exactly as in Lemma 1 / Definition 6;
+* if ``ydot`` changes sign inside the hold, the extreme inside the hold counts too.
+
+``H_up(u) = y_max - max(y over the hold, braked maximum from x1(u))`` and its mirror ``H_lo``
+are the barrier values *after* one period. The condition is the discrete-time analogue of
+``hdot >= -alpha(h)``::
+
+    H_i(u) >= h_i - tau * alpha(h_i)      (and >= 0 whenever h_i >= 0),   i in {up, lo}
+
+where ``h_i`` are the barriers at the current state. The braked maximum is the maximum over
+time of functions affine in ``u``, so it is convex in ``u`` and ``H_i`` is concave: each
+condition is an interval of ``u`` (one input). Its boundary is found by Newton's method from
+the legacy input, which for a concave function approaches the boundary monotonically from the
+infeasible side; the derivative is exact by the envelope argument
+(``dH/du = -C e^{A T_s'} Gamma_u`` after the hold, ``-d y(tau*)/du`` for an extreme inside it).
+
+Guarantee: at every control instant ``h >= 0`` is kept (forward invariance of the sampled
+set), and the output stays within ``y_max`` between the instants too, since the extreme inside
+the hold is part of ``H``. As ``tau -> 0`` the condition tends to the continuous-time one. The
+gradient ``C Gamma_u ~ C A B tau^2 / 2`` does not vanish at ``T_s = 0``, so the filter keeps its
+authority at turning points and holds the output at the bound without switching.
+
+Limitations: one input (``m = 1``); two sign changes of ``ydot`` inside one hold are not seen.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from prevlane._validation import positive_float
+from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
+from prevlane.classk import DEFAULT_GAMMA
+from prevlane.errors import ConfigurationError
+from prevlane.prediction import (
+    PlanCache,
+    StopStatus,
+    _horner,
+    _stop_in_cell,
+    _taylor_order,
+    augmented_matrix,
+)
+from prevlane.preview import Preview, PreviewGrid
+from prevlane.sim import ExactStepper
+from prevlane.system import LinearSystem
+
+#: Newton on the barrier boundary stops when ``|H - target|`` (units of y) is below this.
+BOUNDARY_TOL = 1e-12
+#: Largest number of Newton steps on one boundary.
+MAX_NEWTON = 30
+
+
+class SampledPreviewCBF(BarrierBase):
+    """Prev-CBF for a loop that holds each input for ``period`` seconds (one input).
+
+    Parameters as :class:`prevlane.PreviewCBF`, plus ``period`` (s): the control period of the
+    loop the filter runs in. The preview must reach beyond ``period``.
+    """
+
+    uses_nominal_input = True
+
+    def __init__(
+        self,
+        system: LinearSystem,
+        y_max: float,
+        u_max: float | np.ndarray,
+        period: float,
+        alpha: object = DEFAULT_GAMMA,
+        horizon: float | None = None,
+    ) -> None:
+        super().__init__(system, y_max, u_max, alpha)
+        if system.n_inputs != 1:
+            raise ConfigurationError(
+                f"SampledPreviewCBF handles one input; the system has m = {system.n_inputs}"
+            )
+        self.period = positive_float("period", period)
+        self.horizon = None if horizon is None else positive_float("horizon", horizon)
+        stepper = ExactStepper(system, self.period)
+        self._stepper = stepper
+        self._gamma_u = stepper.Gu[:, 0].copy()
+        self._now_plans = PlanCache(system, self.u_max)
+        self._next_plans = PlanCache(system, self.u_max, response=stepper.Gu)
+        n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
+        M = augmented_matrix(system)
+        order = _taylor_order(M, self.period)
+        c_aug = np.zeros(M.shape[0])
+        c_aug[:n] = system.C[0]
+        rows = [c_aug]
+        for j in range(1, order + 1):
+            rows.append(rows[-1] @ M / j)
+        taylor = np.array(rows)  # y(tau) coefficients from [x; u; d; d']
+        self._hold_state = np.ascontiguousarray(taylor[:, :n])
+        self._hold_input = taylor[:, n : n + m][:, 0].tolist()
+        self._hold_dist = np.ascontiguousarray(taylor[:, n + m : n + m + nd])
+        self._hold_slope = np.ascontiguousarray(taylor[:, n + m + nd :])
+        self._c_gamma_u = float(system.C[0] @ self._gamma_u)
+        self._shifted: dict[tuple[int, bytes], tuple[PreviewGrid, np.ndarray, int, float]] = {}
+
+    # -- preview after one period ------------------------------------------------------------
+
+    def _shift(self, preview: Preview) -> tuple[PreviewGrid, np.ndarray, np.ndarray]:
+        """Grid and values of the preview seen one period later, and ``d(t + period)``."""
+        grid = preview.grid
+        entry = self._shifted.get(grid.key)
+        if entry is None:
+            times = grid.times
+            if times[-1] <= self.period:
+                raise ConfigurationError(
+                    f"preview horizon ({times[-1]} s) must exceed the period ({self.period} s)"
+                )
+            j = int(np.searchsorted(times, self.period, side="right"))
+            on_knot = abs(times[j - 1] - self.period) <= 1e-12 * max(1.0, self.period)
+            first = j - 1 if on_knot else j
+            new_times = times[first:] - self.period
+            if on_knot:
+                new_times[0] = 0.0
+            else:
+                new_times = np.concatenate(([0.0], new_times))
+            lam = (self.period - times[j - 1]) / (times[j] - times[j - 1])
+            entry = (PreviewGrid(new_times), times, first if on_knot else -j, lam)
+            if len(self._shifted) > 16:
+                self._shifted.pop(next(iter(self._shifted)))
+            self._shifted[grid.key] = entry
+        new_grid, _, index, lam = entry
+        values = preview.values
+        if index >= 0:
+            shifted = values[index:]
+            d_next = values[index]
+        else:
+            j = -index
+            d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
+            shifted = np.vstack([d_next[None, :], values[j:]])
+        return new_grid, shifted, d_next
+
+    # -- the barrier ---------------------------------------------------------------------------
+
+    def evaluate(
+        self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | None = None
+    ) -> BarrierEvaluation:
+        """Exact conditions near ``u_nominal`` (default: 0) as rows ``G u <= b``.
+
+        The rows are the tangents of ``H_up`` and ``H_lo`` at the projection of ``u_nominal``
+        onto the safe interval, so the filter's projection is exact.
+        """
+        x = self._check_inputs(x, preview)
+        if self.horizon is not None:
+            preview.require_horizon(self.horizon)
+        now = self._now_plans.get(preview.grid).predict(x, preview.values)
+        y_max, tau = self.y_max, self.period
+        nan = math.nan
+        if now.status is StopStatus.NOT_IN_PREVIEW:
+            h_free = y_max + now.direction * now.y
+            h_up, h_lo = (nan, h_free) if now.direction > 0 else (h_free, nan)
+            return BarrierEvaluation(
+                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
+                (nan, nan), now.u_brake, now.y, now.ydot, nan, now.status, nan,
+            )  # fmt: skip
+        s = now.direction
+        h_up = y_max - (now.y_stop if s > 0 else now.y)
+        h_lo = y_max + (now.y_stop if s < 0 else now.y)
+        targets = (self._target(h_up), self._target(h_lo))
+        grid1, values1, d_next = self._shift(preview)
+        plan1 = self._next_plans.get(grid1)
+        d0 = preview.values[0]
+        slope = (d_next - d0) / tau
+        base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
+        hold_free = (
+            self._hold_state @ x + self._hold_dist @ d0 + self._hold_slope @ slope
+        ).tolist()
+        context = (base, plan1, values1, hold_free)
+
+        u_max = float(self.u_max[0])
+        u0 = 0.0 if u_nominal is None else float(np.asarray(u_nominal).reshape(-1)[0])
+        u0 = min(max(u0, -u_max), u_max)
+        u_ref, values, feasible = self._project(u0, targets, context, u_max)
+        if values is None:
+            return BarrierEvaluation(
+                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
+                (nan, nan), now.u_brake, now.y, now.ydot, now.stopping_time, now.status,
+                now.y_stop,
+            )  # fmt: skip
+        (H_up, g_up), (H_lo, g_lo) = values
+        if not feasible:
+            G = np.array([[0.0], [0.0]])
+            b = np.array([-1.0, -1.0])  # empty: no input meets the sampled condition
+        else:
+            # tangent rows: H_i(u_ref) + g_i (u - u_ref) >= target_i  <=>  -g_i u <= ...
+            G = np.array([[-g_up], [-g_lo]])
+            b = np.array([H_up - targets[0] - g_up * u_ref, H_lo - targets[1] - g_lo * u_ref])
+        offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
+        return BarrierEvaluation(
+            BarrierStatus.CERTIFIED, h_up, h_lo, G, b, offsets, now.u_brake, now.y, now.ydot,
+            now.stopping_time, now.status, now.y_stop,
+        )  # fmt: skip
+
+    def _target(self, h: float) -> float:
+        """Discrete-time counterpart of ``hdot >= -alpha(h)``: ``h - tau alpha(h)``, >= 0 if
+        ``h >= 0``."""
+        target = h - self.period * self.alpha(h)
+        return max(target, 0.0) if h >= 0.0 else target
+
+    def barriers_after_hold(self, u: float, x: np.ndarray, preview: Preview):
+        """``((H_up, dH_up/du), (H_lo, dH_lo/du))`` for input ``u`` held one period from ``x``
+        (None if a braked stop after the hold is not inside the preview)."""
+        x = self._check_inputs(x, preview)
+        grid1, values1, d_next = self._shift(preview)
+        d0 = preview.values[0]
+        slope = (d_next - d0) / self.period
+        base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
+        hold_free = (
+            self._hold_state @ x + self._hold_dist @ d0 + self._hold_slope @ slope
+        ).tolist()
+        return self._after_hold(u, (base, self._next_plans.get(grid1), values1, hold_free))
+
+    def _after_hold(self, u: float, context):
+        base, plan1, values1, hold_free = context
+        pred = plan1.predict(base + self._gamma_u * u, values1)
+        if pred.status is StopStatus.NOT_IN_PREVIEW:
+            return None
+        coeffs = [c + cu * u for c, cu in zip(hold_free, self._hold_input, strict=True)]
+        rate0 = coeffs[1]
+        rate1 = pred.ydot
+        y_max = self.y_max
+        # the braked extremes after the hold and their gradients d/du (envelope theorem)
+        if pred.direction > 0:
+            up, g_up = pred.y_stop, float(pred.c_T[0])
+            lo, g_lo = pred.y, self._c_gamma_u
+        elif pred.direction < 0:
+            up, g_up = pred.y, self._c_gamma_u
+            lo, g_lo = pred.y_stop, float(pred.c_T[0])
+        else:
+            up = lo = pred.y
+            g_up = g_lo = self._c_gamma_u
+        if rate0 > 0.0 >= rate1 or rate0 < 0.0 <= rate1:  # an extreme inside the hold
+            s0 = 1 if rate0 > 0.0 else -1
+            sigma, y_ext = _stop_in_cell(coeffs, s0, self.period, s0 * rate0, s0 * rate1)
+            g_ext = _horner(self._hold_input, sigma)
+            if s0 > 0 and y_ext > up:
+                up, g_up = y_ext, g_ext
+            elif s0 < 0 and y_ext < lo:
+                lo, g_lo = y_ext, g_ext
+        return (y_max - up, -g_up), (y_max + lo, g_lo)
+
+    def _project(self, u0: float, targets: tuple[float, float], context, u_max: float):
+        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets (concave H)."""
+        values = self._after_hold(u0, context)
+        if values is None:
+            return u0, None, False
+        u = u0
+        direction = 0
+        for _ in range(2 * MAX_NEWTON):
+            violated = [i for i in (0, 1) if values[i][0] - targets[i] < -BOUNDARY_TOL]
+            if not violated:
+                return u, values, True
+            i = violated[0]
+            H, g = values[i]
+            if g == 0.0:
+                return u, values, False
+            step_dir = 1 if g > 0.0 else -1
+            if direction and step_dir != direction:
+                return u, values, False  # the two conditions pull apart: empty set
+            direction = step_dir
+            u_new = u + (targets[i] - H) / g
+            if u_new > u_max or u_new < -u_max:
+                u_new = math.copysign(u_max, u_new)
+                if u_new == u:
+                    return u, values, False
+            u = u_new
+            values = self._after_hold(u, context)
+            if values is None:
+                return u, None, False
+        return u, values, False
+
+    def __repr__(self) -> str:
+        return (
+            f"SampledPreviewCBF(y_max={self.y_max:g}, u_max={self.u_max.tolist()}, "
+            f"period={self.period:g}, alpha={self.alpha!r})"
+        )

@@ -1,0 +1,54 @@
+"""Curvature preview: the lane-keeping disturbance ``d = r_d = v0 * kappa`` ahead of the car.
+
+At constant speed ``v0`` (m/s) the car is at arc length ``s_ego + v0 t`` after ``t`` seconds, so
+the desired yaw rate ahead is ``r_d(t) = v0 * kappa(s_ego + v0 t)`` (rad/s), the previewed
+disturbance of the lane-keeping model (DESIGN.md section 4, paper section IV-B). The samples are
+taken on a :class:`prevlane.preview.PreviewGrid` (times relative to now, s); the
+:class:`prevlane.preview.Preview` interpolates them linearly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Protocol
+
+import numpy as np
+
+from prevlane.preview import Preview, PreviewGrid
+from roads._checks import finite_float, nonnegative_float
+
+__all__ = ["curvature_preview", "curvature_preview_values"]
+
+
+class _HasCurvature(Protocol):
+    def curvature(self, s: Any) -> Any: ...
+
+
+def curvature_preview_values(
+    road: _HasCurvature, s_ego: float, v0: float, times: Any
+) -> np.ndarray:
+    """``v0 * kappa(s_ego + v0 * t_k)`` (rad/s) for the times ``t_k`` (s); shape (N+1,).
+
+    ``road`` is a :class:`~roads.geometry.Road` or a :class:`~roads.profile.CurvatureProfile`;
+    ``s_ego`` (m) is the car's arc length now, ``v0`` (m/s, >= 0) its speed; ``times`` is a
+    :class:`~prevlane.preview.PreviewGrid` or a 1-D array of times (not validated here: this is
+    the fast path, called every control step). Curvature is 0 past both ends of the road.
+    """
+    if not (isinstance(s_ego, float | int) and math.isfinite(s_ego)):
+        s_ego = finite_float("s_ego", s_ego)
+    if not (isinstance(v0, float | int) and v0 >= 0.0 and math.isfinite(v0)):
+        v0 = nonnegative_float("v0", v0)
+    t = times.times if isinstance(times, PreviewGrid) else np.asarray(times, dtype=float)
+    return v0 * np.asarray(road.curvature(s_ego + v0 * t), dtype=float)
+
+
+def curvature_preview(
+    road: _HasCurvature, s_ego: float, v0: float, grid: PreviewGrid | Any
+) -> Preview:
+    """The preview ``Preview(grid, v0 * kappa(s_ego + v0 * t_k))`` of the desired yaw rate.
+
+    ``grid`` is a :class:`~prevlane.preview.PreviewGrid` or anything it accepts (times in s,
+    starting at 0, strictly increasing). See :func:`curvature_preview_values` for the arguments.
+    """
+    grid = grid if isinstance(grid, PreviewGrid) else PreviewGrid(grid)
+    return Preview(grid, curvature_preview_values(road, s_ego, v0, grid))

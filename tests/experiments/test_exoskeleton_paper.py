@@ -1,0 +1,109 @@
+"""Paper Section IV-A claims as regressions (tolerances stated per test)."""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from experiments.cli import main
+from experiments.exoskeleton import PAPER_U_MAX, ExoskeletonExperiment
+from experiments.metrics import METRIC_NAMES
+from prevlane.plants import exoskeleton as exo
+
+#: 5 s covers the first approach to +0.2 rad (about 3.2 s); the slow test runs 20 s.
+DURATION = 5.0
+
+
+@pytest.fixture(scope="module")
+def paper_runs():
+    experiment = ExoskeletonExperiment(u_max_values=PAPER_U_MAX, duration=DURATION)
+    records, trajectories = experiment.run()
+    return experiment, {(r["filter"], r["u_max"]): r for r in records}, trajectories
+
+
+def test_uncontrolled_first_violation_matches_ode_oracle(paper_runs):
+    _, records, _ = paper_runs
+    p = exo.ExoskeletonParams()
+
+    def rhs(t, x):
+        return p.A @ x + p.Bd[:, 0] * exo.interaction_torque(t)
+
+    def leaves(t, x):
+        return x[0] - 0.2
+
+    leaves.terminal = True
+    sol = solve_ivp(rhs, (0.0, 10.0), [0.0, 0.0], events=leaves, rtol=1e-11, atol=1e-13)
+    t_oracle = float(sol.t_events[0][0])
+    assert t_oracle == pytest.approx(3.1916, abs=5e-4)  # DESIGN.md: "about 3.19 s"
+    t_sim = records[("none", PAPER_U_MAX[0])]["first_violation_time"]
+    # first 1 ms sample past the bound
+    assert t_oracle <= t_sim + 1e-12 <= t_oracle + 1e-3 + 1e-12
+
+
+def test_standard_a_max_range_and_infeasibility(paper_runs):
+    experiment, records, trajectories = paper_runs
+    assert experiment.a_max(1.1) == pytest.approx(0.0046, abs=1e-9)
+    assert experiment.a_max(3.0) == pytest.approx(1.9046, abs=1e-9)
+    infeasible = records[("standard", 1.0)]
+    assert infeasible["feasible"] is False and infeasible["a_max"] < 0
+    assert ("standard", 1.0) not in trajectories
+    assert "max_abs_y" not in infeasible  # no trajectory, no metrics
+
+
+@pytest.mark.parametrize("u_max", PAPER_U_MAX)
+def test_prev_cbf_feasible_and_safe(paper_runs, u_max):
+    _, records, trajectories = paper_runs
+    r = records[("prev", u_max)]
+    assert r["feasible"] and r["infeasible_steps"] == 0
+    # sampled-data tolerance: the continuous-time guarantee holds up to 1e-4 rad at dt = 1 ms
+    assert r["max_abs_y"] <= 0.2 + 1e-4
+    assert np.all(np.isfinite(trajectories[("prev", u_max)].stopping_time))
+
+
+def test_prev_cbf_intervenes_later_with_shorter_stops(paper_runs):
+    _, records, _ = paper_runs
+    compared = 0
+    for u_max in PAPER_U_MAX:
+        std = records[("standard", u_max)]
+        if not std["feasible"]:
+            continue
+        prev = records[("prev", u_max)]
+        assert prev["first_intervention_time"] > std["first_intervention_time"], u_max
+        assert prev["stopping_time_median"] < std["stopping_time_median"], u_max
+        assert std["max_abs_y"] <= 0.2 + 1e-4
+        compared += 1
+    assert compared == 7  # feasible from u_max = 1.1 on, as in the paper
+
+
+def test_cli_writes_table_json_and_figures(tmp_path, capsys):
+    status = main([
+        "exoskeleton", "--u-max", "1.0", "1.115", "1.8", "--duration", "4", "--dt", "0.002",
+        "--out", str(tmp_path),
+    ])  # fmt: skip
+    assert status == 0
+    out = capsys.readouterr().out
+    for key in ("standard", "prev", "none", "max|e|"):
+        assert key in out
+    records = json.loads((tmp_path / "records.json").read_text())
+    assert len(records) == 9
+    assert len((tmp_path / "records.jsonl").read_text().splitlines()) == 9
+    for r in records:
+        assert {"plant", "filter", "u_max", "feasible", "a_max"} <= set(r)
+        if not (r["filter"] == "standard" and r["feasible"] is False):
+            assert set(METRIC_NAMES) <= set(r), sorted(set(METRIC_NAMES) - set(r))
+    for name in ("exo_trajectories.png", "exo_interventions.png"):
+        image = mpimg.imread(tmp_path / name)
+        assert image.shape[0] > 300 and image.shape[1] > 600
+        assert float(np.std(image[..., :3])) > 0.05  # not a blank canvas
+
+
+@pytest.mark.slow
+def test_full_twenty_seconds_prev_cbf_safe_everywhere():
+    experiment = ExoskeletonExperiment(filters=("prev",), duration=20.0)
+    records, _ = experiment.run()
+    for r in records:
+        assert r["feasible"] and r["max_abs_y"] <= 0.2 + 1e-4, r["u_max"]
