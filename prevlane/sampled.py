@@ -15,11 +15,10 @@ Treat the held input as what it is. For a candidate input ``u`` held on ``[t, t 
 
 * ``x1(u) = Phi x + Gamma_u u + (disturbance terms)`` is the exact state at ``t + tau``;
 * from ``x1`` the braking input of ``sgn(ydot(t + tau))`` is applied, with the preview shifted by
-  ``tau``, giving the braked extremes exactly as in Lemma 1 / Definition 6;
-* if ``ydot`` changes sign inside the hold, the extreme inside the hold counts too.
+  ``tau``, giving the braked extremes exactly as in Lemma 1 / Definition 6.
 
-``H_up(u) = y_max - max(y over the hold, braked maximum from x1(u))`` and its mirror ``H_lo``
-are the barrier values *after* one period. The condition is the discrete-time analogue of
+``H_up(u) = y_max - (braked maximum from x1(u))`` (``y_max - y(t + tau)`` if the output then
+moves down) and its mirror ``H_lo`` are the barrier values *after* one period. The condition is the discrete-time analogue of
 ``hdot >= -alpha(h)``::
 
     H_i(u) >= h_i - tau * alpha(h_i)      (and >= 0 whenever h_i >= 0),   i in {up, lo}
@@ -29,15 +28,21 @@ time of functions affine in ``u``, so it is convex in ``u`` and ``H_i`` is conca
 condition is an interval of ``u`` (one input). Its boundary is found by Newton's method from
 the legacy input, which for a concave function approaches the boundary monotonically from the
 infeasible side; the derivative is exact by the envelope argument
-(``dH/du = -C e^{A T_s'} Gamma_u`` after the hold, ``-d y(tau*)/du`` for an extreme inside it).
+(``dH_up/du = -C e^{A T_s'} Gamma_u``, ``T_s'`` the stopping time after the hold).
 
 Guarantee: at every control instant ``h >= 0`` is kept (forward invariance of the sampled
-set), and the output stays within ``y_max`` between the instants too, since the extreme inside
-the hold is part of ``H``. As ``tau -> 0`` the condition tends to the continuous-time one. The
-gradient ``C Gamma_u ~ C A B tau^2 / 2`` does not vanish at ``T_s = 0``, so the filter keeps its
+set), so ``|y| <= y_max`` at the instants. Between them the output can pass a turning point
+inside a hold; it then exceeds its value at the next instant by at most ``ydot^2 / (2 |yddot|)``
+at the start of that hold, which at the bound (where ``|ydot|`` is of order ``|yddot| tau``) is
+of order ``|yddot| tau^2 / 8`` and in practice far smaller (``tests/test_sampled_cbf.py``
+measures it between samples). Requiring the extreme inside the hold as a constraint too was
+tried and rejected: at the bound it is nearly independent of ``u`` (the turning point comes
+before the input acts), which made the held input oscillate from step to step. As
+``tau -> 0`` the condition tends to the continuous-time one. The gradient
+``C Gamma_u ~ C A B tau^2 / 2`` does not vanish at ``T_s = 0``, so the filter keeps its
 authority at turning points and holds the output at the bound without switching.
 
-Limitations: one input (``m = 1``); two sign changes of ``ydot`` inside one hold are not seen.
+Limitation: one input (``m = 1``).
 """
 
 from __future__ import annotations
@@ -50,14 +55,7 @@ from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
-from prevlane.prediction import (
-    PlanCache,
-    StopStatus,
-    _horner,
-    _stop_in_cell,
-    _taylor_order,
-    augmented_matrix,
-)
+from prevlane.prediction import PlanCache, StopStatus
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
@@ -98,19 +96,6 @@ class SampledPreviewCBF(BarrierBase):
         self._gamma_u = stepper.Gu[:, 0].copy()
         self._now_plans = PlanCache(system, self.u_max)
         self._next_plans = PlanCache(system, self.u_max, response=stepper.Gu)
-        n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
-        M = augmented_matrix(system)
-        order = _taylor_order(M, self.period)
-        c_aug = np.zeros(M.shape[0])
-        c_aug[:n] = system.C[0]
-        rows = [c_aug]
-        for j in range(1, order + 1):
-            rows.append(rows[-1] @ M / j)
-        taylor = np.array(rows)  # y(tau) coefficients from [x; u; d; d']
-        self._hold_state = np.ascontiguousarray(taylor[:, :n])
-        self._hold_input = taylor[:, n : n + m][:, 0].tolist()
-        self._hold_dist = np.ascontiguousarray(taylor[:, n + m : n + m + nd])
-        self._hold_slope = np.ascontiguousarray(taylor[:, n + m + nd :])
         self._c_gamma_u = float(system.C[0] @ self._gamma_u)
         self._shifted: dict[tuple[int, bytes], tuple[PreviewGrid, np.ndarray, int, float]] = {}
 
@@ -180,12 +165,8 @@ class SampledPreviewCBF(BarrierBase):
         grid1, values1, d_next = self._shift(preview)
         plan1 = self._next_plans.get(grid1)
         d0 = preview.values[0]
-        slope = (d_next - d0) / tau
         base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
-        hold_free = (
-            self._hold_state @ x + self._hold_dist @ d0 + self._hold_slope @ slope
-        ).tolist()
-        context = (base, plan1, values1, hold_free)
+        context = (base, plan1, values1)
 
         u_max = float(self.u_max[0])
         u0 = 0.0 if u_nominal is None else float(np.asarray(u_nominal).reshape(-1)[0])
@@ -223,21 +204,14 @@ class SampledPreviewCBF(BarrierBase):
         x = self._check_inputs(x, preview)
         grid1, values1, d_next = self._shift(preview)
         d0 = preview.values[0]
-        slope = (d_next - d0) / self.period
         base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
-        hold_free = (
-            self._hold_state @ x + self._hold_dist @ d0 + self._hold_slope @ slope
-        ).tolist()
-        return self._after_hold(u, (base, self._next_plans.get(grid1), values1, hold_free))
+        return self._after_hold(u, (base, self._next_plans.get(grid1), values1))
 
     def _after_hold(self, u: float, context):
-        base, plan1, values1, hold_free = context
+        base, plan1, values1 = context
         pred = plan1.predict(base + self._gamma_u * u, values1)
         if pred.status is StopStatus.NOT_IN_PREVIEW:
             return None
-        coeffs = [c + cu * u for c, cu in zip(hold_free, self._hold_input, strict=True)]
-        rate0 = coeffs[1]
-        rate1 = pred.ydot
         y_max = self.y_max
         # the braked extremes after the hold and their gradients d/du (envelope theorem)
         if pred.direction > 0:
@@ -249,14 +223,6 @@ class SampledPreviewCBF(BarrierBase):
         else:
             up = lo = pred.y
             g_up = g_lo = self._c_gamma_u
-        if rate0 > 0.0 >= rate1 or rate0 < 0.0 <= rate1:  # an extreme inside the hold
-            s0 = 1 if rate0 > 0.0 else -1
-            sigma, y_ext = _stop_in_cell(coeffs, s0, self.period, s0 * rate0, s0 * rate1)
-            g_ext = _horner(self._hold_input, sigma)
-            if s0 > 0 and y_ext > up:
-                up, g_up = y_ext, g_ext
-            elif s0 < 0 and y_ext < lo:
-                lo, g_lo = y_ext, g_ext
         return (y_max - up, -g_up), (y_max + lo, g_lo)
 
     def _project(self, u0: float, targets: tuple[float, float], context, u_max: float):
