@@ -18,8 +18,8 @@ Treat the held input as what it is. For a candidate input ``u`` held on ``[t, t 
   ``tau``, giving the braked extremes exactly as in Lemma 1 / Definition 6.
 
 ``H_up(u) = y_max - (braked maximum from x1(u))`` (``y_max - y(t + tau)`` if the output then
-moves down) and its mirror ``H_lo`` are the barrier values *after* one period. The condition is the discrete-time analogue of
-``hdot >= -alpha(h)``::
+moves down) and its mirror ``H_lo`` are the barrier values *after* one period. The condition
+is the discrete-time analogue of ``hdot >= -alpha(h)``::
 
     H_i(u) >= h_i - tau * alpha(h_i)      (and >= 0 whenever h_i >= 0),   i in {up, lo}
 
