@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 from typing import NamedTuple, Protocol
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from prevlane._validation import positive_float, positive_vector
 from prevlane.classk import as_class_k
-from prevlane.errors import PreviewError, ShapeError
+from prevlane.errors import NonFiniteError, PreviewError, ShapeError
 from prevlane.prediction import StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
@@ -98,9 +99,14 @@ class BarrierBase:
         self.braking_input = -system.braking_direction * self.u_max  # u_b for ydot > 0
 
     def _check_inputs(self, x: object, preview: object) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(f"x must be a numeric state vector, got {x!r}") from exc
         if x.shape != (self.system.n_states,):
             raise ShapeError(f"x must have shape ({self.system.n_states},), got {x.shape}")
+        if not math.isfinite(x.sum()):
+            raise NonFiniteError(f"x must be finite, got {x.tolist()}")
         if not isinstance(preview, Preview):
             raise PreviewError(f"preview must be a prevlane.Preview, got {type(preview).__name__}")
         if preview.values.shape[1] != self.system.n_disturbances:

@@ -3,9 +3,11 @@
 ``u = argmin 1/2 ||u - k||^2  s.t.  G u <= b,  |u| <= u_max`` with the rows ``G u <= b`` of a
 barrier (:class:`prevlane.PreviewCBF` or :class:`prevlane.StandardCBF`).
 
-Defined behaviour when the condition cannot be met: the filter applies the barrier's braking
-input ``u_b`` (the input that certifies the Prev-CBF whenever ``h >= 0``), sets
-``feasible=False`` and says why in ``status``. It never passes the legacy input through.
+Defined behaviour when the condition cannot be met: the filter applies the recovery input
+(:meth:`SafetyFilter.recovery_input`: full input toward the inside of the bound at risk; this is
+the braking input ``u_b``, which certifies the Prev-CBF whenever ``h >= 0``, unless the bound
+at risk is the one the output is already moving away from), sets ``feasible=False`` and says
+why in ``status``. It never passes the legacy input through.
 """
 
 from __future__ import annotations
@@ -35,16 +37,16 @@ class FilterStatus(Enum):
     """The QP was solved; ``u`` satisfies the barrier condition."""
     H_NEGATIVE = "h_negative"
     """Empty constraint set: the state is outside the certified set (``h < 0``), too little input
-    authority for what lies ahead. ``u`` is the braking input."""
+    authority for what lies ahead. ``u`` is the recovery input."""
     EMPTY_SET = "empty_set"
     """Empty constraint set although ``h >= 0`` (possible for the sampled-data condition, whose
-    braking input after a hold need not meet it). ``u`` is the braking input."""
+    braking input after a hold need not meet it). ``u`` is the recovery input."""
     NO_STOPPING_TIME = "no_stopping_time"
     """The braking input cannot stop the output within the preview. ``u`` is the braking input."""
     NO_AUTHORITY = "no_authority"
     """The barrier has no authority at this input bound (standard CBF, ``a_max <= 0``)."""
     SOLVER_FAILED = "solver_failed"
-    """OSQP stopped without a solution or an infeasibility certificate; ``u`` is the braking
+    """OSQP stopped without a solution or an infeasibility certificate; ``u`` is the recovery
     input."""
 
 
@@ -106,6 +108,7 @@ class SafetyFilter:
         self.intervention_tol = float(intervention_tol)
         self._m = m
         self._uses_nominal = bool(getattr(barrier, "uses_nominal_input", False))
+        self._inward = -barrier.system.braking_direction * barrier.u_max
         self._u_max = barrier.u_max
         self._u_max_scalar = float(barrier.u_max[0])
         self._osqp = (
@@ -115,7 +118,10 @@ class SafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
-        k = np.array(u_legacy, dtype=float, ndmin=1)
+        try:
+            k = np.array(u_legacy, dtype=float, ndmin=1)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(f"u_legacy must be numeric, got {u_legacy!r}") from exc
         if k.shape != (self._m,):
             raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
         if not math.isfinite(k.sum() if self._m > 1 else k[0]):
@@ -140,7 +146,9 @@ class SafetyFilter:
             if np.all(ev.G @ saturated_k <= ev.b):
                 u = saturated_k
             else:
-                u, feasible = self._osqp.solve(k, ev.G, ev.b)
+                u, outcome = self._osqp.solve(k, ev.G, ev.b)
+                if outcome == "failed":
+                    return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start)
                 if u is None:
                     return self._fallback(k, ev, self._empty_status(ev), start)
             intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
@@ -153,10 +161,24 @@ class SafetyFilter:
     def _empty_status(ev: BarrierEvaluation) -> FilterStatus:
         return FilterStatus.H_NEGATIVE if ev.h < 0.0 else FilterStatus.EMPTY_SET
 
+    def recovery_input(self, ev: BarrierEvaluation, status: FilterStatus) -> np.ndarray:
+        """The input applied when the condition cannot be met: full input toward the inside of
+        the bound at risk. Without a stopping time that is the braking input ``u_b``; otherwise
+        the bound with the smaller barrier value decides (if it is the braking side this is
+        ``u_b`` again; if it is the other side, ``u_b`` would push the output further out)."""
+        inward = self._inward  # -diag(sgn(C A B)) u_max: drives y down
+        if status is FilterStatus.NO_STOPPING_TIME or not (
+            math.isfinite(ev.h_up) and math.isfinite(ev.h_lo)
+        ):
+            side = (ev.ydot > 0.0) - (ev.ydot < 0.0) or (ev.y > 0.0) - (ev.y < 0.0) or 1
+        else:
+            side = 1 if ev.h_up <= ev.h_lo else -1
+        return side * inward
+
     def _fallback(
         self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
     ) -> FilterResult:
-        u = np.array(ev.u_brake, dtype=float)
+        u = self.recovery_input(ev, status)
         saturated = np.clip(k, -self._u_max, self._u_max)
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(

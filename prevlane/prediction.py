@@ -436,10 +436,10 @@ class PlanCache:
 
     def get(self, grid: PreviewGrid) -> BrakingPlan:
         key = grid.key
-        plan = self._plans.get(key)
+        plan = self._plans.pop(key, None)  # re-inserted below: most recently used last
         if plan is None:
             plan = BrakingPlan(self.system, grid, self.u_max, self.response)
             if len(self._plans) >= _PLAN_CACHE_SIZE:
                 self._plans.pop(next(iter(self._plans)))
-            self._plans[key] = plan
+        self._plans[key] = plan
         return plan

@@ -74,9 +74,9 @@ import math
 
 import numpy as np
 
+from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA
-from prevlane.errors import ConfigurationError
 from prevlane.prediction import BrakingPlan, BrakingPrediction, PlanCache, StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
@@ -107,9 +107,7 @@ class PreviewCBF(BarrierBase):
     ) -> None:
         super().__init__(system, y_max, u_max, alpha)
         if horizon is not None:
-            horizon = float(horizon)
-            if not math.isfinite(horizon) or horizon <= 0.0:
-                raise ConfigurationError(f"horizon must be a finite number > 0 s, got {horizon}")
+            horizon = positive_float("horizon", horizon)
         self.horizon = horizon
         self._plans = PlanCache(system, self.u_max)
         self._last_grid: object = None

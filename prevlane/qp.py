@@ -1,8 +1,9 @@
 """The safety filter's QP ``min 1/2 ||u - k||^2 s.t. G u <= b, |u| <= u_max`` (paper eq. 16).
 
-Two solvers with one contract: :func:`solve_interval` (exact, one input) and
-:class:`OsqpProjection` (any number of inputs, OSQP set up once and updated per solve). Both
-return ``(u, feasible)``; ``u`` is None when the constraint set is empty.
+Two solvers: :func:`solve_interval` (exact, one input) returns ``(u, feasible)`` with ``u`` None
+when the constraint set is empty; :class:`OsqpProjection` (any number of inputs, OSQP set up
+once and updated per solve) returns ``(u, status)`` with status ``"solved"``, ``"infeasible"``
+or ``"failed"`` (no solution and no certificate, e.g. the iteration limit).
 """
 
 from __future__ import annotations
@@ -12,8 +13,6 @@ import math
 import numpy as np
 import osqp
 import scipy.sparse as sp
-
-from prevlane.errors import PrevlaneRuntimeError
 
 #: Slack (relative to u_max) within which an empty interval counts as a single point.
 FEASIBILITY_TOL = 1e-12
@@ -68,6 +67,7 @@ class OsqpProjection:
         self._data = self._A.data.copy()
         self._lower = np.concatenate([np.full(n_rows, -np.inf), -self.u_max])
         self._upper = np.concatenate([np.zeros(n_rows), self.u_max])
+        self.last_failure: str | None = None
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=sp.identity(m, format="csc"),
@@ -83,8 +83,8 @@ class OsqpProjection:
             warm_starting=True,
         )
 
-    def solve(self, k: np.ndarray, G: np.ndarray, b: np.ndarray) -> tuple[np.ndarray | None, bool]:
-        """Minimiser and feasibility; raises :class:`PrevlaneRuntimeError` if OSQP fails."""
+    def solve(self, k: np.ndarray, G: np.ndarray, b: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Minimiser (None unless solved) and ``"solved"``, ``"infeasible"`` or ``"failed"``."""
         norms = np.sqrt(np.einsum("ij,ij->i", G, G))
         upper = self._upper.copy()
         g_unit = np.zeros_like(G)
@@ -96,16 +96,17 @@ class OsqpProjection:
                 g_unit[i] = G[i] / norm
                 upper[i] = np.inf if b[i] > 0 else -np.inf
             elif b[i] < 0.0:
-                return None, False
+                return None, "infeasible"
             else:
                 upper[i] = np.inf
         # data are stored column by column: G[:, j] then the identity entry
         self._data[self._g_slots] = g_unit.T.reshape(-1)
         self._solver.update(q=-np.asarray(k, dtype=float), Ax=self._data, u=upper)
-        result = self._solver.solve()
+        result = self._solver.solve(raise_error=False)
         status = result.info.status
         if status in ("solved", "solved inaccurate"):
-            return np.clip(result.x, -self.u_max, self.u_max), True
+            return np.clip(result.x, -self.u_max, self.u_max), "solved"
         if status in ("primal infeasible", "primal infeasible inaccurate"):
-            return None, False
-        raise PrevlaneRuntimeError(f"OSQP could not solve the filter QP: status {status!r}")
+            return None, "infeasible"
+        self.last_failure = status
+        return None, "failed"

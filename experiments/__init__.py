@@ -1,0 +1,1 @@
+"""Scenarios, benchmarks, runners, figures and the ``prevlane`` command line."""

@@ -1,0 +1,391 @@
+"""Benchmark of one safety-filter step on the lane-keeping model: ``prevlane bench core``.
+
+Setup (defaults): lateral bicycle model at ``v0 = 20 m/s``, ``y_max = 0.6 m``, ``u_max = 0.18 rad``,
+``alpha(h) = 10 h``, a 3 s preview of ``d = v0 kappa`` sampled every 10 ms (N = 300 cells). Each
+case is a road window in which a curve of radius 100-400 m (either direction) enters the preview
+through a clothoid-like linear curvature ramp, and a state within 15 cm of a lane edge, moving
+towards it at up to 1 m/s (or away at up to 0.2 m/s). The legacy input is a soft LQR plus a
+uniform random steering perturbation of up to ``u_max`` (a distracted driver, an RL policy), so
+that the filter intervenes in about a fifth of the cases and finds about a tenth already outside
+the certified set (``h < 0``). Cases come from ``numpy.random.default_rng(seed)``.
+
+Timed per call with ``time.perf_counter_ns``, with the garbage collector paused and BLAS limited
+to one thread (``threadpoolctl``); the first ``warmup`` cases are run but not timed:
+
+(a) ``prevlane`` Prev-CBF filter step (``SafetyFilter(PreviewCBF(...), solver="exact").step``);
+(b) the straightforward implementation :func:`experiments.straightforward.prevcbf_step`;
+(c) ``prevlane`` standard CBF step (``SafetyFilter(StandardCBF(...), solver="exact").step``);
+(d) OSQP ``update`` + ``solve`` of the same one-input QP alone (set up once, polishing off).
+
+The standard CBF needs ``a_max = (Cf u_max - F0_max) / M``. Here ``F0_max = M v0^2 / R_min`` with
+``R_min = 100 m`` is the road term of ``F0`` alone at the sharpest curve of the benchmark: a
+deliberately tight bound (it ignores the state terms) chosen only so that the baseline is feasible
+and exercised; it is reported with the results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import json
+import platform
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from experiments.straightforward import prevcbf_step
+
+#: Defaults of the benchmark setup.
+V0 = 20.0
+Y_MAX = 0.6
+U_MAX = 0.18
+GAMMA = 10.0
+HORIZON = 3.0
+DT = 0.01
+R_MIN, R_MAX = 100.0, 400.0
+WARMUP = 50
+
+#: Targets printed with PASS/FAIL.
+TARGET_MEDIAN_US = 25.0
+TARGET_P99_US = 60.0
+TARGET_SPEEDUP = 8.0
+#: Agreement required between (a) and (b) on u (rad).
+TARGET_MAX_DU = 1e-6
+
+
+def _curvature_window(rng: np.random.Generator, tau: np.ndarray) -> np.ndarray:
+    """Curvature (1/m) at look-ahead times ``tau``: a curve entering the preview."""
+    radius = rng.uniform(R_MIN, R_MAX)
+    sign = rng.choice([-1.0, 1.0])
+    t_in = rng.uniform(0.0, 2.0)  # s until the transition starts
+    t_ramp = rng.uniform(0.3, 1.5)  # s of linear curvature ramp (clothoid)
+    return sign / radius * np.clip((tau - t_in) / t_ramp, 0.0, 1.0)
+
+
+def make_cases(steps: int, seed: int, u_max: float = U_MAX) -> dict[str, Any]:
+    """Random states, previews and legacy inputs for the benchmark (deterministic in ``seed``)."""
+    import control
+
+    from prevlane.plants import bicycle
+
+    params = bicycle.BicycleParams(v0=V0, y_max=Y_MAX)
+    sys_ss = bicycle.statespace(params)
+    K, _, _ = control.lqr(sys_ss, np.diag([1.0, 0.1, 1.0, 0.1]), np.array([[50.0]]))
+    K = np.asarray(K, dtype=float)
+    rng = np.random.default_rng(seed)
+    cells = round(HORIZON / DT)
+    tau = np.arange(cells + 1) * DT
+    xs = np.empty((steps, 4))
+    ds = np.empty((steps, cells + 1))
+    ks = np.empty(steps)
+    for i in range(steps):
+        d = params.v0 * _curvature_window(rng, tau)
+        side = rng.choice([-1.0, 1.0])
+        y = side * (params.y_max - rng.uniform(0.0, 0.15))  # within 15 cm of an edge
+        ydot = side * rng.uniform(-0.2, 1.0)  # m/s, towards that edge when positive
+        nu = rng.normal(0.0, 0.05)
+        r = d[0] + rng.normal(0.0, 0.01)
+        psi = (ydot - nu) / params.v0  # ydot = nu + v0 psi (C Bd = 0)
+        x = np.array([y, nu, psi, r])
+        x_ff = np.array([0.0, 0.0, 0.0, d[0]])
+        xs[i] = x
+        ds[i] = d
+        # Soft LQR plus a random steering perturbation (a distracted driver, an RL policy).
+        ks[i] = float(-(K @ (x - x_ff))[0]) + rng.uniform(-u_max, u_max)
+    return {"params": params, "tau": tau, "x": xs, "d": ds, "k": ks, "u_max": u_max}
+
+
+def _stats(ns: list[int]) -> tuple[float, float]:
+    us = np.asarray(ns, dtype=float) / 1e3
+    return float(np.median(us)), float(np.percentile(us, 99))
+
+
+def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
+    """Call ``fn(i)`` for ``i < n``; return the results and the times (ns) of calls ``>= warmup``.
+
+    The cyclic garbage collector is paused while timing (as ``timeit`` does): its pauses grow
+    with the number of results kept alive and would otherwise dominate the p99.
+    """
+    out: list[Any] = []
+    ns: list[int] = []
+    clock = time.perf_counter_ns
+    gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(n):
+            t0 = clock()
+            res = fn(i)
+            t1 = clock()
+            out.append(res)
+            if i >= warmup:
+                ns.append(t1 - t0)
+    finally:
+        if was_enabled:
+            gc.enable()
+    return out, ns
+
+
+def _single_threaded_blas() -> tuple[Any, str]:
+    """A context that limits BLAS to one thread, and a label for the report.
+
+    The matrices here are tiny; on a loaded machine OpenBLAS worker threads otherwise turn some
+    ``expm``/LAPACK calls into multi-millisecond stalls that swamp the p99.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return contextlib.nullcontext(), "library default (threadpoolctl not installed)"
+    return threadpool_limits(limits=1, user_api="blas"), "1"
+
+
+def run_core_benchmark(
+    steps: int = 2000, seed: int = 0, u_max: float = U_MAX, gamma: float = GAMMA
+) -> dict[str, Any]:
+    """Time (a)-(d) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
+    limits, blas_threads = _single_threaded_blas()
+    with limits:
+        result = _run_core_benchmark(steps, seed, u_max, gamma)
+    result["blas_threads"] = blas_threads
+    return result
+
+
+def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> dict[str, Any]:
+    import osqp
+    import scipy
+    import scipy.sparse as sp
+
+    from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
+    from prevlane.plants import bicycle
+
+    if steps < 1:
+        raise ValueError(f"steps must be >= 1, got {steps}")
+    warmup = min(WARMUP, max(steps // 10, 1)) if steps > 1 else 0
+    total = steps + warmup
+    cases = make_cases(total, seed, u_max)
+    params: bicycle.BicycleParams = cases["params"]
+    system = bicycle.lateral_system(params)
+    grid = PreviewGrid.uniform(HORIZON, DT)
+    tau = grid.times
+    previews = [Preview(grid, d) for d in cases["d"]]
+    xs, ds, ks = cases["x"], cases["d"], cases["k"]
+
+    f0_max = params.M * params.v0**2 / R_MIN
+    a_max = (params.Cf * u_max - f0_max) / params.M
+
+    # (a) prevlane Prev-CBF.
+    prev_filter = SafetyFilter(
+        PreviewCBF(system, y_max=params.y_max, u_max=u_max, alpha=gamma), solver="exact"
+    )
+    res_a, ns_a = _time_calls(lambda i: prev_filter.step(xs[i], previews[i], ks[i]), total, warmup)
+
+    # (b) straightforward.
+    A, B, Bd, C = params.A, params.B, params.Bd, params.C
+
+    def straight(i: int) -> Any:
+        return prevcbf_step(A, B, Bd, C, xs[i], tau, ds[i], u_max, params.y_max, gamma, ks[i])
+
+    res_b, ns_b = _time_calls(straight, total, warmup)
+
+    # (c) prevlane standard CBF.
+    std_filter = SafetyFilter(
+        StandardCBF(system, y_max=params.y_max, u_max=u_max, a_max=a_max, alpha=gamma),
+        solver="exact",
+    )
+    res_c, ns_c = _time_calls(lambda i: std_filter.step(xs[i], previews[i], ks[i]), total, warmup)
+
+    # (d) OSQP update + solve of the same 1-D QP: rows [braking constraint; box].
+    rows = []
+    for r, k in zip(res_b, ks, strict=True):
+        s = float(np.sign(r.ydot))
+        if r.T_s is None or s == 0.0:
+            a_coef, b_val = 0.0, 0.0
+        else:
+            h_brake = r.h_up if s > 0 else r.h_lo
+            a_coef, b_val = s * r.c_T, gamma * h_brake + s * r.c_T * r.u_brake
+        rows.append((k, a_coef, b_val))
+    qp = osqp.OSQP()
+    qp.setup(
+        P=sp.csc_matrix(np.array([[1.0]])),
+        q=np.array([0.0]),
+        A=sp.csc_matrix(np.array([[1.0], [1.0]])),
+        l=np.array([-np.inf, -u_max]),
+        u=np.array([np.inf, u_max]),
+        verbose=False,
+        polishing=False,
+        eps_abs=1e-9,
+        eps_rel=1e-9,
+    )
+
+    def osqp_solve(i: int) -> Any:
+        k, a_coef, b_val = rows[i]
+        qp.update(q=np.array([-k]), Ax=np.array([a_coef, 1.0]), u=np.array([b_val, u_max]))
+        return qp.solve(raise_error=False)
+
+    res_d, ns_d = _time_calls(osqp_solve, total, warmup)
+
+    # Agreement of (a) and (b), over the timed cases.
+    timed = range(warmup, total)
+    du = [abs(float(np.ravel(res_a[i].u)[0]) - res_b[i].u) for i in timed]
+    feas_mismatch = sum(bool(res_a[i].feasible) != res_b[i].feasible for i in timed)
+    dts = [
+        abs(float(res_a[i].stopping_time) - res_b[i].T_s)
+        for i in timed
+        if res_b[i].T_s is not None and np.isfinite(res_a[i].stopping_time)
+    ]
+    ts_mismatch = sum(
+        (res_b[i].T_s is None) != (not np.isfinite(res_a[i].stopping_time)) for i in timed
+    )
+    osqp_du = [
+        abs(float(res_d[i].x[0]) - res_b[i].u)
+        for i in timed
+        if res_b[i].feasible and res_d[i].info.status == "solved"
+    ]
+
+    a_med, a_p99 = _stats(ns_a)
+    b_med, b_p99 = _stats(ns_b)
+    c_med, c_p99 = _stats(ns_c)
+    d_med, d_p99 = _stats(ns_d)
+    return {
+        "prevcbf_us_median": a_med,
+        "prevcbf_us_p99": a_p99,
+        "straightforward_us_median": b_med,
+        "straightforward_us_p99": b_p99,
+        "standard_us_median": c_med,
+        "standard_us_p99": c_p99,
+        "osqp_us_median": d_med,
+        "osqp_us_p99": d_p99,
+        "speedup_vs_straightforward": b_med / a_med,
+        "max_abs_du_vs_straightforward": float(max(du)),
+        "feasibility_mismatches_vs_straightforward": int(feas_mismatch),
+        "max_abs_dTs_vs_straightforward": float(max(dts)) if dts else None,
+        "stopping_time_mismatches_vs_straightforward": int(ts_mismatch),
+        "osqp_max_abs_du_vs_exact": float(max(osqp_du)) if osqp_du else None,
+        "prevcbf_intervened_fraction": float(np.mean([res_a[i].intervened for i in timed])),
+        "prevcbf_infeasible_fraction": float(np.mean([not res_a[i].feasible for i in timed])),
+        "standard_intervened_fraction": float(np.mean([res_c[i].intervened for i in timed])),
+        "standard_infeasible_fraction": float(np.mean([not res_c[i].feasible for i in timed])),
+        "targets": {
+            "prevcbf_median_le_us": TARGET_MEDIAN_US,
+            "prevcbf_p99_le_us": TARGET_P99_US,
+            "speedup_ge": TARGET_SPEEDUP,
+            "max_abs_du_le": TARGET_MAX_DU,
+        },
+        "steps": steps,
+        "warmup": warmup,
+        "seed": seed,
+        "N": grid.n_samples - 1,
+        "dt": DT,
+        "horizon": HORIZON,
+        "u_max": u_max,
+        "y_max": params.y_max,
+        "v0": params.v0,
+        "gamma": gamma,
+        "F0_max": f0_max,
+        "standard_a_max": a_max,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "osqp": getattr(osqp, "__version__", "unknown"),
+        "machine": platform.machine(),
+    }
+
+
+def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
+    """(description, passed, measured) for each target line."""
+    return [
+        (
+            f"Prev-CBF median <= {TARGET_MEDIAN_US:g} us",
+            result["prevcbf_us_median"] <= TARGET_MEDIAN_US,
+            f"{result['prevcbf_us_median']:.1f} us",
+        ),
+        (
+            f">= {TARGET_SPEEDUP:g}x faster than straightforward",
+            result["speedup_vs_straightforward"] >= TARGET_SPEEDUP,
+            f"{result['speedup_vs_straightforward']:.1f}x",
+        ),
+        (
+            f"Prev-CBF p99 <= {TARGET_P99_US:g} us",
+            result["prevcbf_us_p99"] <= TARGET_P99_US,
+            f"{result['prevcbf_us_p99']:.1f} us",
+        ),
+        (
+            f"agrees with straightforward, max |du| <= {TARGET_MAX_DU:g}",
+            result["max_abs_du_vs_straightforward"] <= TARGET_MAX_DU,
+            f"{result['max_abs_du_vs_straightforward']:.2e}",
+        ),
+    ]
+
+
+def format_report(result: dict[str, Any]) -> str:
+    """A readable table of the timings and the target lines."""
+    lines = [
+        f"prevlane core benchmark: lane keeping, v0 = {result['v0']:g} m/s, "
+        f"u_max = {result['u_max']:g} rad, y_max = {result['y_max']:g} m, "
+        f"preview {result['horizon']:g} s / {result['dt'] * 1e3:g} ms (N = {result['N']}), "
+        f"{result['steps']} steps, seed {result['seed']}",
+        f"python {result['python']}, numpy {result['numpy']}, scipy {result['scipy']}, "
+        f"osqp {result['osqp']}, BLAS threads: {result['blas_threads']}",
+        "",
+        f"{'name':<34}{'median us':>12}{'p99 us':>12}",
+    ]
+    for label, key in (
+        ("Prev-CBF step (prevlane, exact)", "prevcbf"),
+        ("Prev-CBF step (straightforward)", "straightforward"),
+        ("standard CBF step (prevlane)", "standard"),
+        ("OSQP update+solve (1-D QP)", "osqp"),
+    ):
+        lines.append(
+            f"{label:<34}{result[key + '_us_median']:>12.1f}{result[key + '_us_p99']:>12.1f}"
+        )
+    lines += [
+        "",
+        f"speedup vs straightforward: {result['speedup_vs_straightforward']:.1f}x; "
+        f"max |du| = {result['max_abs_du_vs_straightforward']:.2e} rad, "
+        f"feasibility mismatches = {result['feasibility_mismatches_vs_straightforward']}",
+        f"Prev-CBF intervened in {100 * result['prevcbf_intervened_fraction']:.0f} % of steps, "
+        f"infeasible in {100 * result['prevcbf_infeasible_fraction']:.1f} %; standard CBF "
+        f"(a_max = {result['standard_a_max']:.3f} m/s^2 from F0_max = {result['F0_max']:.0f} N) "
+        f"intervened in {100 * result['standard_intervened_fraction']:.0f} %",
+        "",
+    ]
+    for text, passed, measured in target_checks(result):
+        lines.append(f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})")
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    result = run_core_benchmark(steps=args.steps, seed=args.seed, u_max=args.u_max)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_report(result))
+    sys.stdout.flush()
+    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
+        return 1
+    return 0
+
+
+#: ``prevlane bench core`` lives in the ``bench`` group of :mod:`experiments.cli`.
+COMMAND_GROUP = "bench"
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``core`` under ``prevlane bench``."""
+    parser = subparsers.add_parser(
+        "core",
+        help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP)",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the cases (default 0)")
+    parser.add_argument("--u-max", type=float, default=U_MAX, help="input bound (rad)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--strict", action="store_true", help="exit with status 1 if a target fails"
+    )
+    parser.set_defaults(func=_run)
+    return parser
