@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from enum import Enum
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -32,17 +32,18 @@ class BarrierEvaluation(NamedTuple):
 
     ``G`` (k, m) and ``b`` (k,) give the linear condition ``G u <= b`` equivalent to
     ``hdot_i(u) >= -alpha(h_i)`` for the two barriers (rows 0: upper, 1: lower) and any extra
-    input restrictions (further rows). ``hdot_offset[i]`` is ``hdot_i`` at ``u = 0``, so
-    ``hdot_i(u) = hdot_offset[i] - G[i] u`` for the two barrier rows. ``u_brake`` (m,) is the
-    braking input, applied when the condition cannot be met. ``stopping_time`` (s) is NaN when
-    none exists.
+    input restrictions (further rows); they are stored as ``rows`` (k rows of m numbers) and
+    ``bounds`` (k numbers), which the one-input filter reads without building arrays.
+    ``hdot_offset[i]`` is ``hdot_i`` at ``u = 0``, so ``hdot_i(u) = hdot_offset[i] - G[i] u``
+    for the two barrier rows. ``u_brake`` (m,) is the braking input of ``sgn(ydot)``.
+    ``stopping_time`` (s) is NaN when none exists.
     """
 
     status: BarrierStatus
     h_up: float
     h_lo: float
-    G: np.ndarray
-    b: np.ndarray
+    rows: Any
+    bounds: Any
     hdot_offset: tuple[float, float]
     u_brake: np.ndarray
     y: float
@@ -50,6 +51,16 @@ class BarrierEvaluation(NamedTuple):
     stopping_time: float
     stop_status: StopStatus
     y_stop: float
+
+    @property
+    def G(self) -> np.ndarray:
+        """Constraint matrix (k, m) of ``G u <= b``."""
+        return np.asarray(self.rows, dtype=float).reshape(len(self.rows), self.u_brake.size)
+
+    @property
+    def b(self) -> np.ndarray:
+        """Constraint bounds (k,) of ``G u <= b``."""
+        return np.asarray(self.bounds, dtype=float).reshape(len(self.rows))
 
     @property
     def certified(self) -> bool:
@@ -97,15 +108,19 @@ class BarrierBase:
         self.u_max = positive_vector("u_max", u_max, system.n_inputs)
         self.alpha = as_class_k(alpha)  # type: ignore[arg-type]
         self.braking_input = -system.braking_direction * self.u_max  # u_b for ydot > 0
+        self._state_shape = (system.n_states,)
 
-    def _check_inputs(self, x: object, preview: object) -> np.ndarray:
-        try:
-            x = np.asarray(x, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(f"x must be a numeric state vector, got {x!r}") from exc
-        if x.shape != (self.system.n_states,):
+    def _check_inputs(self, x: object, preview: object, finite: bool = True) -> np.ndarray:
+        """``x`` as a float vector of the right shape, checked finite unless ``finite`` is
+        False (the Prev-CBF's prediction detects non-finite states itself, for free)."""
+        if type(x) is not np.ndarray or x.dtype != np.float64:
+            try:
+                x = np.asarray(x, dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ShapeError(f"x must be a numeric state vector, got {x!r}") from exc
+        if x.shape != self._state_shape:
             raise ShapeError(f"x must have shape ({self.system.n_states},), got {x.shape}")
-        if not math.isfinite(x.sum()):
+        if finite and not math.isfinite(x.sum()):
             raise NonFiniteError(f"x must be finite, got {x.tolist()}")
         if not isinstance(preview, Preview):
             raise PreviewError(f"preview must be a prevlane.Preview, got {type(preview).__name__}")

@@ -118,12 +118,15 @@ class SafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
-        try:
-            k = np.array(u_legacy, dtype=float, ndmin=1)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(f"u_legacy must be numeric, got {u_legacy!r}") from exc
-        if k.shape != (self._m,):
-            raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
+        if type(u_legacy) is float and self._m == 1:
+            k = np.array((u_legacy,))
+        else:
+            try:
+                k = np.array(u_legacy, dtype=float, ndmin=1)
+            except (TypeError, ValueError) as exc:
+                raise ShapeError(f"u_legacy must be numeric, got {u_legacy!r}") from exc
+            if k.shape != (self._m,):
+                raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
         if not math.isfinite(k.sum() if self._m > 1 else k[0]):
             raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
         if self._uses_nominal:
@@ -136,8 +139,8 @@ class SafetyFilter:
             u_max = self._u_max_scalar
             k0 = float(k[0])
             saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
-            u0, feasible = solve_interval(saturated, ev.G[:, 0].tolist(), ev.b.tolist(), u_max)
-            if not feasible:
+            u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
+            if u0 is None:
                 return self._fallback(k, ev, self._empty_status(ev), start)
             u = np.array([u0])
             intervened = abs(u0 - saturated) > self.intervention_tol

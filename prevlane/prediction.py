@@ -39,6 +39,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
+from prevlane.errors import NonFiniteError
 from prevlane.preview import PreviewGrid
 from prevlane.system import LinearSystem
 
@@ -48,9 +49,9 @@ MAX_NORM_STEP = 0.5
 CHUNK_SIZES = (16, 32, 64, 128, 256)
 #: Newton stops when the bracket or the step is below this many seconds.
 ROOT_TOL = 1e-13
-#: A Newton step this small (s) is taken as the last: the error after it is of order
-#: ``step**2 * |yddd / yddot|``, below 1e-11 s unless yddot nearly vanishes at the root.
-LAST_STEP = 1e-7
+#: A Halley step this small (s) is taken as the last: the error after it is of order
+#: ``step**3 / T**2`` with T the time scale of A (about 0.05 s here), below 1e-12 s.
+LAST_STEP = 2e-5
 
 
 class StopStatus(Enum):
@@ -282,33 +283,31 @@ class BrakingPlan:
     # -- per step ------------------------------------------------------------------------------
 
     def predict(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
-        """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l)."""
+        """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l).
+
+        Raises :class:`NonFiniteError` if ``x`` is not finite (seen in ``ydot``: every state
+        enters it, and NaN or infinity times any coefficient is NaN).
+        """
         n, nd = self._n, self._l
         d_flat = d.reshape(-1)
         chunk = self._chunks[0]
-        size, w = chunk.size, chunk.rows.shape[1]
-        z = np.empty(w)
-        z[:n] = x
-        z[n : w - 1] = d_flat[: nd * chunk.d_count]
-        z[w - 1] = 0.0
-        ydot = float(chunk.rows[0] @ z)
+        size = chunk.size
+        # ``.dot`` rather than ``@``: the same product, less call overhead on small arrays
+        z = np.concatenate((x, d_flat[: nd * chunk.d_count], _ZERO))
+        ydot = float(self._first_rows[0].dot(z))
+        if not math.isfinite(ydot):
+            raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
         if ydot == 0.0:
-            y = float(chunk.rows[size + 1] @ z)
+            y = float(self._first_rows[size + 1].dot(z))
             return BrakingPrediction(
-                0,
-                y,
-                ydot,
-                StopStatus.AT_REST,
-                0.0,
-                y,
-                self.system.C[0] @ self.response,
+                0, y, ydot, StopStatus.AT_REST, 0.0, y, self.system.C[0] @ self.response,
                 np.zeros(self._m),
-            )
+            )  # fmt: skip
         s = 1 if ydot > 0.0 else -1
-        z[w - 1] = s
+        z[-1] = s
         # first chunk: one product gives ydot at its knots, y, x at its end and the Taylor
         # coefficients of y on each of its cells
-        full = self._first_rows @ z
+        full = self._first_rows.dot(z)
         values = full[: size + 2].tolist()
         y = values[size + 1]
         previous = s * ydot
@@ -321,23 +320,21 @@ class BrakingPlan:
             previous = current
         x_end = full[size + 2 : size + 2 + n]
         for chunk in self._chunks[1:]:
-            w = chunk.rows.shape[1]
-            z = np.empty(w)
-            z[:n] = x_end
-            z[n : w - 1] = d_flat[nd * chunk.d_first : nd * (chunk.d_first + chunk.d_count)]
-            z[w - 1] = s
-            values = (chunk.rows[: chunk.size + 1] @ z).tolist()
+            first = nd * chunk.d_first
+            z = np.concatenate((x_end, d_flat[first : first + nd * chunk.d_count], _SIGN[s]))
+            values = chunk.rows[: chunk.size + 1].dot(z).tolist()
             for k in range(1, chunk.size + 1):
                 current = s * values[k]
                 if current <= 0.0:
-                    coeffs = (chunk.taylor[k - 1] @ z).tolist()
+                    coeffs = chunk.taylor[k - 1].dot(z).tolist()
                     return self._refine(chunk.first + k - 1, coeffs, s, y, ydot, previous, current)
                 previous = current
-            x_end = chunk.rows[chunk.size + 2 :] @ z
+            x_end = chunk.rows[chunk.size + 2 :].dot(z)
         nan = math.nan
         return BrakingPrediction(
             s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(self._q, nan), self._brake[s]
         )
+
 
     def _refine(
         self,
@@ -375,8 +372,9 @@ def _stop_in_cell(
 
     ``f_lo = s ydot(0) > 0`` and ``f_hi = s ydot(h) <= 0`` are the exact knot values. The first
     guess is the root of the quadratic through ``f(0)``, ``f'(0)`` and ``f(h)`` (error of order
-    ``h^3``), then safeguarded Newton (a step leaving the bracket is replaced by bisection). The
-    last step's correction of ``y`` is second order: ``y(sigma - step) = y - ydot step``.
+    ``h^3``); then Halley steps (cubic convergence) safeguarded by the bracket (a step leaving
+    it is replaced by bisection). A step below :data:`LAST_STEP` is the last; ``y`` is then
+    corrected to second order, ``y(sigma - step) = y - ydot step + yddot step^2 / 2``.
     """
     if f_hi == 0.0:
         return h, _horner(coeffs, h)
@@ -393,13 +391,15 @@ def _stop_in_cell(
                 r = min(r1 if 0.0 < r1 < h else h, r2 if 0.0 < r2 < h else h)
                 if r < h:
                     sigma = r
-    last = len(coeffs) - 1
+    reversed_coeffs = coeffs[::-1]
     for _ in range(200):
-        value = rate = accel = 0.0
-        for j in range(last, -1, -1):  # Horner for y, y' and y''/2 at once
+        # Horner for y and its first three derivatives (scaled by 1, 1, 1/2, 1/6) at once
+        value = rate = accel = jerk = 0.0
+        for c in reversed_coeffs:
+            jerk = jerk * sigma + accel
             accel = accel * sigma + rate
             rate = rate * sigma + value
-            value = value * sigma + coeffs[j]
+            value = value * sigma + c
         f = s * rate
         if f == 0.0:
             return sigma, value
@@ -407,11 +407,14 @@ def _stop_in_cell(
             lo = sigma
         else:
             hi = sigma
-        step = rate / (2.0 * accel) if accel != 0.0 else math.inf
+        # Halley on ydot: g = rate, g' = 2 accel, g'' = 6 jerk
+        d1 = 2.0 * accel
+        denominator = d1 * d1 - 3.0 * rate * jerk
+        step = rate * d1 / denominator if denominator != 0.0 else math.inf
         candidate = sigma - step
         if lo <= candidate <= hi:
             if abs(step) <= LAST_STEP:
-                return candidate, value - rate * step
+                return candidate, value - step * (rate - step * accel)
         else:
             candidate = 0.5 * (lo + hi)
         if hi - lo <= ROOT_TOL:
@@ -421,6 +424,8 @@ def _stop_in_cell(
 
 
 _PLAN_CACHE_SIZE = 16
+_ZERO = np.zeros(1)
+_SIGN = {1: np.ones(1), -1: -np.ones(1)}
 
 
 class PlanCache:

@@ -76,7 +76,7 @@ import numpy as np
 
 from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
-from prevlane.classk import DEFAULT_GAMMA
+from prevlane.classk import DEFAULT_GAMMA, LinearClassK
 from prevlane.prediction import BrakingPlan, BrakingPrediction, PlanCache, StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
@@ -110,6 +110,10 @@ class PreviewCBF(BarrierBase):
             horizon = positive_float("horizon", horizon)
         self.horizon = horizon
         self._plans = PlanCache(system, self.u_max)
+        self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
+        self._m = system.n_inputs
+        # |u_b| along the braking direction for one input: u_b = -s * _unit_brake
+        self._unit_brake = float(-self.braking_input[0]) if self._m == 1 else math.nan
         self._last_grid: object = None
         self._last_plan: BrakingPlan | None = None
 
@@ -125,13 +129,13 @@ class PreviewCBF(BarrierBase):
 
     def predict_braking(self, x: np.ndarray, preview: Preview) -> BrakingPrediction:
         """Stopping time and braked extreme from state ``x`` (n,) with ``preview``."""
-        x = self._check_inputs(x, preview)
+        x = self._check_inputs(x, preview, finite=False)
         return self.plan(preview).predict(x, preview.values)
 
     def evaluate(self, x: np.ndarray, preview: Preview) -> BarrierEvaluation:
         """Barrier values and the constraint rows ``G u <= b`` at state ``x`` (n,)."""
         pred = self.predict_braking(x, preview)
-        y_max, alpha, m = self.y_max, self.alpha, self.system.n_inputs
+        y_max, alpha, m = self.y_max, self.alpha, self._m
         s, y, ydot = pred.direction, pred.y, pred.ydot
         if pred.status is StopStatus.NOT_IN_PREVIEW:
             nan = math.nan
@@ -149,23 +153,26 @@ class PreviewCBF(BarrierBase):
         else:
             h_up, h_lo = y_max - y, y_max + y
         if m == 1:
-            g_brake = s * float(pred.c_T[0])
-            hdot_brake = g_brake * float(pred.u_brake[0])  # s c_T u_b
-            g_rows = [[g_brake], [0.0]] if s > 0 else [[0.0], [g_brake]]
+            g_brake = s * pred.c_T[0].item()
+            hdot_brake = -g_brake * s * self._unit_brake  # s c_T u_b
+            g_rows = ((g_brake,), (0.0,)) if s > 0 else ((0.0,), (g_brake,))
         else:
             g_vec = s * pred.c_T
             hdot_brake = float(g_vec @ pred.u_brake)
             zero = np.zeros(m)
-            g_rows = [g_vec, zero] if s > 0 else [zero, g_vec]
+            g_rows = (g_vec, zero) if s > 0 else (zero, g_vec)
         if s > 0:
             offsets = (hdot_brake, speed)
         elif s < 0:
             offsets = (speed, hdot_brake)
         else:
             offsets = (0.0, 0.0)
-        b = np.array([alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1]])
+        if self._gamma is not None:
+            bounds = (self._gamma * h_up + offsets[0], self._gamma * h_lo + offsets[1])
+        else:
+            bounds = (alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1])
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, np.array(g_rows), b, offsets, pred.u_brake,
+            BarrierStatus.CERTIFIED, h_up, h_lo, g_rows, bounds, offsets, pred.u_brake,
             y, ydot, pred.stopping_time, pred.status, pred.y_stop,
         )  # fmt: skip
 

@@ -1,7 +1,7 @@
 """The safety filter's QP ``min 1/2 ||u - k||^2 s.t. G u <= b, |u| <= u_max`` (paper eq. 16).
 
-Two solvers: :func:`solve_interval` (exact, one input) returns ``(u, feasible)`` with ``u`` None
-when the constraint set is empty; :class:`OsqpProjection` (any number of inputs, OSQP set up
+Two solvers: :func:`solve_interval` (exact, one input) returns ``u``, or None when the
+constraint set is empty; :class:`OsqpProjection` (any number of inputs, OSQP set up
 once and updated per solve) returns ``(u, status)`` with status ``"solved"``, ``"infeasible"``
 or ``"failed"`` (no solution and no certificate, e.g. the iteration limit).
 """
@@ -9,6 +9,7 @@ or ``"failed"`` (no solution and no certificate, e.g. the iteration limit).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import osqp
@@ -18,12 +19,12 @@ import scipy.sparse as sp
 FEASIBILITY_TOL = 1e-12
 
 
-def solve_interval(
-    k: float, g: list[float], b: list[float], u_max: float
-) -> tuple[float | None, bool]:
-    """Exact projection of ``k`` onto ``{u : g_i u <= b_i, |u| <= u_max}`` (one input)."""
+def solve_interval(k: float, rows: Sequence, bounds: Sequence[float], u_max: float) -> float | None:
+    """Exact projection of ``k`` onto ``{u : g_i u <= b_i, |u| <= u_max}`` (one input), where
+    ``rows[i][0] = g_i`` and ``bounds[i] = b_i``; None when the set is empty."""
     lo, hi = -u_max, u_max
-    for gi, bi in zip(g, b, strict=True):
+    for row, bi in zip(rows, bounds, strict=True):
+        gi = row[0]
         if gi > 0.0:
             bound = bi / gi
             if bound < hi:
@@ -33,12 +34,10 @@ def solve_interval(
             if bound > lo:
                 lo = bound
         elif bi < 0.0:
-            return None, False
+            return None
     if lo > hi:
-        if lo - hi > FEASIBILITY_TOL * u_max:
-            return None, False
-        return hi, True
-    return (lo if k < lo else hi if k > hi else k), True
+        return None if lo - hi > FEASIBILITY_TOL * u_max else hi
+    return lo if k < lo else hi if k > hi else k
 
 
 class OsqpProjection:
