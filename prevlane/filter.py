@@ -110,6 +110,7 @@ class SafetyFilter:
         self._uses_nominal = bool(getattr(barrier, "uses_nominal_input", False))
         self._inward = -barrier.system.braking_direction * barrier.u_max
         self._u_max = barrier.u_max
+        self._lower = -barrier.u_max
         self._u_max_scalar = float(barrier.u_max[0])
         self._osqp = (
             OsqpProjection(barrier.n_constraints, barrier.u_max) if self.solver == "osqp" else None
@@ -130,7 +131,9 @@ class SafetyFilter:
         if not math.isfinite(k.sum() if self._m > 1 else k[0]):
             raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
         if self._uses_nominal:
-            ev = self.barrier.evaluate(x, preview, np.clip(k, -self._u_max, self._u_max))
+            ev = self.barrier.evaluate(
+                x, preview, np.minimum(np.maximum(k, self._lower), self._u_max)
+            )
         else:
             ev = self.barrier.evaluate(x, preview)
         if ev.status is not BarrierStatus.CERTIFIED:
@@ -145,7 +148,7 @@ class SafetyFilter:
             u = np.array([u0])
             intervened = abs(u0 - saturated) > self.intervention_tol
         else:
-            saturated_k = np.clip(k, -self._u_max, self._u_max)
+            saturated_k = np.minimum(np.maximum(k, self._lower), self._u_max)
             if np.all(ev.G @ saturated_k <= ev.b):
                 u = saturated_k
             else:
@@ -182,7 +185,7 @@ class SafetyFilter:
         self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
     ) -> FilterResult:
         u = self.recovery_input(ev, status)
-        saturated = np.clip(k, -self._u_max, self._u_max)
+        saturated = np.minimum(np.maximum(k, self._lower), self._u_max)
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(
             u, k, intervened, False, status, ev.h_up, ev.h_lo, ev.stopping_time,

@@ -60,8 +60,9 @@ from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
-#: Newton on the barrier boundary stops when ``|H - target|`` (units of y) is below this.
-BOUNDARY_TOL = 1e-12
+#: Newton on the barrier boundary stops when ``|H - target|`` (units of y) is below this; the
+#: iterates approach the boundary from the infeasible side, so this bounds the violation.
+BOUNDARY_TOL = 1e-10
 #: Largest number of Newton steps on one boundary.
 MAX_NEWTON = 30
 
@@ -165,7 +166,7 @@ class SampledPreviewCBF(BarrierBase):
         grid1, values1, d_next = self._shift(preview)
         plan1 = self._next_plans.get(grid1)
         d0 = preview.values[0]
-        base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
+        base = self._free_step(x, d0, d_next)
         context = (base, plan1, values1)
 
         u_max = float(self.u_max[0])
@@ -192,6 +193,11 @@ class SampledPreviewCBF(BarrierBase):
             now.stopping_time, now.status, now.y_stop,
         )  # fmt: skip
 
+    def _free_step(self, x: np.ndarray, d0: np.ndarray, d_next: np.ndarray) -> np.ndarray:
+        """State one period ahead with ``u = 0`` (``x1(u) = this + Gamma_u u``)."""
+        st = self._stepper
+        return st.Phi.dot(x) + st.Gd.dot(d0) + st.Gs.dot(d_next - d0)
+
     def _target(self, h: float) -> float:
         """Discrete-time counterpart of ``hdot >= -alpha(h)``: ``h - tau alpha(h)``, >= 0 if
         ``h >= 0``."""
@@ -204,7 +210,7 @@ class SampledPreviewCBF(BarrierBase):
         x = self._check_inputs(x, preview)
         grid1, values1, d_next = self._shift(preview)
         d0 = preview.values[0]
-        base = self._stepper.Phi @ x + self._stepper.Gd @ d0 + self._stepper.Gs @ (d_next - d0)
+        base = self._free_step(x, d0, d_next)
         return self._after_hold(u, (base, self._next_plans.get(grid1), values1))
 
     def _after_hold(self, u: float, context):
