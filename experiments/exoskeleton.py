@@ -21,6 +21,7 @@ from prevlane.errors import ConfigurationError
 from prevlane.filter import SafetyFilter
 from prevlane.plants import exoskeleton as exo
 from prevlane.prevcbf import PreviewCBF
+from prevlane.signals import Signal, as_signal
 from prevlane.sim import SimulationConfig, Trajectory, simulate
 from prevlane.standard import StandardCBF
 from prevlane.system import LinearSystem
@@ -49,6 +50,9 @@ class ExoskeletonExperiment:
     params: exo.ExoskeletonParams = field(default_factory=exo.ExoskeletonParams)
     edot_max: float | None = exo.EDOT_MAX
     tau_amplitude: float = exo.TAU_AMPLITUDE
+    #: The interaction torque ``tau_e(t)`` (N m): None for ``tau_amplitude sin(0.2 pi t)``, or any
+    #: callable ``d(t)`` / :class:`prevlane.signals.Signal` / ``(times, values)`` samples.
+    interaction: Any = None
 
     def __post_init__(self) -> None:
         unknown = [f for f in self.filters if f not in FILTERS]
@@ -63,8 +67,29 @@ class ExoskeletonExperiment:
     def config(self) -> SimulationConfig:
         return SimulationConfig(self.dt, self.duration, self.preview_horizon, self.preview_step)
 
+    @cached_property
+    def signal(self) -> Signal:
+        """The previewable interaction torque as a :class:`prevlane.signals.Signal`."""
+        if self.interaction is None:
+            return as_signal(
+                lambda t: (
+                    self.tau_amplitude * np.sin(2.0 * np.pi * exo.TAU_FREQUENCY * np.asarray(t))
+                )
+            )
+        return as_signal(self.interaction)
+
     def torque(self, t: Any) -> Any:
-        return self.tau_amplitude * np.sin(2.0 * np.pi * exo.TAU_FREQUENCY * np.asarray(t))
+        """``tau_e(t)`` (N m), vectorised over ``t``."""
+        return self.signal.sample(np.atleast_1d(np.asarray(t, dtype=float)))[:, 0]
+
+    @cached_property
+    def tau_max(self) -> float:
+        """Bound on ``|tau_e|`` for eq. (18): the amplitude, or the largest sample of a given
+        torque over the run (sampled every control period)."""
+        if self.interaction is None:
+            return float(self.tau_amplitude)
+        times = self.dt * np.arange(self.config().n_steps + 1)
+        return float(np.max(np.abs(self.signal.sample(times))))
 
     @cached_property
     def derived_edot_max(self) -> float:
@@ -79,7 +104,7 @@ class ExoskeletonExperiment:
         return float(
             exo.standard_cbf_a_max(
                 u_max, self.params, edot_max=self.derived_edot_max,
-                e_max=self.params.y_max, tau_max=self.tau_amplitude,
+                e_max=self.params.y_max, tau_max=self.tau_max,
             )
         )  # fmt: skip
 
@@ -109,7 +134,7 @@ class ExoskeletonExperiment:
     def _simulate(self, name: str, u_max: float) -> Trajectory:
         flt = self.make_filter(name, u_max)
         return simulate(
-            self.system, np.zeros(2), self.torque, lambda t, x, p: np.zeros(1),
+            self.system, np.zeros(2), self.signal, lambda t, x, p: np.zeros(1),
             self.config(), flt, u_max=u_max,
         )  # fmt: skip
 

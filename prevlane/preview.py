@@ -118,11 +118,22 @@ class Preview:
         grid: PreviewGrid | Any,
         start: float = 0.0,
     ) -> Preview:
-        """Sample ``d(start + t_k)`` on ``grid`` (a :class:`PreviewGrid` or times array)."""
+        """Sample ``d(start + t_k)`` on ``grid`` (a :class:`PreviewGrid` or times array).
+
+        A callable that accepts an array of times (returning (N+1,) or (N+1, l)) is called
+        once; any other is called once per sample time.
+        """
         if not callable(d):
             raise PreviewError(f"d must be callable d(t) -> value, got {_describe(d)}")
         grid = grid if isinstance(grid, PreviewGrid) else PreviewGrid(grid)
-        values = [np.atleast_1d(np.asarray(d(start + t), dtype=float)) for t in grid.times]
+        times = start + grid.times
+        try:
+            batch = np.asarray(d(times), dtype=float)
+        except Exception:  # not array-aware: sample one time at a time below
+            batch = None
+        if batch is not None and batch.ndim in (1, 2) and batch.shape[0] == times.size:
+            return cls(grid, batch)
+        values = [np.atleast_1d(np.asarray(d(t), dtype=float)) for t in times.tolist()]
         sizes = {v.shape for v in values}
         if len(sizes) != 1 or len(next(iter(sizes))) != 1:
             raise ShapeError(f"d(t) must return a scalar or a 1-D array of fixed size, got {sizes}")

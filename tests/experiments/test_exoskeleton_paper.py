@@ -107,3 +107,20 @@ def test_full_twenty_seconds_prev_cbf_safe_everywhere():
     records, _ = experiment.run()
     for r in records:
         assert r["feasible"] and r["max_abs_y"] <= 0.2 + 1e-4, r["u_max"]
+
+
+def test_custom_interaction_torque_is_previewed_and_bounds_eq18():
+    """Any callable torque is accepted; eq. (18) then uses its largest magnitude."""
+    experiment = ExoskeletonExperiment(
+        u_max_values=(1.5,), filters=("none", "prev"), duration=6.0, dt=2e-3,
+        interaction=lambda t: 0.5 * np.sign(np.sin(0.5 * np.asarray(t))),
+    )  # fmt: skip
+    assert experiment.tau_max == pytest.approx(0.5)
+    records, trajectories = experiment.run()
+    by_filter = {r["filter"]: r for r in records}
+    np.testing.assert_allclose(
+        trajectories[("none", 1.5)].d[:, 0],
+        0.5 * np.sign(np.sin(0.5 * trajectories[("none", 1.5)].t)),
+    )
+    assert by_filter["none"]["max_abs_y"] > 0.2  # the square torque pushes past the bound
+    assert by_filter["prev"]["feasible"] and by_filter["prev"]["max_abs_y"] <= 0.2 + 1e-4
