@@ -5,6 +5,8 @@ The core (this package without :mod:`prevlane.envs`) depends on numpy, scipy and
 - :class:`LinearSystem` — ``xdot = A x + B u + Bd d``, ``y = C x`` of relative degree 2;
 - :class:`Preview`, :class:`PreviewGrid` — the disturbance ahead, piecewise linear;
 - :class:`PreviewCBF` — the verified two-sided Prev-CBF (see :mod:`prevlane.prevcbf`);
+- :class:`SampledPreviewCBF` — the same for a loop that holds each input for a control period:
+  no chattering at the bound (see :mod:`prevlane.sampled`);
 - :class:`StandardCBF` — the Ames et al. baseline (paper eq. 18-21);
 - :class:`SafetyFilter` — Prop. 2's QP, exact for one input, OSQP otherwise.
 """
@@ -24,9 +26,10 @@ from prevlane.errors import (
     UnknownKeyError,
 )
 from prevlane.filter import INTERVENTION_TOL, FilterResult, FilterStatus, SafetyFilter
-from prevlane.prediction import BrakingPlan, BrakingPrediction, StopStatus
+from prevlane.prediction import BrakingPlan, BrakingPrediction, StopStatus, predict_braking
 from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import Preview, PreviewGrid
+from prevlane.sampled import SampledPreviewCBF
 from prevlane.standard import StandardCBF
 from prevlane.system import LinearSystem
 
@@ -55,9 +58,11 @@ __all__ = [
     "PreviewTooShortError",
     "RelativeDegreeError",
     "SafetyFilter",
+    "SampledPreviewCBF",
     "ShapeError",
     "StandardCBF",
     "StopStatus",
     "UnknownKeyError",
     "__version__",
+    "predict_braking",
 ]

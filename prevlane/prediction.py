@@ -39,8 +39,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
-from prevlane.errors import NonFiniteError
-from prevlane.preview import PreviewGrid
+from prevlane.errors import NonFiniteError, ShapeError
+from prevlane.preview import Preview, PreviewGrid
 from prevlane.system import LinearSystem
 
 #: Largest ``||A||_2 * h`` allowed on an internal cell (sub-cells are used beyond it).
@@ -448,3 +448,26 @@ class PlanCache:
                 self._plans.pop(next(iter(self._plans)))
         self._plans[key] = plan
         return plan
+
+
+def predict_braking(
+    system: LinearSystem, x: np.ndarray, preview: Preview, u_max: float | np.ndarray
+) -> BrakingPrediction:
+    """Stopping time and braked extreme from state ``x`` (n,) for a one-off query.
+
+    Builds a :class:`BrakingPlan` for the preview's grid each call (milliseconds); for repeated
+    queries keep a plan (or a :class:`prevlane.PreviewCBF`, which caches them).
+    """
+    from prevlane._validation import positive_vector
+
+    bound = positive_vector("u_max", u_max, system.n_inputs)
+    values = preview.values
+    if values.shape[1] != system.n_disturbances:
+        raise ShapeError(
+            f"preview must carry {system.n_disturbances} disturbance(s) per sample to match Bd, "
+            f"got {values.shape[1]}"
+        )
+    state = np.asarray(x, dtype=float)
+    if state.shape != (system.n_states,):
+        raise ShapeError(f"x must have shape ({system.n_states},), got {state.shape}")
+    return BrakingPlan(system, preview.grid, bound).predict(state, values)
