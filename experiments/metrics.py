@@ -33,6 +33,9 @@ METRIC_NAMES = (
 #: Default tolerance on ``max |y| <= y_max`` for ``safe`` (units of y): the sampled-data creep
 #: of a filter is reported in ``max_abs_y``, and ``safe`` allows this much of it.
 SAFE_TOL = 1e-3
+#: ``first_violation_time`` is the first time ``|y| > y_max + VIOLATION_TOL``: a filter holding
+#: the output at the bound to rounding (``0.6 + 1e-16``) has not left it.
+VIOLATION_TOL = 1e-9
 
 
 def first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
@@ -76,5 +79,5 @@ def trajectory_metrics(
         "filter_us_p99": float(np.percentile(times_us, 99)) if times_us.size else None,
         "tracking_rms": float(np.sqrt(np.mean(traj.y * traj.y))),
         "input_tv": tv,
-        "first_violation_time": first_time(traj.t, abs_y > y_max),
+        "first_violation_time": first_time(traj.t, abs_y > y_max + VIOLATION_TOL),
     }

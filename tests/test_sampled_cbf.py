@@ -169,17 +169,19 @@ def test_filter_projection_matches_brute_force(lane):
     assert active >= 10 and infeasible >= 1, (active, infeasible)
 
 
-def _lane_run(system, params, barrier_cls, dt, **kwargs):
+def _lane_run(system, params, barrier_cls, dt, kappa=None, duration=25.0, **kwargs):
     K, _, _ = control.lqr(bicycle.statespace(params), np.diag([1.0, 0.0, 0.1, 0.0]), [[200.0]])
 
-    def kappa(s):  # clothoid in over 40 m, R = 100 m for 300 m, clothoid out
+    def s_curve_kappa(s):  # clothoid in over 40 m, R = 100 m for 300 m, clothoid out
         ramp = np.clip((s - 60.0) / 40.0, 0, 1) - np.clip((s - 400.0) / 40.0, 0, 1)
         return ramp / 100.0
+
+    kappa = s_curve_kappa if kappa is None else kappa
 
     def legacy(t, x, preview):
         return -(K @ (x - np.array([0.0, 0.0, 0.0, preview.values[0, 0]])))
 
-    config = SimulationConfig(dt=dt, duration=25.0, preview_horizon=3.0, preview_step=0.01)
+    config = SimulationConfig(dt=dt, duration=duration, preview_horizon=3.0, preview_step=0.01)
     barrier = barrier_cls(system, 0.6, 0.1, **kwargs)
     return simulate(system, np.zeros(4), lambda t: params.v0 * kappa(params.v0 * np.asarray(t)),
                     legacy, config, SafetyFilter(barrier), u_max=0.1)  # fmt: skip
@@ -221,6 +223,21 @@ def test_sampled_filter_holds_the_edge_without_chattering(lane, dt):
     plain_active = np.abs(plain.u - plain.u_nominal)[:, 0] > 1e-6
     assert np.count_nonzero(plain_active[1:] != plain_active[:-1]) > 50 * max(toggles, 1)
     assert np.sum(np.abs(np.diff(plain.u[:, 0]))) > 10 * np.sum(np.abs(np.diff(traj.u[:, 0])))
+
+
+def test_sampled_filter_holds_through_a_long_arc_without_chattering(lane):
+    """A 60 s hold on a steady R = 90 m arc: one holding phase, a handful of switches."""
+    params, system, _ = lane
+
+    def arc(s):
+        return np.clip((s - 40.0) / 40.0, 0.0, 1.0) / 90.0
+
+    traj = _lane_run(system, params, SampledPreviewCBF, 0.01, kappa=arc, duration=60.0,
+                     period=0.01)  # fmt: skip
+    active = np.abs(traj.u - traj.u_nominal)[:, 0] > 1e-6
+    assert active.mean() > 0.8  # the filter holds the car at the edge most of the run
+    assert np.count_nonzero(active[1:] != active[:-1]) <= 4
+    assert np.max(np.abs(traj.y)) <= 0.6 + 1e-9
 
 
 def test_exoskeleton_sampled_filter_is_safe():

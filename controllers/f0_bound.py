@@ -1,0 +1,93 @@
+"""The bound ``F0_max`` of the standard lane-keeping CBF and its ``a_max`` (paper IV-B).
+
+The lateral model satisfies ``M yddot = Cf u - F0`` with
+``F0 = Cf (nu + a r)/v0 + Cr (nu - b r)/v0 + M v0 r_d`` (N). The standard CBF of Ames et al.
+assumes ``|F0| <= F0_max`` and decelerates the output at most at
+
+    a_max = (Cf u_max - F0_max) / M          (m/s^2; paper IV-B, after eq. 20)
+
+so ``a_max <= 0`` means the baseline has no authority at that ``u_max`` ("infeasible"). Whether
+it is feasible at small ``u_max`` depends entirely on how ``F0_max`` is taken (DESIGN.md section
+4); the choice is the named parameter ``f0_bound``:
+
+``"state-bounds"``
+    Term by term from assumed bounds on the states, like eq. (18) for the exoskeleton::
+
+        F0_max = (Cf + Cr)/v0 nu_max + |a Cf - b Cr|/v0 r_max + M v0 r_d_max
+
+    with ``r_d_max = v0 max|kappa|`` of the road and bounds ``nu_max`` (m/s), ``r_max``
+    (rad/s) on ``|nu|``, ``|r|``. The experiment's default takes ``nu_max`` and ``r_max`` from
+    the LQR-alone run on the same road, as the paper takes ``edot_max`` from the uncontrolled
+    exoskeleton run. It ignores that the terms cancel in a steady curve, so it is conservative.
+``"trajectory"``
+    Tight: the largest ``|F0|`` observed along the LQR-alone run on the same road. With the
+    ``nu_max``, ``r_max`` of that same run, ``"state-bounds" >= "trajectory"`` always (triangle
+    inequality, term by term).
+a number
+    ``F0_max`` in N, given directly (>= 0).
+"""
+
+from __future__ import annotations
+
+import math
+from difflib import get_close_matches
+from typing import Any
+
+from prevlane.errors import ConfigurationError
+from prevlane.plants.bicycle import BicycleParams
+
+__all__ = [
+    "F0_BOUND_CHOICES",
+    "a_max_from_f0",
+    "f0_state_bound",
+    "parse_f0_bound",
+]
+
+#: The named choices of ``f0_bound`` (a number in N is accepted as well).
+F0_BOUND_CHOICES = ("state-bounds", "trajectory")
+
+
+def parse_f0_bound(value: Any) -> str | float:
+    """Validate ``f0_bound``: one of :data:`F0_BOUND_CHOICES` or a number ``>= 0`` (N).
+
+    Strings that parse as numbers (``"12000"``, from a command line) are returned as floats.
+    """
+    if isinstance(value, str):
+        key = value.strip().lower().replace("_", "-")
+        if key in F0_BOUND_CHOICES:
+            return key
+        try:
+            value = float(key)
+        except ValueError:
+            close = get_close_matches(key, F0_BOUND_CHOICES, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigurationError(
+                f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), "
+                f"got {value!r}{hint}"
+            ) from None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigurationError(
+            f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), got {value!r}"
+        )
+    number = float(value)
+    if not math.isfinite(number) or number < 0.0:
+        raise ConfigurationError(f"f0_bound as a number must be finite and >= 0 (N), got {number}")
+    return number
+
+
+def f0_state_bound(params: BicycleParams, nu_max: float, r_max: float, r_d_max: float) -> float:
+    """``(Cf + Cr)/v0 nu_max + |a Cf - b Cr|/v0 r_max + M v0 r_d_max`` (N); bounds >= 0."""
+    for name, value in (("nu_max", nu_max), ("r_max", r_max), ("r_d_max", r_d_max)):
+        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+            raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
+    p = params
+    return float(
+        (p.Cf + p.Cr) / p.v0 * nu_max
+        + abs(p.a * p.Cf - p.b * p.Cr) / p.v0 * r_max
+        + p.M * p.v0 * r_d_max
+    )
+
+
+def a_max_from_f0(u_max: float, f0_max: float, params: BicycleParams) -> float:
+    """``a_max = (Cf u_max - F0_max) / M`` (m/s^2); ``<= 0``: the standard CBF is infeasible."""
+    return float((params.Cf * float(u_max) - float(f0_max)) / params.M)

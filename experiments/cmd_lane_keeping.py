@@ -1,0 +1,207 @@
+"""``prevlane lane-keeping``: the paper's Section IV-B comparison on a generated or loaded road.
+
+Runs the LQR alone, with the standard CBF and with the Prev-CBF (curvature preview) for each
+input bound, prints the comparison table, writes records.jsonl (as runs finish), records.json
+and four figures to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+TABLE_COLUMNS = [
+    ("filter", "filter"),
+    ("u_max", "u_max"),
+    ("a_max", "a_max"),
+    ("feasible", "feasible"),
+    ("safe", "safe"),
+    ("max_abs_y", "max|y| (m)"),
+    ("departure_time", "leaves (s)"),
+    ("first_intervention_time", "first interv. (s)"),
+    ("intervention_l1", "|u-k| L1"),
+    ("stopping_time_median", "T_s median (s)"),
+    ("infeasible_steps", "infeasible"),
+    ("intervention_toggles", "toggles"),
+    ("input_tv", "input_tv (rad)"),
+    ("filter_us_median", "filter us"),
+]
+
+
+def _road_param(text: str) -> tuple[str, object]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"road parameter must be KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed: object = float(value)
+    except ValueError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from experiments.lane_keeping import DEFAULT_FILTERS, FILTERS, PAPER_U_MAX
+
+    parser = subparsers.add_parser(
+        "lane-keeping",
+        help="paper IV-B: lane keeping with curvature preview, LQR alone vs standard CBF vs "
+        "Prev-CBF",
+        description=__doc__,
+    )
+    road = parser.add_argument_group("road")
+    road.add_argument(
+        "--road",
+        default=None,
+        metavar="NAME",
+        help="road generator: straight, arc, s-curve, random (default s-curve)",
+    )
+    road.add_argument("--seed", type=int, default=None, help="seed of a random road")
+    road.add_argument(
+        "--road-param",
+        type=_road_param,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="generator parameter (repeatable); replaces the built-in defaults",
+    )
+    road.add_argument("--road-file", type=Path, default=None, help="JSON road file")
+    parser.add_argument("--v0", type=float, default=20.0, help="speed (m/s), default 20")
+    parser.add_argument(
+        "--u-max",
+        type=float,
+        nargs="+",
+        default=list(PAPER_U_MAX),
+        help="steering bounds (rad), default: the paper's 0.1 0.18 0.5",
+    )
+    parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(DEFAULT_FILTERS))
+    parser.add_argument(
+        "--alpha",
+        type=float,
+        default=None,
+        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
+    )
+    parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="simulated time (s), default: road length / v0 (capped)",
+    )
+    parser.add_argument("--preview-horizon", type=float, default=3.0, help="preview (s)")
+    parser.add_argument("--preview-step", type=float, default=0.01, help="preview step (s)")
+    parser.add_argument(
+        "--lqr-q",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("Q_Y", "Q_NU", "Q_PSI", "Q_R"),
+        help="diagonal of Q for [y, nu, psi, r], default 1 0 0.1 0",
+    )
+    parser.add_argument("--lqr-r", type=float, default=None, help="input weight R, default 200")
+    parser.add_argument(
+        "--f0-bound",
+        default="state-bounds",
+        help="standard CBF bound on |F0|: state-bounds, trajectory or a number "
+        "(N); default state-bounds",
+    )
+    parser.add_argument(
+        "--nu-max",
+        type=float,
+        default=None,
+        help="|nu| bound (m/s) of state-bounds, default: from the LQR-alone run",
+    )
+    parser.add_argument(
+        "--r-max",
+        type=float,
+        default=None,
+        help="|r| bound (rad/s) of state-bounds, default: from the LQR-alone run",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/lane-keeping"),
+        help="output directory for records and figures",
+    )
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument("--json", action="store_true", help="print the records as JSON")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def header(experiment) -> str:
+    """The line printed above the table: road, v0, LQR weights and the F0 bound."""
+    q = ", ".join(f"{v:g}" for v in experiment.lqr.q)
+    bound = experiment.f0_bound
+    if bound == "state-bounds":
+        nu, r = experiment.state_bounds
+        how = (f"state-bounds (nu_max = {nu:.4g} m/s, r_max = {r:.4g} rad/s, "
+               f"r_d_max = {experiment.r_d_max:.4g} rad/s)")  # fmt: skip
+    elif bound == "trajectory":
+        how = "trajectory (max |F0| of the LQR-alone run)"
+    else:
+        how = "given"
+    return (
+        f"Lane keeping (paper IV-B): road {experiment.road_label}, "
+        f"{experiment.road_geometry.length:g} m; v0 = {experiment.v0:g} m/s; "
+        f"dt = {experiment.dt:g} s, {experiment.config().n_steps * experiment.dt:g} s; "
+        f"preview {experiment.preview_horizon:g} s; alpha(h) = {experiment.alpha:g} h\n"
+        f"LQR Q = diag({q}), R = {experiment.lqr.r:g}, K = "
+        f"[{', '.join(f'{k:.4g}' for k in experiment.gain[0])}]; "
+        f"F0 bound {how}: F0_max = {experiment.f0_max:.0f} N"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from controllers.lqr import DEFAULT_Q, DEFAULT_R, LqrWeights
+    from experiments.lane_keeping import LaneKeepingExperiment
+    from experiments.tables import format_table
+    from prevlane.classk import DEFAULT_GAMMA
+    from prevlane.errors import ConfigurationError
+
+    try:
+        experiment = LaneKeepingExperiment(
+            road=args.road, road_seed=args.seed,
+            road_params=dict(args.road_param) if args.road_param else None,
+            road_file=None if args.road_file is None else str(args.road_file),
+            v0=args.v0, u_max_values=tuple(args.u_max), filters=tuple(args.filters),
+            alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
+            duration=args.duration, preview_horizon=args.preview_horizon,
+            preview_step=args.preview_step,
+            lqr=LqrWeights(q=tuple(args.lqr_q) if args.lqr_q else DEFAULT_Q,
+                           r=DEFAULT_R if args.lqr_r is None else args.lqr_r),
+            f0_bound=args.f0_bound, nu_max=args.nu_max, r_max=args.r_max,
+        )  # fmt: skip
+    except (ConfigurationError, OSError) as exc:
+        print(f"prevlane lane-keeping: error: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    partial = out / "records.jsonl"
+    partial.write_text("")
+
+    def on_record(record: dict) -> None:
+        with partial.open("a") as fh:  # results are kept as they come
+            fh.write(json.dumps(record) + "\n")
+
+    def progress(done: int, total: int) -> None:
+        print(f"\r  run {done}/{total}", end="", file=sys.stderr, flush=True)
+
+    records, trajectories = experiment.run(progress=progress, on_record=on_record)
+    print(file=sys.stderr)
+    (out / "records.json").write_text(json.dumps(records, indent=1))
+    figures = []
+    if not args.no_figures:
+        from experiments.lane_figures import all_figures
+
+        figures = all_figures(experiment, records, trajectories, out)
+    if args.json:
+        print(json.dumps(records))
+        return 0
+    print(header(experiment))
+    print(format_table(records, TABLE_COLUMNS))
+    print(f"records: {out / 'records.json'}")
+    for path in figures:
+        print(f"figure:  {path}")
+    return 0

@@ -1,0 +1,446 @@
+"""The paper's Section IV-B: lane keeping with road-curvature preview on generated roads.
+
+The ego car drives a road at constant speed ``v0`` from ``s = 0`` with the lateral bicycle model
+of :mod:`prevlane.plants.bicycle`, starting on the centre line (``x0 = 0``). The previewable
+disturbance is the desired yaw rate ``d(t) = r_d(t) = v0 * kappa(v0 t)`` (rad/s); the preview
+covers ``[t, t + T_p]``, i.e. the road from ``s_ego`` to ``s_ego + v0 T_p``. For each input bound
+``u_max`` and each composition (:mod:`controllers.compositions`: ``none``, ``standard``,
+``prev``, ``prev-ct``) one run gives one record: DESIGN.md's metrics plus the parameters.
+
+Defaults (ours; the paper gives no road, speed or weights)
+----------------------------------------------------------
+- ``v0 = 20 m/s`` (72 km/h), ``y_max = 0.6 m``, control period ``dt = 10 ms``, preview
+  ``T_p = 3 s`` sampled every 10 ms (60 m of road ahead), ``alpha(h) = 10 h``.
+- Road: an S-curve (``make_road('s-curve', radius=80, angle=1.0, transition_length=40,
+  lead_in=40, lead_out=100)``): 40 m straight, clothoid to 1/80 1/m over 40 m, left arc,
+  reversal clothoid over 80 m, right arc, clothoid out, 100 m straight; 380 m, 19 s at 20 m/s;
+  lateral acceleration ``v0^2 / R = 5 m/s^2`` in the arcs.
+- LQR weights ``Q = diag(1, 0, 0.1, 0)``, ``R = 200`` (:mod:`controllers.lqr`): soft, so with
+  the yaw-rate feedforward alone the car drifts to the outside of each arc; it leaves the band
+  ``|y| <= 0.6 m`` (max ``|y|`` about 0.87 m) without a filter.
+- ``f0_bound = "state-bounds"`` with ``nu_max``, ``r_max`` from the LQR-alone run (see
+  :mod:`controllers.f0_bound`). On the default road this makes the standard CBF infeasible at
+  ``u_max = 0.1`` (as in the paper) and feasible at 0.18 and 0.5; with ``"trajectory"`` it is
+  feasible at all three.
+- ``duration``: the time to drive the road at ``v0`` (``length / v0``), capped at
+  :data:`MAX_DURATION`.
+
+Other generators get the parameters of :data:`ROAD_DEFAULTS` unless ``road_params`` is given
+(then exactly those are passed to :func:`roads.make_road`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from difflib import get_close_matches
+from functools import cached_property
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from controllers.compositions import Composition, check_composition_name, make_composition
+from controllers.f0_bound import a_max_from_f0, f0_state_bound, parse_f0_bound
+from controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
+from experiments.metrics import first_time, trajectory_metrics
+from prevlane.classk import DEFAULT_GAMMA
+from prevlane.errors import ConfigurationError, UnknownKeyError
+from prevlane.plants import bicycle
+from prevlane.plants.bicycle import BicycleParams, LateralState
+from prevlane.sim import SimulationConfig, Trajectory, simulate
+from prevlane.system import LinearSystem
+from roads import Road, load_road, make_road
+
+__all__ = [
+    "DEFAULT_FILTERS",
+    "DEFAULT_ROAD",
+    "DEPARTURE_TOL",
+    "FILTERS",
+    "MAX_DURATION",
+    "PAPER_U_MAX",
+    "ROAD_DEFAULTS",
+    "LaneKeepingExperiment",
+    "RoadCurvatureSignal",
+]
+
+#: Every composition name (:data:`controllers.compositions.COMPOSITIONS`).
+FILTERS = ("none", "standard", "prev", "prev-ct")
+#: The compositions run by default (the paper's three).
+DEFAULT_FILTERS = ("none", "standard", "prev")
+#: The input bounds (rad) of the paper's Fig. 3.
+PAPER_U_MAX = (0.1, 0.18, 0.5)
+#: The default road generator.
+DEFAULT_ROAD = "s-curve"
+#: Generator parameters used when ``road_params`` is not given (chosen so that the default LQR
+#: leaves the lane at 20 m/s; ``random`` is designed for 14 m/s, so its curves are sharp for 20).
+ROAD_DEFAULTS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
+    {
+        "s-curve": MappingProxyType(
+            {"radius": 80.0, "angle": 1.0, "transition_length": 40.0, "lead_in": 40.0,
+             "lead_out": 100.0}
+        ),
+        "arc": MappingProxyType(
+            {"radius": 80.0, "angle": 1.5, "transition_length": 40.0, "lead_in": 40.0,
+             "lead_out": 100.0}
+        ),
+        "random": MappingProxyType({"length": 600.0, "design_speed": 14.0}),
+        "straight": MappingProxyType({"length": 200.0}),
+    }
+)  # fmt: skip
+#: Upper limit (s) of the default duration ``road.length / v0``.
+MAX_DURATION = 120.0
+#: ``departure_time`` is the first time ``|y| > y_max + DEPARTURE_TOL`` (m): unlike the metric
+#: ``first_violation_time`` (``|y| > y_max``) it ignores rounding at the edge (a filter holding
+#: the car at ``y_max`` may read ``y_max + 1e-16``).
+DEPARTURE_TOL = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class RoadCurvatureSignal:
+    """The previewable disturbance ``d(t) = v0 * kappa(s0 + v0 t)`` (rad/s) of a road.
+
+    A :class:`prevlane.signals.Signal` (vectorised ``sample``) and a callable ``d(t)``.
+    """
+
+    road: Road
+    v0: float
+    s0: float = 0.0
+
+    @property
+    def n_disturbances(self) -> int:
+        return 1
+
+    def arc_length(self, t: Any) -> Any:
+        """``s(t) = s0 + v0 t`` (m)."""
+        return self.s0 + self.v0 * np.asarray(t, dtype=float)
+
+    def __call__(self, t: Any) -> Any:
+        out = self.v0 * np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
+        return float(out) if out.ndim == 0 else out
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return self(np.asarray(times, dtype=float)).reshape(-1, 1)
+
+
+def _positive(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise ConfigurationError(f"{name} must be a number > 0, got {value!r}")
+    number = float(value)
+    if not (math.isfinite(number) and number > 0.0):
+        raise ConfigurationError(f"{name} must be finite and > 0, got {number}")
+    return number
+
+
+@dataclass(frozen=True)
+class LaneKeepingExperiment:
+    """Parameters of the lane-keeping comparison (SI units; see the module docstring).
+
+    Road: ``road`` (generator name of :data:`roads.ROAD_GENERATORS`; None: :data:`DEFAULT_ROAD`)
+    with ``road_seed`` (random roads) and ``road_params`` (None: :data:`ROAD_DEFAULTS`), or
+    ``road_file`` (a JSON road file; then ``road``, ``road_seed`` and ``road_params`` must be
+    left unset). ``u_max_values``: steering bounds (rad). ``filters``: composition names.
+    ``alpha``: gain of ``alpha(h) = gamma h`` (1/s). ``dt``: control period (s). ``duration``:
+    simulated time (s), None: ``min(road.length / v0, MAX_DURATION)``. ``preview_horizon``,
+    ``preview_step`` (s). ``lqr``: :class:`~controllers.lqr.LqrWeights`. ``f0_bound``:
+    ``"state-bounds"``, ``"trajectory"`` or ``F0_max`` in N (:mod:`controllers.f0_bound`);
+    ``nu_max`` (m/s), ``r_max`` (rad/s): the state bounds of ``"state-bounds"`` (None: the
+    largest ``|nu|``, ``|r|`` of the LQR-alone run on the road).
+    """
+
+    road: str | None = None
+    road_seed: int | None = None
+    road_params: Mapping[str, Any] | None = None
+    road_file: str | None = None
+    v0: float = 20.0
+    u_max_values: tuple[float, ...] = PAPER_U_MAX
+    filters: tuple[str, ...] = DEFAULT_FILTERS
+    alpha: float = DEFAULT_GAMMA
+    dt: float = 0.01
+    duration: float | None = None
+    preview_horizon: float = 3.0
+    preview_step: float = 0.01
+    lqr: LqrWeights = field(default_factory=LqrWeights)
+    f0_bound: str | float = "state-bounds"
+    nu_max: float | None = None
+    r_max: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.road_file is not None:
+            if self.road is not None or self.road_seed is not None or self.road_params:
+                raise ConfigurationError(
+                    f"give either road_file or road/road_seed/road_params, not both (got "
+                    f"road_file={self.road_file!r}, road={self.road!r}, "
+                    f"road_seed={self.road_seed!r}, road_params={self.road_params!r})"
+                )
+            object.__setattr__(self, "road_file", str(self.road_file))
+        elif self.road is None:
+            object.__setattr__(self, "road", DEFAULT_ROAD)
+        if self.road_params is not None:
+            if not isinstance(self.road_params, Mapping):
+                raise ConfigurationError(
+                    f"road_params must be a mapping of generator parameters, got "
+                    f"{self.road_params!r}"
+                )
+            object.__setattr__(self, "road_params", MappingProxyType(dict(self.road_params)))
+        object.__setattr__(self, "v0", _positive("v0", self.v0))
+        values = self.u_max_values
+        if isinstance(values, int | float):
+            values = (values,)
+        if not values:
+            raise ConfigurationError("u_max_values must hold at least one bound (rad)")
+        object.__setattr__(self, "u_max_values", tuple(_positive("u_max", u) for u in values))
+        if isinstance(self.filters, str) or not self.filters:
+            raise ConfigurationError(
+                f"filters must be a non-empty sequence of names among {FILTERS}, "
+                f"got {self.filters!r}"
+            )
+        object.__setattr__(self, "filters", tuple(check_composition_name(f) for f in self.filters))
+        object.__setattr__(self, "alpha", _positive("alpha", self.alpha))
+        if self.duration is not None:
+            object.__setattr__(self, "duration", _positive("duration", self.duration))
+        if not isinstance(self.lqr, LqrWeights):
+            raise ConfigurationError(f"lqr must be an LqrWeights, got {self.lqr!r}")
+        object.__setattr__(self, "f0_bound", parse_f0_bound(self.f0_bound))
+        for name in ("nu_max", "r_max"):
+            value = getattr(self, name)
+            if value is not None:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ConfigurationError(f"{name} must be a number >= 0 or None, got {value!r}")
+                if not (math.isfinite(value) and value >= 0.0):
+                    raise ConfigurationError(f"{name} must be finite and >= 0, got {value}")
+                object.__setattr__(self, name, float(value))
+        # Build what can fail now, so that bad parameters are reported at construction.
+        _ = self.road_geometry
+        _ = self.params
+        self.config()
+
+    # -- construction from a mapping ------------------------------------------------------------
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> LaneKeepingExperiment:
+        """Build from a mapping of field names (``lqr`` may be ``{"q": [...], "r": ...}``).
+
+        Unknown keys are rejected with the list of valid ones.
+        """
+        valid = list(cls.__dataclass_fields__)
+        unknown = [k for k in data if k not in valid]
+        if unknown:
+            hints = []
+            for key in unknown:
+                close = get_close_matches(str(key), valid, n=1)
+                hints.append(f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+            raise UnknownKeyError(
+                f"LaneKeepingExperiment has no field(s) {', '.join(hints)}; valid fields are "
+                f"{valid}"
+            )
+        kwargs = dict(data)
+        if isinstance(kwargs.get("lqr"), Mapping):
+            kwargs["lqr"] = LqrWeights(**kwargs["lqr"])
+        for key in ("u_max_values", "filters"):
+            if isinstance(kwargs.get(key), list):
+                kwargs[key] = tuple(kwargs[key])
+        return cls(**kwargs)
+
+    # -- derived objects ------------------------------------------------------------------------
+
+    @cached_property
+    def road_geometry(self) -> Road:
+        """The :class:`roads.Road` driven (generated or loaded)."""
+        if self.road_file is not None:
+            return load_road(self.road_file)
+        params = self.road_kwargs
+        return make_road(self.road, seed=self.road_seed, **params)
+
+    @property
+    def road_kwargs(self) -> dict[str, Any]:
+        """Generator parameters passed to :func:`roads.make_road` (empty for a road file)."""
+        if self.road_file is not None:
+            return {}
+        if self.road_params is not None:
+            return dict(self.road_params)
+        key = self.road.strip().lower().replace("_", "-")
+        return dict(ROAD_DEFAULTS.get(key, {}))
+
+    @property
+    def road_label(self) -> str:
+        """Short description of the road for headers and records."""
+        if self.road_file is not None:
+            name = self.road_geometry.name or Path(self.road_file).name
+            return f"file {self.road_file} ({name})"
+        seed = "" if self.road_seed is None else f", seed {self.road_seed}"
+        params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                           for k, v in self.road_kwargs.items())  # fmt: skip
+        return f"{self.road}{seed}" + (f" ({params})" if params else "")
+
+    @cached_property
+    def params(self) -> BicycleParams:
+        return BicycleParams(v0=self.v0)
+
+    @cached_property
+    def system(self) -> LinearSystem:
+        return bicycle.lateral_system(self.params)
+
+    @cached_property
+    def gain(self) -> np.ndarray:
+        """LQR gain ``K`` (1, 4)."""
+        return lane_keeping_lqr(self.params, self.lqr)
+
+    @cached_property
+    def legacy(self) -> LaneKeepingLQR:
+        return LaneKeepingLQR(self.gain)
+
+    @cached_property
+    def disturbance(self) -> RoadCurvatureSignal:
+        """``d(t) = v0 kappa(v0 t)`` (rad/s)."""
+        return RoadCurvatureSignal(self.road_geometry, self.v0)
+
+    @property
+    def derived_duration(self) -> float:
+        """``duration``, or ``min(road.length / v0, MAX_DURATION)`` (s)."""
+        if self.duration is not None:
+            return self.duration
+        return min(self.road_geometry.length / self.v0, MAX_DURATION)
+
+    def config(self) -> SimulationConfig:
+        return SimulationConfig(
+            self.dt, self.derived_duration, self.preview_horizon, self.preview_step
+        )
+
+    @property
+    def r_d_max(self) -> float:
+        """``v0 max |kappa|`` of the road (rad/s)."""
+        return self.v0 * self.road_geometry.profile.max_abs_curvature
+
+    # -- the LQR-alone reference run and the F0 bound ---------------------------------------------
+
+    @cached_property
+    def reference(self) -> Trajectory:
+        """The LQR alone, unsaturated, on the road: source of the derived F0 bounds."""
+        return simulate(
+            self.system, np.zeros(len(LateralState)), self.disturbance, self.legacy, self.config()
+        )
+
+    @property
+    def state_bounds(self) -> tuple[float, float]:
+        """``(nu_max, r_max)`` of ``"state-bounds"``: given, or the LQR-alone run's largest."""
+        x = self.reference.x
+        nu = float(np.max(np.abs(x[:, LateralState.NU]))) if self.nu_max is None else self.nu_max
+        r = float(np.max(np.abs(x[:, LateralState.R]))) if self.r_max is None else self.r_max
+        return nu, r
+
+    def f0_max_for(self, f0_bound: str | float) -> float:
+        """``F0_max`` (N) under the bound ``f0_bound`` (any choice, not only this experiment's)."""
+        choice = parse_f0_bound(f0_bound)
+        if choice == "state-bounds":
+            nu, r = self.state_bounds
+            return f0_state_bound(self.params, nu, r, self.r_d_max)
+        if choice == "trajectory":
+            ref = self.reference
+            f0 = bicycle.lateral_force_offset(ref.x[:-1], ref.d[:, 0], self.params)
+            return float(np.max(np.abs(f0)))
+        return float(choice)
+
+    @cached_property
+    def f0_max(self) -> float:
+        """``F0_max`` (N) under this experiment's ``f0_bound``."""
+        return self.f0_max_for(self.f0_bound)
+
+    def a_max(self, u_max: float, f0_max: float | None = None) -> float:
+        """``(Cf u_max - F0_max) / M`` (m/s^2)."""
+        return a_max_from_f0(u_max, self.f0_max if f0_max is None else f0_max, self.params)
+
+    # -- runs -----------------------------------------------------------------------------------
+
+    def composition(self, name: str, u_max: float) -> Composition:
+        extra: dict[str, Any] = {}
+        if name == "standard":
+            extra["f0_max"] = self.f0_max
+        elif name == "prev":
+            extra["period"] = self.dt
+        return make_composition(
+            name, self.system, self.params, u_max, legacy=self.legacy, alpha=self.alpha, **extra
+        )
+
+    def run_trajectory(self, name: str, u_max: float) -> Trajectory:
+        if name == "none" and float(np.max(np.abs(self.reference.u_legacy))) <= u_max:
+            return self.reference  # never saturated: the same run
+        return self.composition(name, u_max).simulate(
+            np.zeros(len(LateralState)), self.disturbance, self.config()
+        )
+
+    def base_record(self, name: str, u_max: float) -> dict[str, Any]:
+        """The parameters of one run (no metrics)."""
+        nu, r = self.state_bounds
+        road = self.road_geometry
+        return {
+            "plant": "lane-keeping",
+            "filter": name,
+            "road": self.road if self.road_file is None else "file",
+            "road_seed": self.road_seed,
+            "road_file": self.road_file,
+            "road_name": road.name,
+            "road_params": self.road_kwargs or None,
+            "road_length": road.length,
+            "v0": self.v0,
+            "u_max": u_max,
+            "y_max": self.params.y_max,
+            "alpha": self.alpha,
+            "dt": self.dt,
+            "duration": self.config().n_steps * self.dt,
+            "preview_horizon": self.preview_horizon,
+            "preview_step": self.preview_step,
+            "f0_bound": self.f0_bound,
+            "f0_max": self.f0_max,
+            "f0_nu_max": nu if self.f0_bound == "state-bounds" else None,
+            "f0_r_max": r if self.f0_bound == "state-bounds" else None,
+            "r_d_max": self.r_d_max,
+            "a_max": self.a_max(u_max) if name == "standard" else None,
+            "lqr_q": list(self.lqr.q),
+            "lqr_r": self.lqr.r,
+            "lqr_gain": self.gain[0].tolist(),
+        }
+
+    def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
+        """One record (metrics and parameters) and its trajectory (None if infeasible)."""
+        name = check_composition_name(name)
+        u_max = _positive("u_max", u_max)
+        record = self.base_record(name, u_max)
+        if name == "standard" and record["a_max"] <= 0.0:
+            record.update(
+                feasible=False,
+                reason=f"a_max = {record['a_max']:.4g} m/s^2 <= 0: F0_max = "
+                f"{self.f0_max:.0f} N exceeds Cf u_max = {self.params.Cf * u_max:.0f} N",
+            )
+            return record, None
+        traj = self.run_trajectory(name, u_max)
+        y_max = self.params.y_max
+        metrics = trajectory_metrics(traj, y_max)
+        record.update(feasible=metrics["infeasible_steps"] == 0, reason=None, **metrics)
+        record["departure_time"] = first_time(traj.t, np.abs(traj.y) > y_max + DEPARTURE_TOL)
+        return record, traj
+
+    def pairs(self) -> list[tuple[float, str]]:
+        return [(u, f) for u in self.u_max_values for f in self.filters]
+
+    def run(
+        self,
+        progress: Callable[[int, int], None] | None = None,
+        on_record: Callable[[dict[str, Any]], None] | None = None,
+    ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
+        """Every (u_max, filter) pair; ``on_record(record)`` and ``progress(done, total)`` are
+        called after each run."""
+        records, trajectories = [], {}
+        pairs = self.pairs()
+        for i, (u_max, name) in enumerate(pairs):
+            record, traj = self.run_one(name, u_max)
+            records.append(record)
+            if traj is not None:
+                trajectories[(name, u_max)] = traj
+            if on_record is not None:
+                on_record(record)
+            if progress is not None:
+                progress(i + 1, len(pairs))
+        return records, trajectories

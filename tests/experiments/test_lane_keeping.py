@@ -1,0 +1,388 @@
+"""Paper Section IV-B (lane keeping with curvature preview) as regressions, on our default road.
+
+Tolerances: safety is asserted as ``max |y| <= y_max + 1e-4`` m (the sampled-data margin the
+brief allows; measured margins are about 1e-14 m at 10 ms and 2e-9 m at 1 ms).
+"""
+
+from __future__ import annotations
+
+import json
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from experiments.cli import main
+from experiments.lane_keeping import (
+    DEFAULT_ROAD,
+    FILTERS,
+    PAPER_U_MAX,
+    ROAD_DEFAULTS,
+    LaneKeepingExperiment,
+)
+from experiments.metrics import METRIC_NAMES
+from prevlane.errors import ConfigurationError
+from prevlane.plants.bicycle import LateralState
+from roads import RoadError, RoadFileError, arc, save_road
+
+Y_MAX = 0.6
+TOL = 1e-4
+
+
+def by_key(records):
+    return {(r["filter"], r["u_max"]): r for r in records}
+
+
+@pytest.fixture(scope="module")
+def default_runs():
+    """Every composition at the paper's bounds with the defaults (dt = 10 ms, state-bounds)."""
+    experiment = LaneKeepingExperiment(filters=FILTERS)
+    records, trajectories = experiment.run()
+    return experiment, by_key(records), trajectories
+
+
+@pytest.fixture(scope="module")
+def trajectory_bound_runs():
+    experiment = LaneKeepingExperiment(filters=("standard",), f0_bound="trajectory")
+    records, trajectories = experiment.run()
+    return experiment, by_key(records), trajectories
+
+
+def holding_phases(y: np.ndarray, y_max: float = Y_MAX, band: float = 5e-3) -> int:
+    """Number of separate intervals with ``|y| > y_max - band`` (the car at a lane edge)."""
+    near = np.abs(y) > y_max - band
+    return int(np.count_nonzero(near[1:] & ~near[:-1]) + near[0])
+
+
+# -- the scenario --------------------------------------------------------------------------------
+
+
+def test_defaults_are_documented_values():
+    e = LaneKeepingExperiment()
+    assert e.road == DEFAULT_ROAD == "s-curve" and e.road_kwargs == dict(ROAD_DEFAULTS["s-curve"])
+    assert (e.v0, e.dt, e.preview_horizon, e.preview_step) == (20.0, 0.01, 3.0, 0.01)
+    assert e.lqr.q == (1.0, 0.0, 0.1, 0.0) and e.lqr.r == 200.0
+    assert e.f0_bound == "state-bounds" and e.u_max_values == PAPER_U_MAX
+    assert e.road_geometry.length == pytest.approx(380.0)
+    assert e.derived_duration == pytest.approx(380.0 / 20.0)  # time to drive the road
+    assert e.r_d_max == pytest.approx(20.0 / 80.0)
+
+
+def test_lqr_alone_matches_zoh_ode_oracle(default_runs):
+    """The LQR-alone run against solve_ivp over each 10 ms hold (independent of the stepper),
+    with the disturbance d(t) = v0 kappa(v0 t) evaluated directly from the road."""
+    experiment, _, _ = default_runs
+    p, road, K = experiment.params, experiment.road_geometry, experiment.gain[0]
+    traj = experiment.reference
+    dt, n = experiment.dt, 600  # 6 s: through the first departure (about 4 s)
+    x = np.zeros(4)
+    for k in range(n):
+        np.testing.assert_allclose(traj.x[k], x, atol=1e-7, rtol=0)
+        r_d = p.v0 * road.curvature(p.v0 * k * dt)
+        u = -K @ (x - np.array([0.0, 0.0, 0.0, r_d]))
+        assert traj.u[k, 0] == pytest.approx(u, abs=1e-9)
+
+        def rhs(t, z, u=u):
+            return p.A @ z + p.B[:, 0] * u + p.Bd[:, 0] * p.v0 * road.curvature(p.v0 * t)
+
+        sol = solve_ivp(
+            rhs,
+            (k * dt, (k + 1) * dt), x, rtol=1e-11, atol=1e-13,
+        )  # fmt: skip
+        x = sol.y[:, -1]
+
+
+def test_lqr_alone_leaves_the_lane(default_runs):
+    _, records, _ = default_runs
+    for u_max in PAPER_U_MAX:
+        r = records[("none", u_max)]
+        assert r["max_abs_y"] > Y_MAX + 0.1 and not r["safe"], u_max
+        assert r["first_violation_time"] == pytest.approx(4.0, abs=0.05)
+        assert r["departure_time"] == r["first_violation_time"]
+        assert r["first_intervention_time"] is None  # no filter, nothing counted
+
+
+@pytest.mark.parametrize("u_max", PAPER_U_MAX)
+def test_prev_cbf_is_feasible_and_safe(default_runs, u_max):
+    _, records, trajectories = default_runs
+    r = records[("prev", u_max)]
+    assert r["feasible"] and r["infeasible_steps"] == 0
+    assert r["max_abs_y"] <= Y_MAX + TOL
+    assert r["first_intervention_time"] is not None  # it had to act
+    assert r["departure_time"] is None
+    assert np.all(np.isfinite(trajectories[("prev", u_max)].stopping_time))
+
+
+def test_standard_cbf_feasibility_under_both_f0_bounds(default_runs, trajectory_bound_runs):
+    """state-bounds (default): infeasible at 0.1 (as in the paper), feasible at 0.18 and 0.5;
+    trajectory (tight): feasible at all three. state-bounds is the more conservative bound."""
+    experiment, records, trajectories = default_runs
+    tight_experiment, tight_records, _ = trajectory_bound_runs
+    f0_state, f0_traj = experiment.f0_max, tight_experiment.f0_max
+    assert f0_state >= f0_traj > 0
+    assert experiment.f0_max_for("trajectory") == pytest.approx(f0_traj)
+    feasible = {}
+    for bound, recs, f0 in (
+        ("state-bounds", records, f0_state),
+        ("trajectory", tight_records, f0_traj),
+    ):
+        for u_max in PAPER_U_MAX:
+            r = recs[("standard", u_max)]
+            for key in ("f0_bound", "f0_max", "a_max", "lqr_q", "lqr_r", "road", "v0"):
+                assert key in r, key
+            assert r["f0_bound"] == bound and r["f0_max"] == pytest.approx(f0)
+            assert r["a_max"] == pytest.approx((98800.0 * u_max - f0) / 1650.0)
+            feasible[(bound, u_max)] = r["feasible"]
+            if r["a_max"] <= 0:  # no authority: reported, not simulated
+                assert r["feasible"] is False and "max_abs_y" not in r
+                assert "a_max" in r["reason"]
+            else:
+                assert r["feasible"] and r["max_abs_y"] <= Y_MAX + TOL
+    assert feasible == {
+        ("state-bounds", 0.1): False, ("state-bounds", 0.18): True, ("state-bounds", 0.5): True,
+        ("trajectory", 0.1): True, ("trajectory", 0.18): True, ("trajectory", 0.5): True,
+    }  # fmt: skip
+    assert ("standard", 0.1) not in trajectories and ("standard", 0.18) in trajectories
+    # the tight bound by hand from the LQR-alone states: F0 = Cf (nu + a r)/v0 + Cr (nu - b r)/v0
+    # + M v0 r_d
+    x, r_d = experiment.reference.x[:-1], experiment.reference.d[:, 0]
+    nu, r = x[:, 1], x[:, 3]
+    f0 = 98800 * (nu + 1.11 * r) / 20 + 133000 * (nu - 1.59 * r) / 20 + 1650 * 20 * r_d
+    assert f0_traj == pytest.approx(np.max(np.abs(f0)), rel=1e-12)
+
+
+def test_prev_cbf_intervenes_later_than_standard_at_0_18(default_runs):
+    """With the default (state-bounds) F0 bound the standard CBF is feasible at 0.18."""
+    _, records, _ = default_runs
+    std, prev = records[("standard", 0.18)], records[("prev", 0.18)]
+    assert std["feasible"] and std["f0_bound"] == "state-bounds"
+    assert prev["first_intervention_time"] > std["first_intervention_time"]
+    # and both only act shortly before the LQR alone would leave the lane (4.0 s)
+    assert 3.5 < std["first_intervention_time"] < prev["first_intervention_time"] < 4.0
+
+
+# -- chattering: before (prev-ct) and after (prev) -----------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def one_ms_runs():
+    experiment = LaneKeepingExperiment(
+        dt=1e-3, u_max_values=(0.18,), filters=("none", "prev", "prev-ct")
+    )
+    records, trajectories = experiment.run()
+    return by_key(records), trajectories
+
+
+@pytest.mark.parametrize("dt", [1e-2, 1e-3])
+def test_sampled_prev_cbf_does_not_chatter_continuous_time_one_does(default_runs, one_ms_runs, dt):
+    """Before: the continuous-time Prev-CBF switches on and off hundreds (10 ms) to thousands
+    (1 ms) of times while holding the car at the edge. After: the sampled-data Prev-CBF switches
+    on once and off once per holding phase, and stays within 1e-4 m of y_max."""
+    if dt == 1e-2:
+        _, records, trajectories = default_runs
+    else:
+        records, trajectories = one_ms_runs
+    u_max = 0.18
+    prev, ct = records[("prev", u_max)], records[("prev-ct", u_max)]
+    phases = holding_phases(trajectories[("prev", u_max)].y)
+    assert phases == 2  # the S-curve: once at each edge
+    assert prev["intervention_toggles"] <= 2 * phases + 2
+    assert prev["max_abs_y"] - Y_MAX <= TOL
+    assert ct["intervention_toggles"] >= 50 * phases
+    assert ct["input_tv"] > 10 * prev["input_tv"]
+    # the filtered input varies about as much as the LQR's own (0.27 rad), less than 2.5 times
+    assert prev["input_tv"] < 2.5 * records[("none", u_max)]["input_tv"]
+
+
+# -- random roads --------------------------------------------------------------------------------
+
+
+def _random_road_runs(seeds, length, straight_length):
+    """``make_road('random', seed, length=..., design_speed=10, straight_length=...)`` with the
+    Prev-CBF at u_max cycling through the paper's bounds."""
+    results = []
+    for seed in seeds:
+        u_max = PAPER_U_MAX[seed % 3]
+        params = {"length": length, "design_speed": 10.0, "straight_length": straight_length}
+        experiment = LaneKeepingExperiment(
+            road="random", road_seed=seed, road_params=params, u_max_values=(u_max,),
+            filters=("prev",),
+        )  # fmt: skip
+        (record,), trajectories = experiment.run()
+        results.append((seed, record, trajectories[("prev", u_max)]))
+    return results
+
+
+def _check_random_roads(results):
+    feasible = intervened = 0
+    for seed, record, traj in results:
+        assert traj.feasible[0], seed  # feasible from the start (on the centre line)
+        if record["infeasible_steps"] == 0:
+            feasible += 1
+            assert record["max_abs_y"] <= Y_MAX + TOL, (seed, record["max_abs_y"])
+        intervened += record["first_intervention_time"] is not None
+    return feasible, intervened
+
+
+def test_prev_cbf_safe_on_random_roads():
+    """Random roads designed for 10 m/s (radius >= 46 m) driven at 20 m/s: the LQR alone leaves
+    the lane on most; the Prev-CBF never does where it stayed feasible."""
+    results = _random_road_runs(range(20), 250.0, (20.0, 60.0))
+    feasible, intervened = _check_random_roads(results)
+    assert feasible >= 18
+    assert intervened >= 10  # the test is not vacuous
+
+
+@pytest.mark.slow
+def test_prev_cbf_safe_on_200_random_roads():
+    results = _random_road_runs(range(200), 600.0, (20.0, 100.0))
+    feasible, intervened = _check_random_roads(results)
+    assert feasible >= 180
+    assert intervened >= 100
+
+
+# -- errors ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"u_max_values": (0.1, 0.0)}, "u_max"),
+        ({"u_max_values": ()}, "u_max"),
+        ({"filters": ("none", "prv")}, r"did you mean 'prev'"),
+        ({"filters": "prev"}, "filters"),
+        ({"f0_bound": "tight"}, "f0_bound"),
+        ({"v0": -20.0}, "v0"),
+        ({"alpha": 0.0}, "alpha"),
+        ({"dt": 0.0}, "dt"),
+        ({"duration": -1.0}, "duration"),
+        ({"preview_horizon": 0.005}, "preview_step"),
+        ({"nu_max": -1.0}, "nu_max"),
+        ({"lqr": (1, 0, 0, 0)}, "lqr"),
+        ({"road_params": [1, 2]}, "road_params"),
+    ],
+)
+def test_bad_parameters_name_the_field(kwargs, pattern):
+    with pytest.raises(ConfigurationError, match=pattern):
+        LaneKeepingExperiment(**kwargs)
+
+
+def test_bad_road_parameters_name_the_field():
+    with pytest.raises(RoadError) as exc:
+        LaneKeepingExperiment(road="arc", road_params={"radius": -5.0})
+    assert exc.value.field == "radius" and "radius" in str(exc.value)
+    with pytest.raises(RoadError) as exc:
+        LaneKeepingExperiment(road="s-curve", road_params={"raduis": 80.0})
+    assert exc.value.field == "raduis" and "did you mean 'radius'" in str(exc.value)
+    with pytest.raises(RoadError) as exc:
+        LaneKeepingExperiment(road="random")  # no seed
+    assert exc.value.field == "seed"
+    with pytest.raises(RoadError, match="did you mean 's-curve'"):
+        LaneKeepingExperiment(road="scurve")
+
+
+def test_road_files(tmp_path):
+    good = tmp_path / "arc.json"
+    save_road(arc(radius=80.0, angle=1.5, transition_length=40.0, lead_in=40.0, name="my arc"),
+              good)  # fmt: skip
+    e = LaneKeepingExperiment(road_file=str(good), u_max_values=(0.18,), filters=("none",))
+    assert e.road_geometry.name == "my arc" and "my arc" in e.road_label
+    (record,), _ = e.run()
+    assert record["road"] == "file" and record["road_file"] == str(good)
+    assert record["max_abs_y"] > Y_MAX  # the LQR alone leaves this lane too
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"s": [0.0, 10.0, 20.0], "kappa": [0.0, 0.01]}))
+    with pytest.raises(RoadFileError) as exc:
+        LaneKeepingExperiment(road_file=str(bad))
+    assert exc.value.field == "kappa" and "kappa" in str(exc.value) and "bad.json" in str(exc.value)
+    typo = tmp_path / "typo.json"
+    typo.write_text(json.dumps({"s": [0.0, 10.0], "kappa": [0.0, 0.0], "lane_widht": 3.5}))
+    with pytest.raises(RoadFileError) as exc:
+        LaneKeepingExperiment(road_file=str(typo))
+    assert exc.value.field == "lane_widht" and "did you mean 'lane_width'" in str(exc.value)
+    with pytest.raises(ConfigurationError, match="either road_file or road"):
+        LaneKeepingExperiment(road_file=str(good), road="arc")
+
+
+def test_from_dict_rejects_unknown_keys():
+    e = LaneKeepingExperiment.from_dict({"v0": 25.0, "lqr": {"q": [1, 0, 1, 0], "r": 50},
+                                         "u_max_values": [0.2]})  # fmt: skip
+    assert e.v0 == 25.0 and e.lqr.r == 50.0 and e.u_max_values == (0.2,)
+    with pytest.raises(ConfigurationError, match=r"did you mean 'f0_bound'.*valid fields"):
+        LaneKeepingExperiment.from_dict({"f0bound": "trajectory"})
+
+
+def test_records_carry_metrics_and_parameters(default_runs):
+    _, records, _ = default_runs
+    r = records[("prev", 0.18)]
+    for key in METRIC_NAMES:
+        assert key in r, key
+    assert r["plant"] == "lane-keeping" and r["road"] == "s-curve" and r["road_seed"] is None
+    assert r["v0"] == 20.0 and r["y_max"] == Y_MAX and r["alpha"] == 10.0 and r["dt"] == 0.01
+    assert r["preview_horizon"] == 3.0 and r["f0_bound"] == "state-bounds"
+    assert r["lqr_q"] == [1.0, 0.0, 0.1, 0.0] and r["lqr_r"] == 200.0
+    json.dumps(list(records.values()))  # JSON-ready
+
+
+def test_state_bounds_come_from_the_lqr_run_unless_given(default_runs):
+    experiment, _, _ = default_runs
+    x = experiment.reference.x
+    nu, r = experiment.state_bounds
+    assert nu == np.max(np.abs(x[:, LateralState.NU])) and r == np.max(np.abs(x[:, LateralState.R]))
+    given = LaneKeepingExperiment(nu_max=0.5, r_max=0.3, filters=("standard",))
+    assert given.state_bounds == (0.5, 0.3)
+    assert given.f0_max == pytest.approx(231800 / 20 * 0.5 + abs(1.11 * 98800 - 1.59 * 133000)
+                                         / 20 * 0.3 + 1650 * 20 * 0.25)  # fmt: skip
+    assert LaneKeepingExperiment(f0_bound=15000).f0_max == 15000.0
+
+
+# -- command line --------------------------------------------------------------------------------
+
+
+def _non_blank_png(path) -> bool:
+    image = mpimg.imread(path)
+    return image.ndim == 3 and image.shape[0] > 100 and float(np.std(image[..., :3])) > 0.05
+
+
+def test_cli_writes_records_and_figures(tmp_path, capsys):
+    out = tmp_path / "lk"
+    status = main(["lane-keeping", "--u-max", "0.1", "0.18", "--filters", "none", "standard",
+                   "prev", "--duration", "8", "--out", str(out), "--json"])  # fmt: skip
+    assert status == 0
+    printed = json.loads(capsys.readouterr().out)
+    saved = json.loads((out / "records.json").read_text())
+    lines = [json.loads(line) for line in (out / "records.jsonl").read_text().splitlines()]
+    assert printed == saved == lines and len(saved) == 6
+    assert {(r["filter"], r["u_max"]) for r in saved} == {
+        (f, u) for f in ("none", "standard", "prev") for u in (0.1, 0.18)
+    }
+    pngs = sorted(out.glob("*.png"))
+    assert len(pngs) == 4
+    assert all(_non_blank_png(p) for p in pngs)
+
+
+def test_cli_table_and_header(tmp_path, capsys):
+    status = main(["lane-keeping", "--u-max", "0.18", "--filters", "none", "prev", "--duration",
+                   "3", "--f0-bound", "trajectory", "--lqr-q", "1", "0", "0.1", "0",
+                   "--lqr-r", "200", "--out", str(tmp_path), "--no-figures"])  # fmt: skip
+    assert status == 0
+    out = capsys.readouterr().out
+    assert "F0 bound trajectory" in out and "F0_max =" in out and "v0 = 20 m/s" in out
+    assert "Q = diag(1, 0, 0.1, 0), R = 200" in out and "s-curve" in out
+    assert "toggles" in out and "input_tv" in out
+
+
+def test_cli_reports_bad_parameters(tmp_path, capsys):
+    assert main(["lane-keeping", "--f0-bound", "loose", "--out", str(tmp_path)]) == 2
+    assert "f0_bound" in capsys.readouterr().err
+    assert main(["lane-keeping", "--road", "arc", "--road-param", "radius=-1",
+                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    assert "radius" in capsys.readouterr().err
+
+
+def test_cli_lists_lane_keeping(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "lane-keeping" in capsys.readouterr().out
