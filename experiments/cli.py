@@ -29,6 +29,8 @@ COMMAND_MODULES: list[str] = [
     "experiments.bench_core",
     "experiments.exo_demo",
     "experiments.cmd_exoskeleton",
+    "experiments.bench_env",
+    "experiments.bench_sweep",
 ]
 
 #: Command groups: name -> help text.

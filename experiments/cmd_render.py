@@ -1,0 +1,234 @@
+"""``prevlane render``: an offscreen mp4 of the lane-keeping scene (highway-env) with overlays.
+
+The LQR of the lane-keeping experiment drives ``prevlane/LaneKeeping-v0``, alone or through the
+safety-filter wrapper, on the same road with the same parameters as ``prevlane lane-keeping``
+(so the video shows exactly what the table measured). Overlays: the corridor ``|y| <= y_max``,
+the preview window on the road ahead, the ego's trail and a HUD (time, y, steering, u - k, h,
+stopping time, "FILTER ACTIVE"). ``--side-by-side`` puts one panel per filter in one video (default
+``none prev``: LQR alone | LQR + Prev-CBF, same road, same time). Without it, one video per
+filter (``FILE-<filter>.mp4`` when there are several). H.264 (yuv420p), streamed to ffmpeg; no
+display needed.
+
+Example (about 15 s of the default road, side by side)::
+
+    prevlane render --side-by-side --duration 15 --out results/lane-keeping.mp4
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+#: Panel titles of the compositions.
+LABELS = {
+    "none": "LQR alone",
+    "standard": "LQR + standard CBF",
+    "prev": "LQR + Prev-CBF",
+    "prev-ct": "LQR + Prev-CBF (continuous-time)",
+}
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT (px), got {text!r}") from None
+    if w < 16 or h < 16 or w % 2 or h % 2:
+        raise argparse.ArgumentTypeError(f"size must be even and >= 16x16 px, got {text!r}")
+    return w, h
+
+
+def _road_param(text: str) -> tuple[str, object]:
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"road parameter must be KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed: object = float(value)
+    except ValueError:
+        parsed = value
+    return key.strip(), parsed
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "render",
+        help="offscreen mp4 of the highway-env lane-keeping scene (LQR alone / with filters)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    road = parser.add_argument_group("road")
+    road.add_argument(
+        "--road",
+        default=None,
+        metavar="NAME",
+        help="road generator: straight, arc, s-curve, random (default s-curve)",
+    )
+    road.add_argument(
+        "--seed", type=int, default=None, help="seed of a random road (and of the traffic)"
+    )
+    road.add_argument(
+        "--road-param",
+        type=_road_param,
+        action="append",
+        default=None,
+        metavar="KEY=VALUE",
+        help="generator parameter (repeatable)",
+    )
+    road.add_argument("--road-file", type=Path, default=None, help="JSON road file")
+    road.add_argument("--lanes", type=int, default=None, help="number of lanes (default: road's)")
+    road.add_argument(
+        "--traffic",
+        type=int,
+        default=0,
+        help="IDM vehicles on the other lanes (needs --lanes >= 2), default 0",
+    )
+    parser.add_argument("--v0", type=float, default=20.0, help="speed (m/s), default 20")
+    parser.add_argument(
+        "--u-max", type=float, default=0.18, help="steering bound (rad), default 0.18"
+    )
+    parser.add_argument(
+        "--filters",
+        nargs="+",
+        default=None,
+        choices=("none", "standard", "prev", "prev-ct"),
+        help="compositions to show (default: none prev with --side-by-side, else prev)",
+    )
+    parser.add_argument(
+        "--alpha",
+        type=float,
+        default=None,
+        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
+    )
+    parser.add_argument(
+        "--f0-bound",
+        default="state-bounds",
+        help="standard CBF bound on |F0|: state-bounds, trajectory or N",
+    )
+    parser.add_argument("--dt", type=float, default=0.01, help="control period (s), default 0.01")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="video length (s), default: the road's length / v0",
+    )
+    parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
+    parser.add_argument(
+        "--size",
+        type=_size,
+        default=(1280, 720),
+        metavar="WxH",
+        help="video size (px), default 1280x720 (split between panels)",
+    )
+    parser.add_argument(
+        "--side-by-side",
+        action="store_true",
+        help="one video with a panel per filter (default none | prev)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("results/lane-keeping.mp4"),
+        help="output file (.mp4), default results/lane-keeping.mp4",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.classk import DEFAULT_GAMMA
+    from prevlane.errors import ConfigurationError
+
+    filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
+    try:
+        experiment = LaneKeepingExperiment(
+            road=args.road, road_seed=args.seed,
+            road_params=dict(args.road_param) if args.road_param else None,
+            road_file=None if args.road_file is None else str(args.road_file),
+            v0=args.v0, u_max_values=(args.u_max,), filters=tuple(filters),
+            alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
+            duration=args.duration, f0_bound=args.f0_bound,
+        )  # fmt: skip
+        if args.fps <= 0:
+            raise ConfigurationError(f"--fps must be > 0, got {args.fps}")
+        results = render_videos(experiment, filters, args)
+    except (ConfigurationError, OSError) as exc:
+        print(f"prevlane render: error: {exc}", file=sys.stderr)
+        return 2
+    y_max = experiment.params.y_max
+    for result in results:
+        w, h = result["size"]
+        print(f"video: {result['path']} ({result['frames']} frames, {w}x{h}, "
+              f"{result['fps']:g} fps, H.264 yuv420p)")  # fmt: skip
+        for name, infos in zip(result["filters"], result["infos"], strict=True):
+            ys = np.array([i["y"] for i in infos])
+            active = sum(bool(i.get("intervened")) for i in infos[1:])
+            print(f"  {name:<8} max|y| = {np.max(np.abs(ys)):.3f} m (y_max = {y_max:g}), "
+                  f"filter active in {active} of {len(infos) - 1} steps")  # fmt: skip
+    return 0
+
+
+def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> list[dict]:
+    """Render the requested videos; returns :func:`prevlane.envs.video.record`'s results."""
+    import gymnasium as gym
+
+    import prevlane.envs as penvs
+    from prevlane.envs.video import Panel, record
+
+    u_max = float(experiment.u_max_values[0])
+    duration = experiment.derived_duration
+    width, height = args.size
+    legacy = experiment.legacy
+
+    def panel(name: str, panel_width: int) -> Panel:
+        config = {
+            "road": experiment.road_geometry, "v0": experiment.v0, "u_max": u_max,
+            "dt": experiment.dt, "duration": duration, "lanes": args.lanes,
+            "traffic": args.traffic, "screen_width": panel_width, "screen_height": height,
+            "label": LABELS[name],
+            "preview_horizon": experiment.preview_horizon,
+            "preview_step": experiment.preview_step,
+        }  # fmt: skip
+        env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
+        if name == "standard":
+            env = penvs.SafetyFilterWrapper(env, "standard", alpha=experiment.alpha,
+                                            f0_max=experiment.f0_max)  # fmt: skip
+            if env.a_max <= 0.0:
+                print(f"prevlane render: note: the standard CBF has a_max = {env.a_max:.3g} "
+                      "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
+                      file=sys.stderr)  # fmt: skip
+        elif name != "none":
+            env = penvs.SafetyFilterWrapper(env, name, alpha=experiment.alpha)
+        base = env.unwrapped
+
+        def policy(observation):
+            x, preview = base.decode(observation)
+            return legacy(base.t, x, preview)
+
+        return Panel(env, policy, reset={"seed": 0 if args.seed is None else args.seed})
+
+    out = Path(args.out)
+    jobs: list[tuple[Path, list[str]]] = []
+    if args.side_by_side or len(filters) == 1:
+        jobs.append((out, list(filters)))
+    else:
+        jobs += [(out.with_name(f"{out.stem}-{name}{out.suffix or '.mp4'}"), [name])
+                 for name in filters]  # fmt: skip
+    results = []
+    for path, names in jobs:
+        panel_width = (width // len(names)) // 2 * 2
+        panels = [panel(name, panel_width) for name in names]
+        try:
+            result = record(panels, path, duration=duration, fps=args.fps,
+                            progress=not args.no_progress,
+                            description=f"render {path.name}")  # fmt: skip
+        finally:
+            for p in panels:
+                p.env.close()
+        result["filters"] = names
+        results.append(result)
+    return results

@@ -1,0 +1,484 @@
+"""``prevlane/LaneKeeping-v0``: lane keeping on a :class:`roads.Road` in a highway-env scene.
+
+Dynamics
+--------
+The ego's lateral state ``x = [y, nu, psi, r]`` (:class:`~prevlane.plants.bicycle.LateralState`;
+m, m/s, rad, rad/s) follows the linear bicycle model of :mod:`prevlane.plants.bicycle`, advanced
+by :class:`prevlane.sim.ExactStepper`: the action is held over the period ``dt`` (zero-order
+hold) and the disturbance ``d = r_d = v0 kappa`` goes linearly between the control instants,
+exactly as in :func:`prevlane.sim.simulate`. So an episode driven by the same inputs reproduces
+the experiment runner's trajectory to rounding (``tests/envs`` checks 1e-12). The arc length
+advances at ``v0``: ``s(t) = v0 t``, ``t = k dt``.
+
+highway-env is used for the scene: the road's lanes (:mod:`prevlane.envs.lanes`), a road network,
+vehicles and their drawing. The ego is a highway-env vehicle whose pose is *set* from our state at
+every step (position ``road.position(s, y)``, heading ``road.heading(s) + psi``), never integrated
+by highway-env. Optional traffic (``config["traffic"]``) are highway-env IDM vehicles on the other
+lanes, stepped by highway-env at the same period ``dt`` (policy frequency = simulation frequency).
+
+Spaces
+------
+Action: the front steering angle (rad), ``Box(-u_max, u_max, shape=(1,), float64)``; an action
+outside is clipped to the box.
+
+Observation (``Box(-inf, inf, shape=(4 + N + 1,), float64)``)::
+
+    [y, nu, psi, r, kappa(s + v0 t_0), ..., kappa(s + v0 t_N)]
+
+the road-frame state followed by the curvature preview (1/m) at the preview times
+``t_k = k * preview_step``, ``k = 0..N``, ``N = preview_horizon / preview_step`` (301 values by
+default: 3 s at 10 ms, 60 m of road at 20 m/s). The disturbance of the model is
+``r_d = v0 * kappa``; :meth:`LaneKeepingEnv.preview` is that preview as a
+:class:`prevlane.Preview` (what a safety filter needs) and :meth:`LaneKeepingEnv.decode`
+splits an observation into ``(x, preview)``.
+
+Reward, termination, truncation
+-------------------------------
+Per step ``reward = 1 - (y / y_max)^2`` with ``y`` after the step (1 on the lane centre, 0 at the
+corridor edge, negative beyond), minus ``off_road_penalty`` (default 10) on the step that leaves
+the road. ``terminated`` when the ego leaves the road: ``y`` below the right edge or above the
+left edge (``|y| > lane_width / 2`` on a one-lane road). ``truncated`` after
+``round(duration / dt)`` steps (default duration: the time to drive the road,
+``min(length / v0, 120 s)``; past the road's end it continues straight).
+
+Info
+----
+``t`` (s), ``s`` (m), ``y`` (m) of the new state; ``u`` (rad) the applied steering; ``r_d``
+(rad/s) the current desired yaw rate; ``off_road``, ``crashed`` (traffic collision). Filter
+fields (set by :class:`prevlane.envs.SafetyFilterWrapper` for the step just taken, evaluated at
+the previous state): ``filter``, ``u_legacy``, ``intervened``,
+``feasible``, ``status``, ``h_up``, ``h_lo``, ``h`` (= min), ``stopping_time``, ``filter_time``.
+Without a wrapper they are None; ``u`` is None in the info of ``reset``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from highway_env.road.road import Road as HighwayRoad
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+from prevlane._validation import reject_unknown_keys
+from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig
+from prevlane.envs.lanes import END, START, highway_lane_id, road_network
+from prevlane.errors import ConfigurationError, ShapeError
+from prevlane.plants.bicycle import LateralState, lateral_system
+from prevlane.preview import Preview, PreviewGrid
+from prevlane.sim import ExactStepper
+from roads import Road, load_road, make_road
+
+__all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
+
+#: Info keys filled by a safety-filter wrapper (None without one).
+FILTER_INFO_KEYS = (
+    "filter", "u_legacy", "intervened", "feasible", "status", "h_up", "h_lo", "h",
+    "stopping_time", "filter_time",
+)  # fmt: skip
+
+# None rather than NaN, so that infos of equal episodes compare equal (gymnasium's checker).
+_NO_FILTER: dict[str, Any] = dict.fromkeys(FILTER_INFO_KEYS)
+
+_RESET_OPTIONS = {"initial_state"}
+
+#: Codes of the trail points: free, the filter changed the input, outside the corridor.
+TRAIL_FREE, TRAIL_FILTER, TRAIL_OUTSIDE = 0, 1, 2
+
+
+class EgoVehicle(Vehicle):
+    """The ego as a highway-env vehicle whose pose is set from outside (no own dynamics)."""
+
+    LENGTH = 4.6
+    WIDTH = 1.8
+    color = (70, 200, 90)
+
+    def act(self, action: Any = None) -> None:  # the pose comes from the lateral model
+        pass
+
+    def step(self, dt: float) -> None:
+        self.impact = None  # collisions are reported (crashed), they do not move the ego
+
+    def set_pose(self, X: float, Y: float, heading: float, lane_index: tuple) -> None:
+        self.position[0] = X
+        self.position[1] = Y
+        self.heading = heading
+        self.lane_index = lane_index
+        self.lane = self.road.network.get_lane(lane_index)
+
+
+@dataclass
+class SceneState:
+    """What the renderer draws for one frame (highway-env world frame, see :mod:`.lanes`)."""
+
+    road: Road
+    t: float
+    s: float
+    x: np.ndarray
+    u: float
+    r_d: float
+    kappa_preview: np.ndarray
+    preview_times: np.ndarray
+    v0: float
+    y_max: float
+    u_max: float
+    filter_info: dict[str, Any]
+    trail: list[tuple[float, float, int, float]]  # (X, Y, TRAIL_* code, y)
+    trail_capacity: int
+    trail_seconds: float
+    vehicles: list[Vehicle]
+    ego: EgoVehicle
+    off_road: bool
+    done: bool
+
+
+class LaneKeepingEnv(gym.Env):
+    """Lane keeping with curvature preview on a :class:`roads.Road` (see the module docstring).
+
+    ``config``: mapping of :class:`~prevlane.envs.config.LaneKeepingConfig` keys (unknown keys
+    are rejected). ``render_mode``: None or ``"rgb_array"`` (offscreen; no display needed).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, config: Any = None, render_mode: str | None = None) -> None:
+        super().__init__()
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ConfigurationError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, got "
+                f"{render_mode!r}"
+            )
+        self.render_mode = render_mode
+        self.config = LaneKeepingConfig.from_mapping(config)
+        cfg = self.config
+        self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / cfg.dt))}
+        self.params = cfg.params()
+        self.system = lateral_system(self.params)
+        self.stepper = ExactStepper(self.system, cfg.dt)
+        self.grid = PreviewGrid.uniform(cfg.preview_horizon, cfg.preview_step)
+        self.dt = cfg.dt
+        self.v0 = cfg.v0
+        self.u_max = cfg.u_max
+        self.y_max = cfg.y_max
+        self.t0 = 0.0
+        self.s0 = 0.0
+        self._fixed_road = None if cfg.road_varies else self._build_road(cfg.road_seed)
+        self.road_geometry: Road = (
+            self._fixed_road if self._fixed_road is not None else self._build_road(0)
+        )
+        n_obs = len(LateralState) + self.grid.n_samples
+        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64)
+        self.action_space = spaces.Box(low=-cfg.u_max, high=cfg.u_max, shape=(1,), dtype=np.float64)
+        self._renderer = None
+        self._pending: dict[str, Any] | None = None
+        self._x = np.zeros(len(LateralState))
+        self._u = math.nan
+        self._k = 0
+        self._done = True
+        self._filter_info: dict[str, Any] = dict(_NO_FILTER)
+        self._trail_len = 0
+        self._trail: deque[tuple[float, float, int, float]] = deque(maxlen=1)
+        self.road: HighwayRoad | None = None
+        self.vehicle: EgoVehicle | None = None
+        self._setup_scene(self.road_geometry, np.random.RandomState(0))
+        self._set_preview(0)
+
+    # -- road and scene --------------------------------------------------------------------------
+
+    def _build_road(self, seed: int | None) -> Road:
+        cfg = self.config
+        if isinstance(cfg.road, Road):
+            road = cfg.road
+        elif cfg.road_file is not None:
+            road = load_road(cfg.road_file)
+        else:
+            road = make_road(cfg.road, seed=seed if cfg.road == "random" else None,
+                             **cfg.road_kwargs)  # fmt: skip
+        if cfg.lanes is not None and cfg.lanes != road.n_lanes:
+            road = replace(road, n_lanes=cfg.lanes)
+        if cfg.traffic and road.n_lanes < 2:
+            raise ConfigurationError(
+                f"config['traffic'] = {cfg.traffic} needs a road with >= 2 lanes (set "
+                f"config['lanes']); the road has {road.n_lanes}"
+            )
+        return road
+
+    @property
+    def n_steps(self) -> int:
+        """Steps per episode: ``max(1, round(duration / dt))``."""
+        cfg = self.config
+        duration = cfg.duration
+        if duration is None:
+            duration = min(self.road_geometry.length / cfg.v0, MAX_DURATION)
+        return max(1, round(duration / cfg.dt))
+
+    def _setup_scene(self, road: Road, rng: np.random.RandomState) -> None:
+        net = road_network(road, speed_limit=None)
+        self.road = HighwayRoad(network=net, np_random=rng, record_history=False)
+        lane = net.get_lane((START, END, highway_lane_id(road, 0)))
+        self.vehicle = EgoVehicle(self.road, lane.position(self.s0, 0.0),
+                                  heading=lane.heading_at(self.s0), speed=self.v0)  # fmt: skip
+        self.road.vehicles.append(self.vehicle)
+        self._traffic: list[IDMVehicle] = []
+        if self.config.traffic:
+            self._spawn_traffic(rng)
+
+    def _spawn_traffic(self, rng: np.random.RandomState) -> None:
+        road = self.road_geometry
+        lo, hi = self.config.traffic_speed
+        taken: dict[int, list[float]] = {}
+        for _ in range(self.config.traffic):
+            for _attempt in range(50):
+                i = int(rng.randint(1, road.n_lanes))
+                s = float(rng.uniform(self.s0 - 40.0, self.s0 + 160.0))
+                if all(abs(s - other) > 15.0 for other in taken.get(i, [])):
+                    break
+            else:
+                continue
+            taken.setdefault(i, []).append(s)
+            speed = float(rng.uniform(lo, hi)) * self.v0
+            self._add_idm(i, s, speed)
+
+    def _add_idm(self, lane: int, s: float, speed: float) -> IDMVehicle:
+        index = (START, END, highway_lane_id(self.road_geometry, lane))
+        hw_lane = self.road.network.get_lane(index)
+        vehicle = IDMVehicle(
+            self.road, hw_lane.position(s, 0.0), heading=hw_lane.heading_at(s), speed=speed,
+            target_lane_index=index, target_speed=speed, enable_lane_change=False,
+        )  # fmt: skip
+        self.road.vehicles.append(vehicle)
+        self._traffic.append(vehicle)
+        return vehicle
+
+    def _recycle_traffic(self) -> None:
+        """Move IDM vehicles that fell far behind to the road ahead (keeps the scene busy)."""
+        s_ego = self.s
+        for vehicle in self._traffic:
+            lane = vehicle.lane
+            s_v, _ = lane.local_coordinates(vehicle.position)
+            if s_v < s_ego - 80.0:
+                s_new = s_ego + 150.0 + float(self.np_random.uniform(0.0, 40.0))
+                others = [lane.local_coordinates(v.position)[0] for v in self._traffic
+                          if v is not vehicle and v.lane_index == vehicle.lane_index]  # fmt: skip
+                if any(abs(s_new - o) < 15.0 for o in others):
+                    continue
+                vehicle.position[:] = lane.position(s_new, 0.0)
+                vehicle.heading = lane.heading_at(s_new)
+                vehicle.crashed = False
+
+    # -- state -----------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> np.ndarray:
+        """The lateral state ``[y, nu, psi, r]`` (4,), a copy."""
+        return self._x.copy()
+
+    @property
+    def t(self) -> float:
+        """Time of the current state (s): ``t0 + k dt``."""
+        return self.t0 + self.dt * self._k
+
+    @property
+    def s(self) -> float:
+        """Arc length of the ego (m): ``s0 + v0 t``."""
+        return self.s0 + self.v0 * self.t
+
+    @property
+    def preview(self) -> Preview:
+        """The disturbance preview ``r_d = v0 kappa`` (rad/s) at the current state."""
+        return self._preview
+
+    def decode(self, observation: np.ndarray) -> tuple[np.ndarray, Preview]:
+        """Split an observation into the state ``x`` (4,) and the preview of ``r_d`` (rad/s)."""
+        obs = np.asarray(observation, dtype=float)
+        if obs.shape != self.observation_space.shape:
+            raise ShapeError(
+                f"observation must have shape {self.observation_space.shape}, got {obs.shape}"
+            )
+        n = len(LateralState)
+        return obs[:n].copy(), Preview(self.grid, self.v0 * obs[n:])
+
+    def _curvature_at(self, t: float) -> np.ndarray:
+        # The same arithmetic as the experiment runner's RoadCurvatureSignal, so that the
+        # disturbance samples agree bit for bit: kappa(s0 + v0 (t + t_k)).
+        s = self.s0 + self.v0 * (t + self.grid.times)
+        return np.asarray(self.road_geometry.curvature(s), dtype=float)
+
+    def _set_preview(self, k: int) -> None:
+        self._k = k
+        self._kappa = self._curvature_at(self.t0 + self.dt * k)
+        self._preview = Preview(self.grid, self.v0 * self._kappa)
+
+    def _observation(self) -> np.ndarray:
+        return np.concatenate((self._x, self._kappa))
+
+    def _place_ego(self) -> None:
+        road = self.road_geometry
+        s = self.s
+        y = float(self._x[LateralState.Y])
+        x_pos, y_pos = road.position(s, y)
+        heading = float(road.heading(s)) + float(self._x[LateralState.PSI])
+        lane = int(min(max(round(y / road.lane_width), 0), road.n_lanes - 1))
+        self.vehicle.set_pose(x_pos, -y_pos, -heading,
+                              (START, END, highway_lane_id(road, lane)))  # fmt: skip
+        if self._trail_len:
+            if self._filter_info.get("intervened"):
+                code = TRAIL_FILTER
+            elif abs(y) > self.y_max:
+                code = TRAIL_OUTSIDE
+            else:
+                code = TRAIL_FREE
+            self._trail.append((x_pos, -y_pos, code, y))
+
+    @property
+    def off_road(self) -> bool:
+        """True if the ego's centre is outside the road edges."""
+        right, left = self.road_geometry.edge_offsets
+        y = float(self._x[LateralState.Y])
+        return y < right or y > left
+
+    # -- gymnasium API ---------------------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at ``s = 0``. ``options``: ``{"initial_state": [y, nu, psi, r]}``
+        (overrides ``config["initial_state"]``)."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        reject_unknown_keys("reset options", options, _RESET_OPTIONS)
+        cfg = self.config
+        rng = self.np_random
+        if self._fixed_road is None:
+            self.road_geometry = self._build_road(int(rng.integers(0, 2**31 - 1)))
+        x0 = np.zeros(len(LateralState))
+        given = options.get("initial_state")
+        if given is None:
+            given = cfg.initial_state
+        if given is not None:
+            try:
+                x0 = np.array(given, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                x0 = np.zeros(0)
+            if x0.shape != (len(LateralState),) or not np.all(np.isfinite(x0)):
+                raise ConfigurationError(
+                    f"initial_state must be 4 finite numbers [y, nu, psi, r], got {given!r}"
+                )
+        if cfg.initial_offset > 0.0:
+            x0[LateralState.Y] += float(rng.uniform(-cfg.initial_offset, cfg.initial_offset))
+        self._x = x0
+        self._u = math.nan
+        self._pending = None
+        self._filter_info = dict(_NO_FILTER)
+        self._trail_len = round(cfg.trail / cfg.dt) if cfg.overlays or cfg.hud else 0
+        self._trail = deque(maxlen=max(1, self._trail_len))
+        scene_seed = int(rng.integers(0, 2**31 - 1))
+        self._setup_scene(self.road_geometry, np.random.RandomState(scene_seed))
+        self._set_preview(0)
+        self._place_ego()
+        self._done = False
+        if self._renderer is not None:
+            self._renderer.set_road(self.road_geometry)
+        return self._observation(), self._info()
+
+    def set_filter_result(self, info: dict[str, Any]) -> None:
+        """Filter fields for the next :meth:`step` (called by a safety-filter wrapper)."""
+        self._pending = info
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise RuntimeError("step() called on a finished episode: call reset() first")
+        try:
+            a = np.asarray(action, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(f"action must be a steering angle (rad), got {action!r}") from exc
+        if a.shape != (1,):
+            raise ShapeError(f"action must have shape (1,) (steering, rad), got {a.shape}")
+        value = float(a[0])
+        if not math.isfinite(value):
+            raise ConfigurationError(f"action must be finite, got {a.tolist()}")
+        u_max = self.u_max
+        u = np.array((-u_max if value < -u_max else u_max if value > u_max else value,))
+        d_now = self._preview.values[0]
+        self._set_preview(self._k + 1)
+        d_next = self._preview.values[0]
+        self._x = self.stepper.step(self._x, u, d_now, d_next)
+        self._u = float(u[0])
+        if self._pending is not None:
+            self._filter_info = self._pending
+            self._pending = None
+        else:
+            self._filter_info = dict(_NO_FILTER)
+        self._place_ego()
+        if self._traffic:
+            self.road.act()
+            self.road.step(self.dt)
+            self._recycle_traffic()
+        y = float(self._x[LateralState.Y])
+        terminated = self.off_road
+        truncated = (not terminated) and self._k >= self.n_steps
+        reward = 1.0 - (y / self.y_max) ** 2
+        if terminated:
+            reward -= self.config.off_road_penalty
+        self._done = terminated or truncated
+        return self._observation(), float(reward), bool(terminated), bool(truncated), self._info()
+
+    def _info(self) -> dict[str, Any]:
+        info = {
+            "t": self.t,
+            "s": self.s,
+            "y": float(self._x[LateralState.Y]),
+            "u": None if math.isnan(self._u) else self._u,
+            "r_d": float(self._preview.values[0, 0]),
+            "off_road": self.off_road,
+            "crashed": bool(self.vehicle.crashed),
+        }
+        info.update(self._filter_info)
+        return info
+
+    # -- rendering -------------------------------------------------------------------------------
+
+    def scene(self) -> SceneState:
+        """The current frame's content (for :class:`prevlane.envs.rendering.SceneRenderer`)."""
+        return SceneState(
+            road=self.road_geometry, t=self.t, s=self.s, x=self._x.copy(), u=self._u,
+            r_d=float(self._preview.values[0, 0]), kappa_preview=self._kappa,
+            preview_times=self.grid.times, v0=self.v0, y_max=self.y_max, u_max=self.u_max,
+            filter_info=dict(self._filter_info), trail=list(self._trail),
+            trail_capacity=self._trail_len, trail_seconds=self._trail_len * self.dt,
+            vehicles=list(self.road.vehicles), ego=self.vehicle, off_road=self.off_road,
+            done=self._done,
+        )  # fmt: skip
+
+    @property
+    def renderer(self):
+        """The offscreen :class:`~prevlane.envs.rendering.SceneRenderer` (created on first use)."""
+        if self._renderer is None:
+            from prevlane.envs.rendering import SceneRenderer
+
+            cfg = self.config
+            self._renderer = SceneRenderer(
+                self.road_geometry, cfg.screen_width, cfg.screen_height, scaling=cfg.scaling,
+                camera_lead=cfg.camera_lead, overlays=cfg.overlays, hud=cfg.hud,
+                label=cfg.label,
+            )  # fmt: skip
+        return self._renderer
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame (H, W, 3) uint8 in ``rgb_array`` mode (None otherwise)."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                'render() called without a render mode; create the env with render_mode="rgb_array"'
+            )
+            return None
+        return self.renderer.render(self.scene())
+
+    def close(self) -> None:
+        """Release the renderer's surfaces. Does not call ``pygame.quit()`` (which would break
+        the fonts of other live environments; DESIGN.md section 7)."""
+        self._renderer = None

@@ -1,0 +1,110 @@
+"""The safety-filter wrapper between any policy and ``prevlane/LaneKeeping-v0``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import prevlane.envs as penvs
+from prevlane import INTERVENTION_TOL
+from prevlane.errors import ConfigurationError
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from envs_helpers import run_episode  # noqa: E402
+
+Y_MAX = 0.6
+#: Sampled-data margin allowed on |y| at the control instants (the lane-keeping tests' 1e-4).
+TOL = 1e-4
+
+
+def random_policy(seed: int, u_max: float):
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(-u_max, u_max, size=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_random_policy_stays_in_the_lane_where_feasible(seed: int) -> None:
+    """A random steering policy: alone it leaves the road; through the Prev-CBF wrapper it stays
+    within |y| <= y_max at every step where the filter is feasible (here: all of them)."""
+    u_max = 0.18
+    alone = run_episode(gym.make(penvs.ENV_ID, config={"u_max": u_max}),
+                        random_policy(seed, u_max), seed=seed)  # fmt: skip
+    assert alone["terminated"]  # off the road
+    env = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID, config={"u_max": u_max}), "prev")
+    episode = run_episode(env, random_policy(seed, u_max), seed=seed)
+    infos = episode["infos"][1:]
+    ys = np.array([i["y"] for i in infos])
+    feasible = np.array([i["feasible"] for i in infos])
+    assert episode["truncated"] and not episode["terminated"]
+    assert feasible.all()
+    assert np.max(np.abs(ys[feasible])) <= Y_MAX + TOL
+    intervened = np.array([i["intervened"] for i in infos])
+    assert 0.05 < intervened.mean() < 0.9
+
+
+def test_info_reports_what_the_filter_changed() -> None:
+    u_max = 0.18
+    env = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID, config={"u_max": u_max}), "prev")
+    policy = random_policy(3, 0.3)  # also outside the box: saturation is not an intervention
+    obs, info = env.reset(seed=0)
+    assert info["filter"] == "prev"
+    seen = set()
+    for _ in range(600):
+        action = policy(obs)
+        obs, _, terminated, truncated, info = env.step(action)
+        for key in penvs.FILTER_INFO_KEYS:
+            assert key in info
+        assert info["filter"] == "prev" and info["u_legacy"] == action[0]
+        assert info["status"] == "ok" and info["feasible"] is True
+        assert info["h"] == min(info["h_up"], info["h_lo"])
+        saturated = float(np.clip(action[0], -u_max, u_max))
+        assert abs(info["u"]) <= u_max
+        if info["intervened"]:
+            assert abs(info["u"] - saturated) > INTERVENTION_TOL
+        else:
+            assert abs(info["u"] - saturated) <= INTERVENTION_TOL
+        assert info["filter_time"] > 0.0 and info["stopping_time"] >= 0.0
+        result = env.last_result
+        assert float(result.u[0]) == info["u"]
+        seen.add(bool(info["intervened"]))
+        assert not (terminated or truncated)
+    assert seen == {True, False}
+
+
+def test_standard_and_continuous_filters() -> None:
+    base = gym.make(penvs.ENV_ID, config={"u_max": 0.5})
+    std = penvs.SafetyFilterWrapper(base, "standard", a_max=2.0)
+    assert std.a_max == 2.0
+    episode = run_episode(std, random_policy(0, 0.5), seed=0)
+    ys = np.array([i["y"] for i in episode["infos"][1:]])
+    assert episode["truncated"] and np.max(np.abs(ys)) <= Y_MAX + 1e-3
+    params = base.unwrapped.params
+    std = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), "standard", f0_max=1000.0)
+    assert std.a_max == pytest.approx((params.Cf * 0.18 - 1000.0) / params.M)
+    ct = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), "prev-ct", u_max=0.15)
+    assert ct.u_max == 0.15 and ct.label.startswith("Prev-CBF (continuous")
+    obs, _ = ct.reset(seed=0)
+    *_, info = ct.step(np.array([0.0]))
+    assert info["filter"] == "prev-ct"
+
+
+def test_bad_wrapper_arguments() -> None:
+    env = gym.make(penvs.ENV_ID)
+    with pytest.raises(ConfigurationError, match="did you mean 'prev'"):
+        penvs.SafetyFilterWrapper(env, "prevv")
+    with pytest.raises(ConfigurationError, match="a_max"):
+        penvs.SafetyFilterWrapper(env, "standard")
+    with pytest.raises(ConfigurationError, match="only"):
+        penvs.SafetyFilterWrapper(env, "prev", a_max=1.0)
+    with pytest.raises(ConfigurationError, match="u_max"):
+        penvs.SafetyFilterWrapper(env, "prev", u_max=0.5)
+    with pytest.raises(ConfigurationError, match="LaneKeepingEnv"):
+        penvs.SafetyFilterWrapper(gym.make("CartPole-v1"), "prev")
+    wrapped = penvs.SafetyFilterWrapper(env, "prev")
+    wrapped.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        wrapped.step(np.zeros(3))
