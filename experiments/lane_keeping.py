@@ -53,6 +53,7 @@ from prevlane.plants.bicycle import BicycleParams, LateralState
 from prevlane.sim import SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
 from roads import Road, load_road, make_road
+from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
 
 __all__ = [
     "DEFAULT_FILTERS",
@@ -72,24 +73,7 @@ FILTERS = ("none", "standard", "prev", "prev-ct")
 DEFAULT_FILTERS = ("none", "standard", "prev")
 #: The input bounds (rad) of the paper's Fig. 3.
 PAPER_U_MAX = (0.1, 0.18, 0.5)
-#: The default road generator.
-DEFAULT_ROAD = "s-curve"
-#: Generator parameters used when ``road_params`` is not given (chosen so that the default LQR
-#: leaves the lane at 20 m/s; ``random`` is designed for 14 m/s, so its curves are sharp for 20).
-ROAD_DEFAULTS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
-    {
-        "s-curve": MappingProxyType(
-            {"radius": 80.0, "angle": 1.0, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
-        ),
-        "arc": MappingProxyType(
-            {"radius": 80.0, "angle": 1.5, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
-        ),
-        "random": MappingProxyType({"length": 600.0, "design_speed": 14.0}),
-        "straight": MappingProxyType({"length": 200.0}),
-    }
-)  # fmt: skip
+
 #: Upper limit (s) of the default duration ``road.length / v0``.
 MAX_DURATION = 120.0
 #: ``departure_time`` is the first time ``|y| > y_max + DEPARTURE_TOL`` (m): unlike the metric

@@ -56,28 +56,11 @@ from prevlane._validation import reject_unknown_keys
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import BicycleParams
 from roads import Road
+from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
 
 __all__ = ["DEFAULT_ROAD", "MAX_DURATION", "ROAD_DEFAULTS", "LaneKeepingConfig"]
 
-#: Default road generator (the lane-keeping experiment's).
-DEFAULT_ROAD = "s-curve"
-#: Generator parameters used when ``road_params`` is None. The same values as
-#: ``experiments.lane_keeping.ROAD_DEFAULTS`` (a test keeps them equal; the core may not import
-#: ``experiments``).
-ROAD_DEFAULTS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
-    {
-        "s-curve": MappingProxyType(
-            {"radius": 80.0, "angle": 1.0, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
-        ),
-        "arc": MappingProxyType(
-            {"radius": 80.0, "angle": 1.5, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
-        ),
-        "random": MappingProxyType({"length": 600.0, "design_speed": 14.0}),
-        "straight": MappingProxyType({"length": 200.0}),
-    }
-)  # fmt: skip
+
 #: Upper limit (s) of the default duration ``road.length / v0``.
 MAX_DURATION = 120.0
 
