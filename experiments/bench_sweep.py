@@ -1,0 +1,273 @@
+"""Benchmark of sweeps: ``prevlane bench sweep``.
+
+(a) Throughput: the same sweep (random roads x 2 input bounds x the standard CBF and the
+    sampled-data Prev-CBF, lane keeping at 20 m/s, 100 Hz) run in process and on a local Dask
+    cluster of ``--dask-workers`` worker processes (default 2, one thread each), both through
+    :func:`experiments.sweep.run_sweep` into a temporary directory (Parquet writes included).
+    Reported: episodes (runs) per second of each and their ratio, the best of ``--rounds``
+    alternations; cluster start and worker imports are excluded (printed apart). The results
+    are compared row for row (timing columns aside). A control measures how many CPUs
+    ``--dask-workers`` busy processes get before and after (``cpu_capacity``): other load on
+    the machine lowers it, and the ratio with it.
+(b) One episode: 30 s of lane keeping at 100 Hz (3000 steps, 3 s preview every 10 ms) with the
+    Prev-CBF on a 600 m random road, no rendering: the closed-loop simulation alone (the LQR-alone
+    reference run the F0 bound needs is computed once beforehand), median over ``--repeats``;
+    the full record (``run_one``: simulation + metrics) is timed too, and ``prev-ct`` and the
+    standard CBF for comparison.
+
+Targets (printed with PASS/FAIL): ratio >= 1.7 on 2 workers, and the Prev-CBF episode <= 0.15 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from typing import Any
+
+#: Targets printed with PASS/FAIL.
+TARGET_RATIO = 1.7
+TARGET_EPISODE_S = 0.15
+
+COMMAND_GROUP = "bench"
+
+
+def _single_thread_blas() -> contextlib.AbstractContextManager[Any]:
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def bench_spec(roads: int, duration: float):
+    """The sweep of (a): ``roads`` random roads x u_max (0.1, 0.18) x (standard, prev)."""
+    from experiments.sweep.spec import parse_spec
+
+    return parse_spec({
+        "name": "bench", "plant": "lane-keeping", "duration": duration,
+        "road": {"generator": "random", "seeds": {"start": 0, "count": roads},
+                 "params": {"length": 320.0, "design_speed": 12.0,
+                            "straight_length": [10.0, 40.0]}},
+        "grid": {"v0": 20.0, "u_max": [0.1, 0.18], "filters": ["standard", "prev"],
+                 "dt": 0.01},
+    })  # fmt: skip
+
+
+def throughput_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2,
+                         rounds: int = 2) -> dict[str, Any]:  # fmt: skip
+    """(a): episodes per second in process and on a local Dask cluster.
+
+    ``rounds`` alternations (in process, Dask, in process, ...) on one cluster; the best round
+    of each counts (other load on the machine only ever slows a round down). Worker caches are
+    cleared between rounds.
+    """
+    import dask
+    from distributed import Client, LocalCluster
+
+    from experiments.sweep import TIMING_COLUMNS, read_results, run_sweep
+    from experiments.sweep.runner import LOCAL_CLUSTER_CONFIG
+    from experiments.sweep.worker import clear_cache
+
+    spec = bench_spec(roads, duration)
+    out: dict[str, Any] = {"runs": spec.n_runs, "episode_duration_s": duration,
+                           "dask_workers": dask_workers, "rounds": rounds}  # fmt: skip
+    inline_rates, dask_rates, failed = [], [], 0
+    with tempfile.TemporaryDirectory(prefix="prevlane-bench-sweep-") as tmp:
+        start = time.perf_counter()
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):
+            cluster = LocalCluster(n_workers=dask_workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0")  # fmt: skip
+        try:
+            with Client(cluster) as client:
+                out["cluster_start_s"] = time.perf_counter() - start
+                for i in range(rounds):
+                    clear_cache()
+                    inline = run_sweep(spec, os.path.join(tmp, f"inline{i}"), progress=False)
+                    client.run(clear_cache)
+                    on_dask = run_sweep(spec, os.path.join(tmp, f"dask{i}"), client=client,
+                                        progress=False)  # fmt: skip
+                    if i == 0:
+                        out["dask_worker_startup_s"] = on_dask.startup_s
+                    inline_rates.append(inline.episodes_per_s)
+                    dask_rates.append(on_dask.episodes_per_s)
+                    failed += inline.failed + inline.lost + on_dask.failed + on_dask.lost
+        finally:
+            cluster.close()
+        out["episodes_per_s_in_process"] = max(inline_rates)
+        out["episodes_per_s_dask"] = max(dask_rates)
+        out["episodes_per_s_in_process_rounds"] = inline_rates
+        out["episodes_per_s_dask_rounds"] = dask_rates
+        out["in_process_s"] = spec.n_runs / out["episodes_per_s_in_process"]
+        out["dask_s"] = spec.n_runs / out["episodes_per_s_dask"]
+        out["ratio"] = out["episodes_per_s_dask"] / out["episodes_per_s_in_process"]
+        a = read_results(os.path.join(tmp, "inline0")).drop(columns=list(TIMING_COLUMNS))
+        b = read_results(os.path.join(tmp, "dask0")).drop(columns=list(TIMING_COLUMNS))
+        a = a.sort_values("run_id").reset_index(drop=True)
+        b = b.sort_values("run_id").reset_index(drop=True)[list(a.columns)]
+        out["identical_results"] = bool(a.shape == b.shape and a.equals(b))
+        out["failed_runs"] = failed
+    return out
+
+
+def _busy_loop(n: int) -> float:
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(n):
+        total += i
+    return time.perf_counter() - t0
+
+
+def cpu_capacity(processes: int = 2, n: int = 8_000_000) -> float:
+    """How many CPUs ``processes`` busy processes get: ``processes * t_alone / t_together``.
+
+    A control for (a): about ``processes`` on an idle machine with that many cores; lower when
+    other work (or a hypervisor) takes CPU time, which caps the Dask speed-up the same way.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=processes) as pool:
+        list(pool.map(_busy_loop, [1000] * processes))  # start the processes
+        alone = min(pool.submit(_busy_loop, n).result() for _ in range(2))
+        together = list(pool.map(_busy_loop, [n] * processes))
+    return processes * alone / statistics.mean(together)
+
+
+def episode_benchmark(repeats: int = 7, u_max: float = 0.18) -> dict[str, Any]:
+    """(b): one 30 s lane-keeping episode at 100 Hz per filter (median of ``repeats``)."""
+    from experiments.lane_keeping import LaneKeepingExperiment
+
+    experiment = LaneKeepingExperiment(
+        road="random", road_seed=0, road_params={"length": 600.0, "design_speed": 14.0},
+        v0=20.0, dt=0.01, duration=30.0, preview_horizon=3.0, preview_step=0.01,
+        u_max_values=(u_max,), filters=("prev",),
+    )  # fmt: skip
+    out: dict[str, Any] = {"episode_steps": experiment.config().n_steps, "episode_u_max": u_max}
+    with _single_thread_blas():
+        _ = experiment.reference  # the LQR-alone run behind the F0 bound: once
+        for name in ("prev", "prev-ct", "standard"):
+            times = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                experiment.run_trajectory(name, u_max)
+                times.append(time.perf_counter() - t0)
+            key = name.replace("-", "_")
+            out[f"episode_{key}_s_median"] = statistics.median(times)
+            out[f"episode_{key}_s_min"] = min(times)
+        times = []
+        for _ in range(max(3, repeats // 2)):
+            t0 = time.perf_counter()
+            record, _ = experiment.run_one("prev", u_max)
+            times.append(time.perf_counter() - t0)
+        out["episode_prev_run_one_s_median"] = statistics.median(times)
+        out["episode_prev_safe"] = record.get("safe")
+    return out
+
+
+def run_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2,
+                  repeats: int = 7, rounds: int = 2) -> dict[str, Any]:  # fmt: skip
+    import numpy
+
+    result: dict[str, Any] = {
+        "python": platform.python_version(), "numpy": numpy.__version__,
+        "cpu_count": os.cpu_count(),
+    }  # fmt: skip
+    result.update(episode_benchmark(repeats))
+    before = cpu_capacity(dask_workers)
+    result.update(throughput_benchmark(roads, duration, dask_workers, rounds))
+    result["cpu_capacity"] = [before, cpu_capacity(dask_workers)]
+    return result
+
+
+def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
+    return [
+        (f"Dask ({result['dask_workers']} workers) / in process >= {TARGET_RATIO:g}",
+         result["ratio"] >= TARGET_RATIO, f"{result['ratio']:.2f}"),
+        (f"30 s Prev-CBF episode at 100 Hz <= {TARGET_EPISODE_S:g} s (median)",
+         result["episode_prev_s_median"] <= TARGET_EPISODE_S,
+         f"{result['episode_prev_s_median']:.3f} s"),
+        ("identical results in process and on Dask", result["identical_results"],
+         "yes" if result["identical_results"] else "no"),
+    ]  # fmt: skip
+
+
+def format_report(result: dict[str, Any]) -> str:
+    r = result
+    lines = [
+        f"prevlane sweep benchmark: python {r['python']}, numpy {r['numpy']}, "
+        f"{r['cpu_count']} CPUs",
+        "",
+        f"(a) {r['runs']} lane-keeping runs of {r['episode_duration_s']:g} s at 100 Hz "
+        f"(random roads x u_max 0.1, 0.18 x standard, prev); best of {r['rounds']} rounds",
+        f"    in process:          {r['episodes_per_s_in_process']:7.2f} episodes/s "
+        f"({r['in_process_s']:.1f} s)",
+        f"    Dask, {r['dask_workers']} workers:      {r['episodes_per_s_dask']:7.2f} episodes/s "
+        f"({r['dask_s']:.1f} s; + {r['cluster_start_s']:.1f} s cluster start, "
+        f"{r['dask_worker_startup_s']:.1f} s worker imports)",
+        "    rounds (episodes/s): in process "
+        + ", ".join(f"{v:.2f}" for v in r["episodes_per_s_in_process_rounds"])
+        + "; Dask " + ", ".join(f"{v:.2f}" for v in r["episodes_per_s_dask_rounds"]),
+        f"    ratio: {r['ratio']:.2f}; identical results: {r['identical_results']}; "
+        f"failed runs: {r['failed_runs']}",
+        f"    control: {r['dask_workers']} busy processes got {r['cpu_capacity'][0]:.2f} CPUs "
+        f"before and {r['cpu_capacity'][1]:.2f} after",
+        "",
+        f"(b) one 30 s episode at 100 Hz ({r['episode_steps']} steps, u_max = "
+        f"{r['episode_u_max']:g} rad), simulation only, median (min):",
+    ]
+    for label, key in (("Prev-CBF (sampled, prev)", "prev"),
+                       ("Prev-CBF (continuous, prev-ct)", "prev_ct"),
+                       ("standard CBF", "standard")):  # fmt: skip
+        lines.append(f"    {label:<32}{r[f'episode_{key}_s_median']:.3f} s "
+                     f"({r[f'episode_{key}_s_min']:.3f} s)")  # fmt: skip
+    full = r["episode_prev_run_one_s_median"]
+    lines.append(f"    {'prev with metrics (run_one)':<32}{full:.3f} s")
+    lines.append("")
+    for text, passed, measured in target_checks(r):
+        lines.append(f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})")
+    return "\n".join(lines)
+
+
+def _run(args: argparse.Namespace) -> int:
+    result = run_benchmark(roads=args.roads, duration=args.duration,
+                           dask_workers=args.dask_workers, repeats=args.repeats,
+                           rounds=args.rounds)  # fmt: skip
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_report(result))
+    sys.stdout.flush()
+    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
+        return 1
+    return 0
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``sweep`` under ``prevlane bench``."""
+    parser = subparsers.add_parser(
+        "sweep",
+        help="episodes/s in process vs on a local Dask cluster; time of a 30 s episode",
+        description=__doc__.split("\n\n")[0] if __doc__ else None,
+    )
+    parser.add_argument("--roads", type=int, default=16,
+                        help="random roads in the throughput sweep (4 runs each; default 16)")
+    parser.add_argument("--duration", type=float, default=10.0,
+                        help="simulated time per throughput run (s; default 10)")
+    parser.add_argument("--dask-workers", type=int, default=2,
+                        help="worker processes of the local Dask cluster (default 2)")
+    parser.add_argument("--repeats", type=int, default=7,
+                        help="repeats of the 30 s episode (default 7)")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="alternations in process / Dask; the best of each counts "
+                        "(default 2)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--strict", action="store_true",
+                        help="exit with status 1 if a target fails")
+    parser.set_defaults(func=_run)
+    return parser

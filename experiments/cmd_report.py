@@ -1,0 +1,68 @@
+"""``prevlane report DIR``: figures, summary tables and a Markdown report of a sweep.
+
+Reads the results stored by ``prevlane sweep`` in ``DIR/runs/`` and writes
+``DIR/figures/*.png`` (fraction safe and intervention L1 against u_max per filter, first
+intervention and stopping-time distributions, filter compute time), ``DIR/summary.csv``,
+``DIR/summary.md`` and ``DIR/report.md`` (which embeds the figures and links the videos found in
+``DIR/videos/``). ``--video RUN_ID`` first renders ``DIR/videos/RUN_ID.mp4`` of that run with
+``prevlane render`` (highway-env, offscreen).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    parser = subparsers.add_parser(
+        "report",
+        help="figures, summary table (CSV, Markdown) and report.md of a sweep directory",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("dir", type=Path, help="output directory of prevlane sweep")
+    parser.add_argument("--pdf", action="store_true", help="also save the figures as PDF")
+    parser.add_argument("--title", default=None, help="title of report.md")
+    parser.add_argument("--csv", type=Path, default=None, metavar="FILE",
+                        help="also write every stored row (one per run) to FILE as CSV")
+    parser.add_argument("--video", action="append", default=None, metavar="RUN_ID",
+                        help="render DIR/videos/RUN_ID.mp4 of a lane-keeping run with prevlane "
+                        "render first (repeatable; needs highway-env)")
+    parser.add_argument("--fps", type=float, default=25.0, help="frames per second of --video")
+    parser.set_defaults(func=run)
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments.sweep.report import build_report
+    from experiments.sweep.store import read_results
+
+    if not (args.dir / "runs").is_dir():
+        print(f"prevlane report: error: {str(args.dir)!r} holds no sweep results "
+              f"(no {str(args.dir / 'runs')!r}; run prevlane sweep SPEC --out {args.dir})",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if args.video:
+        from experiments.sweep.report import render_run_videos
+        from prevlane.errors import ConfigurationError
+
+        try:
+            for path in render_run_videos(args.dir, args.video, fps=args.fps):
+                print(f"video:   {path}")
+        except (LookupError, RuntimeError, ConfigurationError, OSError) as exc:
+            message = exc.args[0] if isinstance(exc, LookupError) and exc.args else exc
+            print(f"prevlane report: error: {message}", file=sys.stderr)
+            return 2
+    report = build_report(args.dir, pdf=args.pdf, title=args.title)
+    if args.csv is not None:
+        read_results(args.dir).to_csv(args.csv, index=False)
+        print(f"rows:    {args.csv}")
+    print(f"report:  {report.report} ({report.n_rows} runs)")
+    print(f"summary: {report.summary_csv}, {report.summary_md}")
+    for path in report.figures.values():
+        print(f"figure:  {path}")
+    for path in report.videos:
+        print(f"video:   {path}")
+    return 0

@@ -1,0 +1,350 @@
+"""Running a sweep: in process, on a local process pool, or on a Dask distributed cluster.
+
+:func:`run_sweep` expands the spec, skips the runs already stored in the output directory
+(status ``ok`` or ``error``; ``lost`` runs always, ``error`` runs with ``retry_failed``), sends
+the rest as batches to an executor and stores every batch's rows as soon as it comes back
+(:class:`~.store.ResultStore`, kill-safe). A batch is at most ``batch_size`` runs that share an
+experiment (same road, speed, control period, preview horizon, alpha and plant options), so
+the worker builds the road and the LQR-alone reference run once for them.
+
+Executors:
+
+- in process (default): runs one by one; each run is stored as it finishes;
+- ``workers=N``: a :class:`concurrent.futures.ProcessPoolExecutor` of N processes;
+- ``scheduler=ADDRESS``: an existing Dask cluster (``distributed.Client(ADDRESS)``); the
+  workers must be able to import ``experiments`` (the same prevlane installed) and read road
+  files at the paths the driver sees;
+- ``dask_local=N``: a ``distributed.LocalCluster(n_workers=N, threads_per_worker=1,
+  processes=True)`` started for the sweep and closed after it;
+- ``client=``: a ``distributed.Client`` the caller manages (tests, benchmarks).
+
+With a pool or a cluster a batch is stored when it comes back, so a kill loses at most the runs
+of the batches in flight (never a run that was stored). Results do not depend on the executor:
+every run is a pure function of its parameters (the timing columns of
+:data:`~.worker.TIMING_COLUMNS` aside).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from experiments.sweep.spec import Run, SweepSpec
+from experiments.sweep.store import ResultStore, read_status
+from experiments.sweep.worker import (
+    execute_batch,
+    execute_run,
+    one_blas_thread,
+    parameter_columns,
+)
+from prevlane.errors import ConfigurationError
+
+__all__ = ["DEFAULT_BATCH_SIZE", "SweepResult", "make_batches", "run_sweep"]
+
+log = logging.getLogger(__name__)
+
+#: Largest number of runs sent to a worker as one task.
+DEFAULT_BATCH_SIZE = 8
+#: Dask settings of the clusters started here (``dask_local``; an existing cluster keeps its
+#: own). The worker's statistical profiler (a sample every 10 ms) and the event-loop wake-ups
+#: (tick 20 ms, system and memory monitors 0.5 s and 0.1 s) take the GIL from the simulation
+#: thread; a sweep needs none of them at that rate (they cost the driver about 40 % more CPU).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+#: Part files written before they are merged into one during a sweep.
+COMPACT_EVERY = 256
+
+
+@dataclass
+class SweepResult:
+    """What one call of :func:`run_sweep` did.
+
+    ``startup_s``: starting the executor (cluster start aside: imports on the workers);
+    ``elapsed_s``: from the first task sent to the last row stored.
+    """
+
+    out_dir: Path
+    mode: str
+    n_runs: int
+    skipped: int
+    executed: int = 0
+    ok: int = 0
+    failed: int = 0
+    lost: int = 0
+    elapsed_s: float = 0.0
+    startup_s: float = 0.0
+    interrupted: bool = False
+    failures: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def episodes_per_s(self) -> float:
+        return self.executed / self.elapsed_s if self.elapsed_s > 0 else float("nan")
+
+
+def make_batches(
+    runs: Sequence[Run], batch_size: int = DEFAULT_BATCH_SIZE, min_batches: int = 1
+) -> list[list[Run]]:
+    """Runs sharing :attr:`Run.group_key` in batches of at most ``batch_size`` (as even as
+    possible), split further until there are ``min_batches`` (to keep every worker busy)."""
+    for name, value in (("batch_size", batch_size), ("min_batches", min_batches)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
+    groups: dict[str, list[Run]] = {}
+    for run in runs:
+        groups.setdefault(run.group_key, []).append(run)
+    batches = []
+    for group in groups.values():
+        batches.extend(_split(group, math.ceil(len(group) / batch_size)))
+    while len(batches) < min_batches:
+        largest = max(range(len(batches)), key=lambda i: len(batches[i]), default=None)
+        if largest is None or len(batches[largest]) < 2:
+            break
+        batches[largest : largest + 1] = _split(batches[largest], 2)
+    return batches
+
+
+def _split(runs: list[Run], parts: int) -> list[list[Run]]:
+    size, extra = divmod(len(runs), parts)
+    out, start = [], 0
+    for i in range(parts):
+        stop = start + size + (i < extra)
+        out.append(runs[start:stop])
+        start = stop
+    return out
+
+
+def _lost_rows(batch: Sequence[Run], exc: BaseException) -> list[dict[str, Any]]:
+    rows = []
+    for run in batch:
+        row = parameter_columns(run)
+        row.update(run_id=run.run_id, sweep=run.sweep, status="lost",
+                   error_type=type(exc).__name__, error=str(exc) or repr(exc),
+                   wall_time_s=None, finished_at=time.time(), worker=None)  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+# -- executors -----------------------------------------------------------------------------------
+
+
+class _Inline(AbstractContextManager):
+    mode = "in process"
+    n_workers = 1
+
+    def start(self) -> None:
+        return None
+
+    def results(self, batches: list[list[Run]]) -> Iterator[list[dict[str, Any]]]:
+        with one_blas_thread():
+            for batch in batches:
+                for run in batch:
+                    yield [execute_run(run)]
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+class _Pool(AbstractContextManager):
+    def __init__(self, workers: int) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.mode = f"process pool of {workers}"
+        self.workers = self.n_workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers)
+
+    def start(self) -> None:
+        from experiments.sweep.worker import warm_up
+
+        for future in [self.pool.submit(warm_up) for _ in range(self.workers)]:
+            future.result()
+
+    def results(self, batches: list[list[Run]]) -> Iterator[list[dict[str, Any]]]:
+        from concurrent.futures import as_completed
+
+        futures = {self.pool.submit(execute_batch, batch): batch for batch in batches}
+        for future in as_completed(futures):
+            batch = futures.pop(future)
+            try:
+                yield future.result()
+            except Exception as exc:  # the process died (BrokenProcessPool) or pickling failed
+                yield _lost_rows(batch, exc)
+
+    def __exit__(self, *exc: object) -> None:
+        self.pool.shutdown(wait=exc[0] is None, cancel_futures=True)
+
+
+class _Dask(AbstractContextManager):
+    def __init__(self, client: Any = None, scheduler: str | None = None,
+                 dask_local: int | None = None) -> None:  # fmt: skip
+        from distributed import Client
+
+        self.cluster = None
+        self.own_client = client is None
+        if client is not None:
+            self.client = client
+            self.mode = f"Dask cluster {client.scheduler.address}"
+        elif scheduler is not None:
+            self.client = Client(scheduler, timeout="30s")
+            self.mode = f"Dask cluster {scheduler}"
+        else:
+            import dask
+            from distributed import LocalCluster
+
+            with dask.config.set(LOCAL_CLUSTER_CONFIG):
+                self.cluster = LocalCluster(n_workers=dask_local, threads_per_worker=1,
+                                            processes=True, dashboard_address=":0")  # fmt: skip
+            self.client = Client(self.cluster)
+            self.mode = f"local Dask cluster of {dask_local} workers"
+            log.info("Dask dashboard: %s", self.client.dashboard_link)
+        self.futures: list[Any] = []
+        self.n_workers = 1
+
+    def start(self) -> None:
+        """Import the plant modules on every worker (fails early if they cannot)."""
+        from experiments.sweep.worker import warm_up
+
+        self.client.run(warm_up)
+        self.n_workers = max(1, sum(self.client.nthreads().values()))
+
+    def results(self, batches: list[list[Run]]) -> Iterator[list[dict[str, Any]]]:
+        from distributed import as_completed
+
+        futures = {}
+        for batch in batches:
+            future = self.client.submit(execute_batch, batch, pure=False)
+            futures[future.key] = (future, batch)
+        self.futures = [f for f, _ in futures.values()]
+        for future in as_completed(self.futures):
+            _, batch = futures.pop(future.key)
+            try:
+                rows = future.result()
+            except Exception as exc:  # KilledWorker, CommClosedError, ...
+                rows = _lost_rows(batch, exc)
+            future.release()
+            yield rows
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            if self.futures:
+                self.client.cancel(self.futures)
+        except Exception:  # noqa: BLE001 - closing anyway
+            pass
+        if self.own_client:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _executor(workers: int | None, scheduler: str | None, dask_local: int | None,
+              client: Any) -> AbstractContextManager:  # fmt: skip
+    chosen = [name for name, value in (("workers", workers), ("scheduler", scheduler),
+                                       ("dask_local", dask_local), ("client", client))
+              if value is not None]  # fmt: skip
+    if len(chosen) > 1:
+        raise ConfigurationError(f"choose one executor, got {chosen}")
+    for name, value in (("workers", workers), ("dask_local", dask_local)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                  or value < 1):  # fmt: skip
+            raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
+    if workers is not None:
+        return _Pool(workers)
+    if scheduler is not None or dask_local is not None or client is not None:
+        return _Dask(client=client, scheduler=scheduler, dask_local=dask_local)
+    return _Inline()
+
+
+# -- the sweep -----------------------------------------------------------------------------------
+
+
+def plan(spec: SweepSpec, out_dir: str | Path, retry_failed: bool = False
+         ) -> tuple[list[Run], list[Run]]:  # fmt: skip
+    """``(all runs, runs still to do)`` given what ``out_dir`` holds."""
+    runs = spec.runs()
+    stored = read_status(out_dir)
+    keep = {"ok"} if retry_failed else {"ok", "error"}
+    todo = [r for r in runs if stored.get(r.run_id) not in keep]
+    return runs, todo
+
+
+def run_sweep(
+    spec: SweepSpec,
+    out_dir: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dask_local: int | None = None,
+    client: Any = None,
+    batch_size: int = DEFAULT_BATCH_SIZE,
+    retry_failed: bool = False,
+    progress: bool = True,
+    compact: bool = True,
+) -> SweepResult:
+    """Run the runs of ``spec`` not yet stored in ``out_dir`` (see the module docstring).
+
+    A ``KeyboardInterrupt`` stops the sweep after storing what came back; the result then has
+    ``interrupted = True``. ``progress``: a tqdm bar on stderr (runs done, rate, time left).
+    """
+    out = Path(out_dir)
+    store = ResultStore(out)
+    with store:
+        runs, todo = plan(spec, out, retry_failed)
+        store.write_json("sweep.json", {
+            "name": spec.name, "plant": spec.plant, "description": spec.description,
+            "n_runs": len(runs), "spec": spec.source,
+            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        })  # fmt: skip
+        executor = _executor(workers, scheduler, dask_local, client) if todo else _Inline()
+        result = SweepResult(out, executor.mode, len(runs), len(runs) - len(todo))
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(runs), initial=result.skipped, unit="run", file=sys.stderr,
+                   desc=spec.name, disable=not progress, dynamic_ncols=True,
+                   smoothing=0.05)  # fmt: skip
+        written = 0
+        start = time.perf_counter()
+        try:
+            with executor:
+                executor.start()
+                result.startup_s = time.perf_counter() - start
+                # in process: any batching; else at least 4 tasks per worker (load balance)
+                min_batches = 1 if executor.n_workers == 1 else 4 * executor.n_workers
+                batches = make_batches(todo, batch_size, min_batches)
+                start = time.perf_counter()
+                for rows in executor.results(batches):
+                    store.write(rows)
+                    written += 1
+                    for row in rows:
+                        status = row.get("status")
+                        result.executed += 1
+                        if status == "ok":
+                            result.ok += 1
+                        else:
+                            result.failed += status == "error"
+                            result.lost += status == "lost"
+                            if len(result.failures) < 20:
+                                result.failures.append({k: row.get(k) for k in (
+                                    "run_id", "status", "error_type", "error")})  # fmt: skip
+                    bar.update(len(rows))
+                    if result.failed or result.lost:
+                        bar.set_postfix(failed=result.failed + result.lost, refresh=False)
+                    if compact and written % COMPACT_EVERY == 0:
+                        store.compact()
+        except KeyboardInterrupt:
+            result.interrupted = True
+        finally:
+            bar.close()
+            result.elapsed_s = time.perf_counter() - start
+        if compact and not result.interrupted:
+            store.compact()
+    return result

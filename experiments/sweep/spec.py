@@ -1,0 +1,537 @@
+"""Declarative sweep specifications (TOML) and their expansion into runs.
+
+A spec is a TOML file (read with :mod:`tomllib`)::
+
+    name = "example"            # optional; default: the file name without .toml
+    plant = "lane-keeping"      # or "exoskeleton"
+    duration = 10.0             # s; lane keeping: omit for road length / v0 (capped)
+    preview_step = 0.01         # s, sampling step of the preview
+
+    [[road]]                    # one or more road sources ([road] or [[road]]; lane keeping)
+    generator = "random"        # roads.ROAD_GENERATORS: straight, arc, s-curve, random
+    seeds = {start = 0, count = 1000}   # or a list [0, 1, 7]; random generators only
+    params = {length = 400.0, design_speed = 14.0}   # generator parameters (optional)
+
+    [[road]]
+    files = ["roads/*.json"]    # road files (globs), relative to the spec's folder
+
+    [grid]                      # every entry: a value or a list of values
+    v0 = [15.0, 20.0]           # m/s (lane keeping only)
+    u_max = [0.1, 0.18, 0.5]    # rad (lane keeping) or N m (exoskeleton)
+    filters = ["none", "standard", "prev", "prev-ct"]
+    alpha = [10.0]              # gain of alpha(h) = alpha h (1/s)
+    dt = [0.01]                 # control period (s)
+    preview_horizon = [3.0]     # s
+
+    [options]                   # plant options ([[options]] to sweep several configurations)
+    f0_bound = "state-bounds"   # lane keeping: f0_bound, lqr = {q = [...], r = ...}, nu_max,
+                                # r_max; exoskeleton: edot_max (number or "derived"),
+                                # tau_amplitude
+
+One *run* is one options table x road x v0 x dt x preview_horizon x alpha x u_max x filter. Its
+:attr:`Run.params` (a JSON-able dict of every parameter, defaults filled in, so that writing a
+default explicitly gives the same run) identifies it: :attr:`Run.run_id` is the first 16 hex
+digits of the SHA-256 of its canonical JSON (sorted keys, no spaces). A road file enters the id by
+its name as written in the spec and the SHA-256 of its content, not by its absolute path.
+
+Structure, key names and parameter values of the grid are checked when the spec is loaded; keys
+that are not recognised raise :class:`UnknownSpecKeyError` naming the key path, the closest valid
+key and the valid ones. Road generator parameter *values* are checked when a run is executed
+(by :func:`roads.make_road`): a bad one makes the runs of that road fail, recorded as failed runs.
+"""
+
+from __future__ import annotations
+
+import glob
+import hashlib
+import inspect
+import json
+import math
+import tomllib
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from difflib import get_close_matches
+from functools import cached_property
+from itertools import product
+from pathlib import Path
+from typing import Any
+
+from prevlane.errors import ConfigurationError, UnknownKeyError
+
+__all__ = [
+    "PLANTS",
+    "RoadSource",
+    "Run",
+    "SpecError",
+    "SweepSpec",
+    "UnknownSpecKeyError",
+    "canonical_json",
+    "load_spec",
+    "parse_spec",
+    "run_id_of",
+]
+
+#: Plant names of a spec.
+PLANTS = ("lane-keeping", "exoskeleton")
+
+TOP_KEYS = ("name", "description", "plant", "duration", "preview_step", "road", "grid", "options")
+ROAD_KEYS = ("generator", "seeds", "params", "files")
+GRID_KEYS = {
+    "lane-keeping": ("v0", "u_max", "filters", "alpha", "dt", "preview_horizon"),
+    "exoskeleton": ("u_max", "filters", "alpha", "dt", "preview_horizon"),
+}
+OPTION_KEYS = {
+    "lane-keeping": ("f0_bound", "lqr", "nu_max", "r_max"),
+    "exoskeleton": ("edot_max", "tau_amplitude"),
+}
+SEED_RANGE_KEYS = ("start", "count")
+LQR_KEYS = ("q", "r")
+#: Upper limit of runs in one spec (a guard against a typo such as count = 1e9).
+MAX_RUNS = 10_000_000
+
+
+class SpecError(ConfigurationError):
+    """A sweep spec is malformed: the message names the key, the value and what is allowed."""
+
+
+class UnknownSpecKeyError(SpecError, UnknownKeyError):
+    """A sweep spec contains a key that is not recognised."""
+
+
+# -- small validators ----------------------------------------------------------------------------
+
+
+def _check_keys(where: str, data: Mapping[str, Any], valid: Sequence[str]) -> None:
+    unknown = [k for k in data if k not in valid]
+    if not unknown:
+        return
+    hints = []
+    for key in unknown:
+        close = get_close_matches(str(key), list(valid), n=1, cutoff=0.5)
+        hints.append(f"{_path(where, key)!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+    place = f"table [{where}]" if where else "the top level"
+    raise UnknownSpecKeyError(
+        f"unknown key(s) {', '.join(hints)} in {place} of the sweep spec; valid keys are "
+        f"{list(valid)}"
+    )
+
+
+def _path(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else str(key)
+
+
+def _number(where: str, value: Any, *, positive: bool = True) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise SpecError(f"{where} must be a number{' > 0' if positive else ''}, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number) or (positive and number <= 0.0) or number < 0.0:
+        allowed = "finite and > 0" if positive else "finite and >= 0"
+        raise SpecError(f"{where} must be {allowed}, got {value!r}")
+    return number
+
+
+def _values(where: str, value: Any) -> list[Any]:
+    """A grid entry: a value or a non-empty list of distinct values."""
+    values = list(value) if isinstance(value, list) else [value]
+    if not values:
+        raise SpecError(f"{where} must be a value or a non-empty list, got []")
+    seen = set()
+    for v in values:
+        key = json.dumps(v, sort_keys=True)
+        if key in seen:
+            raise SpecError(f"{where} lists {v!r} twice (each value gives distinct runs)")
+        seen.add(key)
+    return values
+
+
+def _table(where: str, value: Any) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise SpecError(f"{where} must be a table, got {value!r}")
+    return value
+
+
+def _tables(where: str, value: Any) -> list[Mapping[str, Any]]:
+    """``[where]`` (one table) or ``[[where]]`` (an array of tables)."""
+    if isinstance(value, Mapping):
+        return [value]
+    if isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value):
+        return list(value)
+    raise SpecError(f"{where} must be a table [{where}] or an array of tables [[{where}]], "
+                    f"got {value!r}")  # fmt: skip
+
+
+def _plain(value: Any) -> Any:
+    """TOML value -> plain JSON-able dicts and lists."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def canonical_json(params: Mapping[str, Any]) -> str:
+    """The canonical JSON text of ``params`` (sorted keys, no spaces) hashed into run ids."""
+    return json.dumps(params, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def run_id_of(params: Mapping[str, Any]) -> str:
+    """First 16 hex digits of the SHA-256 of :func:`canonical_json` of ``params``."""
+    return hashlib.sha256(canonical_json(params).encode()).hexdigest()[:16]
+
+
+# -- the spec ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RoadSource:
+    """One road source: a generator with seeds and parameters, or road files.
+
+    ``seeds``: the seeds of a random generator (``(None,)`` for a deterministic one).
+    ``params``: generator parameters (None: :data:`experiments.lane_keeping.ROAD_DEFAULTS`).
+    ``files``: ``(name as written / matched, absolute path, sha256)`` of each road file.
+    """
+
+    generator: str | None = None
+    seeds: tuple[int | None, ...] = (None,)
+    params: Mapping[str, Any] | None = None
+    files: tuple[tuple[str, str, str], ...] = ()
+
+    def roads(self) -> Iterator[tuple[dict[str, Any], str | None]]:
+        """``(id-bearing road parameters, absolute road file or None)`` of each road."""
+        if self.files:
+            for name, path, sha in self.files:
+                yield (
+                    {"road": None, "road_seed": None, "road_params": None, "road_file": name,
+                     "road_file_sha256": sha},
+                    path,
+                )  # fmt: skip
+            return
+        for seed in self.seeds:
+            yield (
+                {"road": self.generator, "road_seed": seed,
+                 "road_params": None if self.params is None else dict(self.params),
+                 "road_file": None, "road_file_sha256": None},
+                None,
+            )  # fmt: skip
+
+    @property
+    def n_roads(self) -> int:
+        return len(self.files) if self.files else len(self.seeds)
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One run of a sweep: its parameters (JSON-able, id-bearing) and where its road file is.
+
+    ``params`` keys (lane keeping): ``plant, road, road_seed, road_params, road_file,
+    road_file_sha256, v0, u_max, filter, alpha, dt, duration, preview_horizon, preview_step,
+    options``; exoskeleton: ``plant, u_max, filter, alpha, dt, duration, preview_horizon,
+    preview_step, options``. ``road_path``: absolute path of the road file (not in the id).
+    """
+
+    run_id: str
+    params: dict[str, Any]
+    road_path: str | None = None
+    sweep: str = ""
+
+    def __hash__(self) -> int:
+        return hash(self.run_id)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Run) and other.run_id == self.run_id
+
+    @cached_property
+    def group_key(self) -> str:
+        """Runs with the same key share one experiment object (road, reference run, LQR)."""
+        rest = {k: v for k, v in self.params.items() if k not in ("u_max", "filter")}
+        return canonical_json(rest)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated sweep: plant, road sources, grid axes and plant options (SI units).
+
+    Build it with :func:`load_spec` (a TOML file) or :func:`parse_spec` (a mapping); the
+    constructor takes already-validated values. ``runs()`` expands it.
+    """
+
+    name: str
+    plant: str
+    roads: tuple[RoadSource, ...]
+    v0: tuple[float, ...]
+    u_max: tuple[float, ...]
+    filters: tuple[str, ...]
+    alpha: tuple[float, ...]
+    dt: tuple[float, ...]
+    preview_horizon: tuple[float, ...]
+    duration: float | None
+    preview_step: float
+    options: tuple[dict[str, Any], ...]
+    description: str = ""
+    source: str = field(default="", compare=False, repr=False)
+
+    @property
+    def n_runs(self) -> int:
+        roads = sum(r.n_roads for r in self.roads) if self.roads else 1
+        axes = (self.v0, self.u_max, self.filters, self.alpha, self.dt, self.preview_horizon)
+        return roads * len(self.options) * math.prod(max(1, len(a)) for a in axes)
+
+    def runs(self) -> list[Run]:
+        """Every run, in a stable order (options, road, v0, dt, horizon, alpha, u_max, filter)."""
+        out = []
+        roads = [road for source in self.roads for road in source.roads()] or [({}, None)]
+        for options in self.options:
+            for road, path in roads:
+                for v0, dt, horizon, alpha in product(
+                    self.v0 or (None,), self.dt, self.preview_horizon, self.alpha
+                ):
+                    for u_max, name in product(self.u_max, self.filters):
+                        params: dict[str, Any] = {"plant": self.plant, **road}
+                        if self.plant == "lane-keeping":
+                            params["v0"] = v0
+                        params.update(
+                            u_max=u_max, filter=name, alpha=alpha, dt=dt,
+                            duration=self.duration, preview_horizon=horizon,
+                            preview_step=self.preview_step, options=dict(options),
+                        )  # fmt: skip
+                        out.append(Run(run_id_of(params), params, path, self.name))
+        return out
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a TOML sweep spec; road files are relative to its folder."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SpecError(f"cannot read sweep spec {str(path)!r}: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"sweep spec {str(path)!r} is not valid TOML: {exc}") from None
+    return parse_spec(data, base_dir=path.parent, default_name=path.stem, source=text)
+
+
+def parse_spec(
+    data: Mapping[str, Any],
+    base_dir: str | Path = ".",
+    default_name: str = "sweep",
+    source: str = "",
+) -> SweepSpec:
+    """Validate a spec mapping (the parsed TOML) and build the :class:`SweepSpec`."""
+    data = _table("the sweep spec", data)
+    _check_keys("", data, TOP_KEYS)
+    plant = data.get("plant")
+    if plant not in PLANTS:
+        close = get_close_matches(str(plant), PLANTS, n=1, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise SpecError(f"plant must be one of {list(PLANTS)}, got {plant!r}{hint}")
+    name = data.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        raise SpecError(f"name must be a non-empty string, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise SpecError(f"description must be a string, got {description!r}")
+
+    if plant == "lane-keeping":
+        from experiments.lane_keeping import FILTERS, PAPER_U_MAX
+
+        defaults = {"v0": [20.0], "u_max": list(PAPER_U_MAX), "dt": [0.01],
+                    "filters": ["none", "standard", "prev"]}  # fmt: skip
+    else:
+        from experiments.exoskeleton import FILTERS, PAPER_U_MAX
+
+        defaults = {"u_max": list(PAPER_U_MAX), "dt": [1e-3], "filters": list(FILTERS)}
+    from prevlane.classk import DEFAULT_GAMMA
+
+    defaults.update(alpha=[DEFAULT_GAMMA], preview_horizon=[3.0])
+
+    grid = _table("grid", data.get("grid", {}))
+    _check_keys("grid", grid, GRID_KEYS[plant])
+    axes: dict[str, tuple[Any, ...]] = {}
+    for key in GRID_KEYS[plant]:
+        values = _values(f"grid.{key}", grid.get(key, defaults[key]))
+        if key == "filters":
+            for v in values:
+                if v not in FILTERS:
+                    close = get_close_matches(str(v), FILTERS, n=1, cutoff=0.5)
+                    hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    raise SpecError(
+                        f"grid.filters: unknown filter {v!r}{hint}; valid filters for {plant} "
+                        f"are {list(FILTERS)}"
+                    )
+            axes[key] = tuple(values)
+        else:
+            axes[key] = tuple(_number(f"grid.{key}", v) for v in values)
+            if len(set(axes[key])) != len(axes[key]):
+                raise SpecError(f"grid.{key} lists a value twice: {values!r}")
+
+    if "duration" in data:
+        duration: float | None = _number("duration", data["duration"])
+    else:
+        duration = None if plant == "lane-keeping" else 20.0
+    preview_step = _number("preview_step", data.get("preview_step", 0.01))
+    for h in axes["preview_horizon"]:
+        if preview_step > h:
+            raise SpecError(
+                f"preview_step = {preview_step:g} s exceeds grid.preview_horizon = {h:g} s"
+            )
+
+    if plant == "lane-keeping":
+        sources = tuple(
+            _road_source(f"road[{i}]", table, Path(base_dir))
+            for i, table in enumerate(_tables("road", data["road"]))
+        ) if "road" in data else (RoadSource(generator="s-curve"),)  # fmt: skip
+    else:
+        if "road" in data:
+            raise SpecError("road applies to plant = 'lane-keeping' only (the exoskeleton has "
+                            "no road)")  # fmt: skip
+        sources = ()
+
+    options = tuple(
+        _options(plant, f"options[{i}]", table)
+        for i, table in enumerate(_tables("options", data["options"]))
+    ) if "options" in data else (_options(plant, "options", {}),)  # fmt: skip
+    if len({canonical_json(o) for o in options}) != len(options):
+        raise SpecError("[[options]] lists the same plant options twice")
+
+    spec = SweepSpec(
+        name=name, plant=plant, roads=sources,
+        v0=axes.get("v0", ()), u_max=axes["u_max"], filters=axes["filters"],
+        alpha=axes["alpha"], dt=axes["dt"], preview_horizon=axes["preview_horizon"],
+        duration=duration, preview_step=preview_step, options=options,
+        description=description, source=source,
+    )  # fmt: skip
+    if spec.n_runs > MAX_RUNS:
+        raise SpecError(f"the spec expands to {spec.n_runs} runs (more than {MAX_RUNS})")
+    return spec
+
+
+def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSource:
+    from roads import ROAD_GENERATORS
+
+    _check_keys(where, table, ROAD_KEYS)
+    if ("files" in table) == ("generator" in table):
+        raise SpecError(f"{where}: give either generator (with seeds/params) or files, "
+                        f"got keys {list(table)}")  # fmt: skip
+    if "files" in table:
+        extra = [k for k in ("seeds", "params") if k in table]
+        if extra:
+            raise SpecError(f"{where}: {extra} apply to a generator, not to road files")
+        files = table["files"]
+        if isinstance(files, str):
+            files = [files]
+        if not isinstance(files, list) or not files or not all(isinstance(f, str) for f in files):
+            raise SpecError(f"{where}.files must be a non-empty list of paths, got {files!r}")
+        found: list[tuple[str, str, str]] = []
+        for pattern in files:
+            full = base_dir / pattern
+            matches = sorted(glob.glob(str(full))) if glob.has_magic(pattern) else [str(full)]
+            if not matches:
+                raise SpecError(f"{where}.files: {pattern!r} matches no file (relative to "
+                                f"{str(base_dir)!r})")  # fmt: skip
+            for match in matches:
+                p = Path(match)
+                try:
+                    sha = hashlib.sha256(p.read_bytes()).hexdigest()
+                except OSError as exc:
+                    raise SpecError(
+                        f"{where}.files: cannot read road file {match!r}: {exc.strerror}"
+                    ) from None
+                try:
+                    shown = str(p.resolve().relative_to(base_dir.resolve()))
+                except ValueError:
+                    shown = str(p)
+                found.append((shown, str(p.resolve()), sha))
+        if len({f[0] for f in found}) != len(found):
+            raise SpecError(f"{where}.files lists the same road file twice")
+        return RoadSource(files=tuple(found))
+
+    generator = table["generator"]
+    key = generator.strip().lower().replace("_", "-") if isinstance(generator, str) else None
+    if key not in ROAD_GENERATORS:
+        close = get_close_matches(str(key), list(ROAD_GENERATORS), n=1, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise SpecError(f"{where}.generator: unknown road generator {generator!r}{hint}; valid "
+                        f"generators are {sorted(ROAD_GENERATORS)}")  # fmt: skip
+    signature = inspect.signature(ROAD_GENERATORS[key])
+    random = "seed" in signature.parameters
+    params = None
+    if "params" in table:
+        params = _plain(_table(f"{where}.params", table["params"]))
+        valid = [p for p in signature.parameters if p != "seed"]
+        _check_keys(f"{where}.params", params, valid)
+    if random:
+        if "seeds" not in table:
+            raise SpecError(f"{where}: road generator {key!r} is random and needs seeds "
+                            "(a list of ints or {start = 0, count = N})")  # fmt: skip
+        seeds: tuple[int | None, ...] = _seeds(f"{where}.seeds", table["seeds"])
+    else:
+        if "seeds" in table:
+            raise SpecError(f"{where}.seeds: road generator {key!r} is deterministic and takes "
+                            "no seeds")  # fmt: skip
+        seeds = (None,)
+    return RoadSource(generator=key, seeds=seeds, params=params)
+
+
+def _seeds(where: str, value: Any) -> tuple[int, ...]:
+    def seed(v: Any, name: str) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise SpecError(f"{name} must be an int >= 0, got {v!r}")
+        return v
+
+    if isinstance(value, Mapping):
+        _check_keys(where, value, SEED_RANGE_KEYS)
+        start = seed(value.get("start", 0), f"{where}.start")
+        if "count" not in value:
+            raise SpecError(f"{where} needs count (number of seeds), got {dict(value)!r}")
+        count = value["count"]
+        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+            raise SpecError(f"{where}.count must be an int >= 1, got {count!r}")
+        return tuple(range(start, start + count))
+    if isinstance(value, int) and not isinstance(value, bool):
+        return (seed(value, where),)
+    if not isinstance(value, list) or not value:
+        raise SpecError(f"{where} must be a list of ints >= 0 or {{start = 0, count = N}}, "
+                        f"got {value!r}")  # fmt: skip
+    seeds = tuple(seed(v, f"{where}[{i}]") for i, v in enumerate(value))
+    if len(set(seeds)) != len(seeds):
+        raise SpecError(f"{where} lists a seed twice: {list(value)!r}")
+    return seeds
+
+
+def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]:
+    """Plant options with defaults filled in (so the run id ignores how they were written)."""
+    _check_keys(where, table, OPTION_KEYS[plant])
+    if plant == "lane-keeping":
+        from controllers.f0_bound import parse_f0_bound
+        from controllers.lqr import LqrWeights
+
+        try:
+            f0_bound = parse_f0_bound(table.get("f0_bound", "state-bounds"))
+        except ConfigurationError as exc:
+            raise SpecError(f"{where}.f0_bound: {exc}") from None
+        lqr = _table(f"{where}.lqr", table.get("lqr", {}))
+        _check_keys(f"{where}.lqr", lqr, LQR_KEYS)
+        try:
+            weights = LqrWeights(**{k: tuple(v) if isinstance(v, list) else v
+                                    for k, v in lqr.items()})  # fmt: skip
+        except (ConfigurationError, TypeError) as exc:
+            raise SpecError(f"{where}.lqr: {exc}") from None
+        out: dict[str, Any] = {
+            "f0_bound": f0_bound,
+            "lqr": {"q": [float(v) for v in weights.q], "r": float(weights.r)},
+        }
+        for key in ("nu_max", "r_max"):
+            out[key] = (_number(f"{where}.{key}", table[key], positive=False)
+                        if key in table else None)  # fmt: skip
+        return out
+    from prevlane.plants import exoskeleton as exo
+
+    edot = table.get("edot_max", exo.EDOT_MAX)
+    edot_max = None if edot == "derived" else _number(f"{where}.edot_max", edot, positive=False)
+    return {
+        "edot_max": edot_max,
+        "tau_amplitude": _number(f"{where}.tau_amplitude",
+                                 table.get("tau_amplitude", exo.TAU_AMPLITUDE), positive=False),
+    }  # fmt: skip

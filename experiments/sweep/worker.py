@@ -1,0 +1,222 @@
+"""Execution of sweep runs, in the driver process or in a worker (process pool, Dask).
+
+:func:`execute_batch` is the task sent to workers: it runs a list of :class:`~.spec.Run` and
+returns one flat row (a dict of Parquet-friendly scalars) per run. It never raises for a failing
+run: the row then has ``status = "error"`` and the exception in ``error_type`` / ``error``.
+
+Experiments are built inside the worker and kept in a small per-process cache keyed by
+:attr:`Run.group_key` (everything but ``u_max`` and ``filter``), so the runs of one road share
+the road, the LQR gain and the LQR-alone reference run. The cache changes nothing in the
+results: an experiment is a pure function of its parameters.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import socket
+import time
+import traceback
+from collections import OrderedDict
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+from experiments.sweep.spec import Run
+
+__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "execute_batch", "execute_run", "flat_value"]
+
+#: Columns added by the sweep to every row.
+RESULT_COLUMNS = ("run_id", "sweep", "status", "error_type", "error", "wall_time_s",
+                  "finished_at", "worker")  # fmt: skip
+#: Columns that depend on timing or on where a run was executed: excluded when comparing the
+#: results of two executions of the same spec.
+TIMING_COLUMNS = ("filter_us_median", "filter_us_p99", "wall_time_s", "finished_at", "worker")
+#: Experiments kept per worker process.
+CACHE_SIZE = 4
+
+_CACHE: OrderedDict[str, Any] = OrderedDict()
+
+
+def flat_value(value: Any) -> Any:
+    """A Parquet-friendly scalar: mappings and sequences become JSON text, numpy scalars Python
+    scalars, non-finite floats stay floats."""
+    if isinstance(value, Mapping):
+        return json.dumps({str(k): _jsonable(v) for k, v in value.items()}, sort_keys=True)
+    if isinstance(value, list | tuple):
+        return json.dumps([_jsonable(v) for v in value])
+    if hasattr(value, "item") and callable(value.item) and getattr(value, "ndim", 1) == 0:
+        return value.item()
+    if hasattr(value, "tolist"):
+        return json.dumps(value.tolist())
+    return value
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def parameter_columns(run: Run) -> dict[str, Any]:
+    """The run's parameters as flat columns (known even when the run fails)."""
+    params = dict(run.params)
+    options = params.pop("options", {}) or {}
+    row: dict[str, Any] = {}
+    for key, value in params.items():
+        row[key] = flat_value(value)
+    if "road_file" in params:
+        row["road_path"] = run.road_path  # where the driver found the file (not in the id)
+    for key, value in options.items():
+        if key == "lqr":
+            row["lqr_q"] = flat_value(value["q"])
+            row["lqr_r"] = value["r"]
+        else:
+            row[key] = flat_value(value)
+    return row
+
+
+def run_from_row(row: Mapping[str, Any]) -> Run:
+    """The :class:`Run` of a stored row (the inverse of :func:`parameter_columns`)."""
+
+    def value(key: str) -> Any:
+        v = row.get(key)
+        try:
+            import pandas as pd
+
+            return None if v is None or (not isinstance(v, list | dict) and pd.isna(v)) else v
+        except (TypeError, ValueError):
+            return v
+
+    def loads(key: str) -> Any:
+        v = value(key)
+        return json.loads(v) if isinstance(v, str) else v
+
+    plant = row["plant"]
+    params: dict[str, Any] = {"plant": plant}
+    if plant == "lane-keeping":
+        params.update(road=value("road"), road_params=loads("road_params"),
+                      road_file=value("road_file"), v0=float(row["v0"]))  # fmt: skip
+        seed = value("road_seed")
+        params["road_seed"] = None if seed is None else int(seed)
+        if params["road_file"] is not None:
+            params.update(road=None, road_seed=None, road_params=None)
+        options = {"f0_bound": value("f0_bound") or "state-bounds",
+                   "nu_max": value("nu_max"), "r_max": value("r_max")}  # fmt: skip
+        if value("lqr_q") is not None:
+            options["lqr"] = {"q": loads("lqr_q"), "r": float(row["lqr_r"])}
+    else:
+        options = {"edot_max": value("edot_max"), "tau_amplitude": value("tau_amplitude")}
+    for key in ("u_max", "alpha", "dt", "duration", "preview_horizon", "preview_step"):
+        params[key] = None if value(key) is None else float(row[key])
+    params.update(filter=row["filter"], options=options)
+    return Run(str(row.get("run_id", "")), params, value("road_path"), str(row.get("sweep", "")))
+
+
+def build_experiment(run: Run) -> Any:
+    """The experiment object of a run (``LaneKeepingExperiment`` or ``ExoskeletonExperiment``)."""
+    return _build_experiment(run)
+
+
+def _build_experiment(run: Run) -> Any:
+    p = run.params
+    options = p.get("options", {}) or {}
+    if p["plant"] == "lane-keeping":
+        from experiments.lane_keeping import LaneKeepingExperiment
+
+        data: dict[str, Any] = {
+            "v0": p["v0"], "u_max_values": [p["u_max"]], "filters": [p["filter"]],
+            "alpha": p["alpha"], "dt": p["dt"], "duration": p["duration"],
+            "preview_horizon": p["preview_horizon"], "preview_step": p["preview_step"],
+            "f0_bound": options.get("f0_bound", "state-bounds"),
+            "nu_max": options.get("nu_max"), "r_max": options.get("r_max"),
+        }  # fmt: skip
+        if options.get("lqr") is not None:
+            data["lqr"] = {"q": tuple(options["lqr"]["q"]), "r": options["lqr"]["r"]}
+        if p.get("road_file") is not None:
+            data["road_file"] = run.road_path or p["road_file"]
+        else:
+            data.update(road=p["road"], road_seed=p["road_seed"], road_params=p["road_params"])
+        return LaneKeepingExperiment.from_dict(data)
+    if p["plant"] == "exoskeleton":
+        from experiments.exoskeleton import ExoskeletonExperiment
+
+        return ExoskeletonExperiment(
+            u_max_values=(p["u_max"],), filters=(p["filter"],), alpha=p["alpha"], dt=p["dt"],
+            duration=p["duration"], preview_horizon=p["preview_horizon"],
+            preview_step=p["preview_step"], edot_max=options.get("edot_max"),
+            tau_amplitude=options.get("tau_amplitude", 0.43),
+        )  # fmt: skip
+    raise ValueError(f"unknown plant {p['plant']!r}")
+
+
+def _experiment(run: Run) -> Any:
+    key = run.group_key
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    experiment = _build_experiment(run)
+    _CACHE[key] = experiment
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return experiment
+
+
+def clear_cache() -> None:
+    """Forget the cached experiments of this process."""
+    _CACHE.clear()
+
+
+def _worker_name() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def execute_run(run: Run) -> dict[str, Any]:
+    """Run one sweep run; return its row (parameters, metrics, status; never raises)."""
+    start = time.perf_counter()
+    row = parameter_columns(run)
+    try:
+        experiment = _experiment(run)
+        record, _ = experiment.run_one(run.params["filter"], run.params["u_max"])
+        for key, value in record.items():
+            row[key] = flat_value(value)
+        row.update(status="ok", error_type=None, error=None)
+    except Exception as exc:  # a failing run is a result, not the end of the sweep
+        frames = traceback.extract_tb(exc.__traceback__)
+        where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
+        row.update(status="error", error_type=type(exc).__name__, error=f"{exc}{where}")
+    row.update(
+        run_id=run.run_id, sweep=run.sweep, wall_time_s=time.perf_counter() - start,
+        finished_at=time.time(), worker=_worker_name(),
+    )  # fmt: skip
+    return row
+
+
+def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
+    """BLAS limited to one thread: the matrices are tiny and workers share the cores."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def execute_batch(runs: Iterable[Run]) -> list[dict[str, Any]]:
+    """Rows of ``runs``, executed in order in this process (the task of a worker)."""
+    with one_blas_thread():
+        return [execute_run(run) for run in runs]
+
+
+def warm_up() -> str:
+    """Import the plant modules (a few seconds for python-control); returns the worker name."""
+    import experiments.exoskeleton  # noqa: F401
+    import experiments.lane_keeping  # noqa: F401
+
+    return _worker_name()
