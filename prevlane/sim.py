@@ -51,7 +51,7 @@ class ExactStepper:
     ) -> np.ndarray:
         """State after one period from ``x`` (n,) with input ``u`` (m,) held and ``d`` going
         linearly from ``d_now`` to ``d_next`` (l,)."""
-        return self.Phi @ x + self.Gu @ u + self.Gd @ d_now + self.Gs @ (d_next - d_now)
+        return self.Phi.dot(x) + self.Gu.dot(u) + self.Gd.dot(d_now) + self.Gs.dot(d_next - d_now)
 
 
 @dataclass(frozen=True)
@@ -171,7 +171,7 @@ def simulate(
     xs[0] = x
     for k in range(K):
         tk = float(t[k])
-        preview = Preview(grid, signal.sample(tk + grid.times))
+        preview = Preview.from_fresh_samples(grid, signal.sample(tk + grid.times))
         raw = np.asarray(legacy(tk, x, preview), dtype=float).reshape(-1)
         if raw.shape != (m,):
             raise ShapeError(f"legacy controller must return {m} input(s), got shape {raw.shape}")
