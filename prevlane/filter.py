@@ -119,6 +119,8 @@ class SafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
+        if type(u_legacy) is float and self._osqp is None and not self._uses_nominal:
+            return self._step_scalar(x, preview, u_legacy, start)
         if type(u_legacy) is float and self._m == 1:
             k = np.array((u_legacy,))
         else:
@@ -161,6 +163,26 @@ class SafetyFilter:
         return FilterResult(
             u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
             time.perf_counter() - start, ev,
+        )  # fmt: skip
+
+    def _step_scalar(
+        self, x: np.ndarray, preview: Preview, k0: float, start: float
+    ) -> FilterResult:
+        """:meth:`step` for one input given as a float, exact solver (the hot path)."""
+        if not math.isfinite(k0):
+            raise NonFiniteError(f"u_legacy must be finite, got {k0}")
+        ev = self.barrier.evaluate(x, preview)
+        k = np.array((k0,))
+        if ev.status is not BarrierStatus.CERTIFIED:
+            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
+        u_max = self._u_max_scalar
+        saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
+        u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
+        if u0 is None:
+            return self._fallback(k, ev, self._empty_status(ev), start)
+        return FilterResult(
+            np.array((u0,)), k, abs(u0 - saturated) > self.intervention_tol, True,
+            FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
         )  # fmt: skip
 
     @staticmethod

@@ -23,7 +23,7 @@ def solve_interval(k: float, rows: Sequence, bounds: Sequence[float], u_max: flo
     """Exact projection of ``k`` onto ``{u : g_i u <= b_i, |u| <= u_max}`` (one input), where
     ``rows[i][0] = g_i`` and ``bounds[i] = b_i``; None when the set is empty."""
     lo, hi = -u_max, u_max
-    for row, bi in zip(rows, bounds, strict=True):
+    for row, bi in zip(rows, bounds):  # noqa: B905 (equal lengths by construction; hot path)
         gi = row[0]
         if gi > 0.0:
             bound = bi / gi
