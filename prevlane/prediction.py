@@ -97,8 +97,9 @@ def augmented_matrix(system: LinearSystem) -> np.ndarray:
 
 
 def _taylor_order(M: np.ndarray, h: float) -> int:
-    """Smallest order ``J`` whose dropped Taylor terms of ``expm(M sigma)``, ``sigma <= h``, are
-    below 1e-17 of the largest term and shrinking at least by half per order."""
+    """Smallest order ``J`` whose dropped Taylor terms of ``expm(M sigma)``, ``sigma <= h``, add
+    up to less than 2e-17 of the largest term: the first dropped term is below 1e-17 of it and
+    the terms at least halve from there on (``||M h|| / j <= 1/2``)."""
     term = np.eye(M.shape[0])
     norms = [1.0]
     for j in range(1, 80):
@@ -106,12 +107,12 @@ def _taylor_order(M: np.ndarray, h: float) -> int:
         norms.append(float(np.linalg.norm(term, 2)))
         biggest = max(norms)
         if (
-            j >= 3
+            j >= 4
             and norms[-1] <= 1e-17 * biggest
-            and norms[-2] <= 1e-16 * biggest
             and norms[-1] <= 0.5 * norms[-2]
+            and float(np.linalg.norm(M, 2)) * h / (j + 1) <= 0.5
         ):
-            return j
+            return j - 1
     raise RuntimeError("Taylor series did not converge; internal cells are too long")
 
 
