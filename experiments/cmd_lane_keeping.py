@@ -12,6 +12,8 @@ import json
 import sys
 from pathlib import Path
 
+from experiments.cli_args import road_param
+
 TABLE_COLUMNS = [
     ("filter", "filter"),
     ("u_max", "u_max"),
@@ -28,17 +30,6 @@ TABLE_COLUMNS = [
     ("input_tv", "input_tv (rad)"),
     ("filter_us_median", "filter us"),
 ]
-
-
-def _road_param(text: str) -> tuple[str, object]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"road parameter must be KEY=VALUE, got {text!r}")
-    key, value = text.split("=", 1)
-    try:
-        parsed: object = float(value)
-    except ValueError:
-        parsed = value
-    return key.strip(), parsed
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -60,7 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     road.add_argument("--seed", type=int, default=None, help="seed of a random road")
     road.add_argument(
         "--road-param",
-        type=_road_param,
+        type=road_param,
         action="append",
         default=None,
         metavar="KEY=VALUE",

@@ -20,6 +20,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from experiments.cli_args import road_param
+
 #: Panel titles of the compositions.
 LABELS = {
     "none": "LQR alone",
@@ -37,17 +39,6 @@ def _size(text: str) -> tuple[int, int]:
     if w < 16 or h < 16 or w % 2 or h % 2:
         raise argparse.ArgumentTypeError(f"size must be even and >= 16x16 px, got {text!r}")
     return w, h
-
-
-def _road_param(text: str) -> tuple[str, object]:
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"road parameter must be KEY=VALUE, got {text!r}")
-    key, value = text.split("=", 1)
-    try:
-        parsed: object = float(value)
-    except ValueError:
-        parsed = value
-    return key.strip(), parsed
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -69,7 +60,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     road.add_argument(
         "--road-param",
-        type=_road_param,
+        type=road_param,
         action="append",
         default=None,
         metavar="KEY=VALUE",
