@@ -27,7 +27,6 @@ from collections.abc import Sequence
 #: Modules that register subcommands (see the module docstring).
 COMMAND_MODULES: list[str] = [
     "experiments.bench_core",
-    "experiments.exo_demo",
     "experiments.cmd_exoskeleton",
     "experiments.bench_env",
     "experiments.bench_sweep",

@@ -119,64 +119,52 @@ class SafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
-        if type(u_legacy) is float and self._osqp is None and not self._uses_nominal:
-            return self._step_scalar(x, preview, u_legacy, start)
-        if type(u_legacy) is float and self._m == 1:
-            k = np.array((u_legacy,))
-        else:
-            try:
-                k = np.array(u_legacy, dtype=float, ndmin=1)
-            except (TypeError, ValueError) as exc:
-                raise ShapeError(f"u_legacy must be numeric, got {u_legacy!r}") from exc
-            if k.shape != (self._m,):
-                raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
-        if not math.isfinite(k.sum() if self._m > 1 else k[0]):
+        if type(u_legacy) is float and self._osqp is None:
+            return self._step_exact(x, preview, u_legacy, start)  # hot path: no array parsing
+        try:
+            k = np.array(u_legacy, dtype=float, ndmin=1)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(f"u_legacy must be numeric, got {u_legacy!r}") from exc
+        if k.shape != (self._m,):
+            raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
+        if self._osqp is None:
+            return self._step_exact(x, preview, float(k[0]), start)
+        if not math.isfinite(k.sum()):
             raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
+        saturated_k = np.minimum(np.maximum(k, self._lower), self._u_max)
         if self._uses_nominal:
-            ev = self.barrier.evaluate(
-                x, preview, np.minimum(np.maximum(k, self._lower), self._u_max)
-            )
+            ev = self.barrier.evaluate(x, preview, saturated_k)
         else:
             ev = self.barrier.evaluate(x, preview)
         if ev.status is not BarrierStatus.CERTIFIED:
             return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
-        if self._osqp is None:
-            u_max = self._u_max_scalar
-            k0 = float(k[0])
-            saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
-            u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
-            if u0 is None:
-                return self._fallback(k, ev, self._empty_status(ev), start)
-            u = np.array([u0])
-            intervened = abs(u0 - saturated) > self.intervention_tol
+        if np.all(ev.G @ saturated_k <= ev.b):
+            u = saturated_k
         else:
-            saturated_k = np.minimum(np.maximum(k, self._lower), self._u_max)
-            if np.all(ev.G @ saturated_k <= ev.b):
-                u = saturated_k
-            else:
-                u, outcome = self._osqp.solve(k, ev.G, ev.b)
-                if outcome == "failed":
-                    return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start)
-                if u is None:
-                    return self._fallback(k, ev, self._empty_status(ev), start)
-            intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
+            u, outcome = self._osqp.solve(k, ev.G, ev.b)
+            if outcome == "failed":
+                return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start)
+            if u is None:
+                return self._fallback(k, ev, self._empty_status(ev), start)
+        intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
         return FilterResult(
             u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
             time.perf_counter() - start, ev,
         )  # fmt: skip
 
-    def _step_scalar(
-        self, x: np.ndarray, preview: Preview, k0: float, start: float
-    ) -> FilterResult:
-        """:meth:`step` for one input given as a float, exact solver (the hot path)."""
+    def _step_exact(self, x: np.ndarray, preview: Preview, k0: float, start: float) -> FilterResult:
+        """:meth:`step` for one input with the exact solver: the closed-form interval clip."""
         if not math.isfinite(k0):
             raise NonFiniteError(f"u_legacy must be finite, got {k0}")
-        ev = self.barrier.evaluate(x, preview)
+        u_max = self._u_max_scalar
+        saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
+        if self._uses_nominal:
+            ev = self.barrier.evaluate(x, preview, np.array((saturated,)))
+        else:
+            ev = self.barrier.evaluate(x, preview)
         k = np.array((k0,))
         if ev.status is not BarrierStatus.CERTIFIED:
             return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
-        u_max = self._u_max_scalar
-        saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
         u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
         if u0 is None:
             return self._fallback(k, ev, self._empty_status(ev), start)

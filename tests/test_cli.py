@@ -47,7 +47,7 @@ def test_help_lists_subcommands(capsys: pytest.CaptureFixture[str]) -> None:
         cli.main(["--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    assert "bench" in out and "exoskeleton-demo" in out
+    assert "bench" in out and "exoskeleton" in out and "lane-keeping" in out
 
 
 def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
