@@ -21,13 +21,17 @@ u_max) in a :class:`BrakingPlan`. The internal grid is split into chunks of grow
 (16, 32, 64, ... knots); for each chunk one matrix maps ``[x(chunk start); d samples in the
 chunk]`` to ``ydot`` at its knots, ``y`` at its start and ``x`` at its end, with the braking
 input entering as ``s`` times a fixed column. A filter step therefore costs one small
-matrix-vector product per chunk until ``s ydot`` changes sign, then a Newton iteration (with
-bisection safeguard) on the exact-to-rounding Taylor polynomial of ``y`` over the bracketing
-internal cell, refined to 1e-13 s.
+matrix-vector product per chunk until ``s ydot`` changes sign, then safeguarded Halley steps
+on the exact-to-rounding Taylor polynomial of ``y`` over the bracketing internal cell, refined
+to 1e-13 s.
 
-Limitation: a zero of ``ydot`` that enters and leaves inside one internal cell (a double
-crossing narrower than the grid) is not seen; with internal cells of at most ``0.5 / ||A||``
-seconds this needs a disturbance that changes faster than the grid resolves.
+A crossing can enter and leave inside one internal cell with ``s ydot > 0`` at both knots (a
+shallow touch). The chunk products also give ``yddot`` at both ends of every cell; where
+``s ydot`` decreases at the start and increases at the end, the cell's interior minimum is
+found on its Taylor polynomial and, if it is ``<= 0``, brackets the first zero. A cell whose
+``s ydot`` dips twice (decreasing, increasing, decreasing, increasing) would still hide a
+touch; with internal cells of at most ``0.5 / ||A||`` seconds that needs a disturbance that
+changes faster than the grid resolves.
 """
 
 from __future__ import annotations
@@ -237,7 +241,9 @@ class BrakingPlan:
         x_sym[:, :n] = np.eye(n)
         ca = system.CA[0]
         cbd = system.C[0] @ system.Bd
+        ca_a, ca_b, ca_bd = ca @ system.A, ca @ system.B, ca @ system.Bd
         ydot_rows = []
+        accel_rows = []  # yddot at the start and at the end of each cell (the cell's slope of d)
         taylor = []
         y_start = system.C[0] @ x_sym
         for p in cells:
@@ -245,19 +251,23 @@ class BrakingPlan:
             off = float(self._offset[p])
             h = float(self._sub[p])
             d_now = d_weights(j, off)
+            slope = slope_weights(j)
             if p == first:
                 ydot_rows.append(ca @ x_sym + cbd @ d_now)
-            z_sym = np.vstack([x_sym, u_sym, d_now, slope_weights(j)])
+            accel_rows.append(ca_a @ x_sym + ca_b @ u_sym + ca_bd @ d_now + cbd @ slope)
+            z_sym = np.vstack([x_sym, u_sym, d_now, slope])
             taylor.append(self._taylor_rows @ z_sym)
             x_sym = self._step_cache[h] @ z_sym
-            ydot_rows.append(ca @ x_sym + cbd @ d_weights(j, off + h))
+            d_end = d_weights(j, off + h)
+            ydot_rows.append(ca @ x_sym + cbd @ d_end)
+            accel_rows.append(ca_a @ x_sym + ca_b @ u_sym + ca_bd @ d_end + cbd @ slope)
         ydot_block = np.array(ydot_rows)
         return _Chunk(
             first=first,
             size=size,
             d_first=d_first,
             d_count=d_count,
-            rows=np.vstack([ydot_block, y_start[None, :], x_sym]),
+            rows=np.vstack([ydot_block, y_start[None, :], x_sym, np.array(accel_rows)]),
             brake=ydot_block[:, -1].tolist(),
             taylor=np.array(taylor),
         )
@@ -306,35 +316,74 @@ class BrakingPlan:
             )  # fmt: skip
         s = 1 if ydot > 0.0 else -1
         z[-1] = s
-        # first chunk: one product gives ydot at its knots, y, x at its end and the Taylor
-        # coefficients of y on each of its cells
+        # first chunk: one product gives ydot at its knots, y, x at its end, yddot at both ends
+        # of each cell and the Taylor coefficients of y on each of its cells
         full = self._first_rows.dot(z)
-        values = full[: size + 2].tolist()
+        acc = size + 2 + n  # yddot at the start and end of cell k-1: values[acc + 2k - 2 : +2]
+        values = full[: acc + 2 * size].tolist()
         y = values[size + 1]
         previous = s * ydot
+        order = self.order + 1
         for k in range(1, size + 1):
             current = s * values[k]
-            if current <= 0.0:
-                start = self._first_taylor_start + (k - 1) * (self.order + 1)
-                coeffs = full[start : start + self.order + 1].tolist()
-                return self._refine(k - 1, coeffs, s, y, ydot, previous, current)
+            dips = s * values[acc + 2 * k - 2] < 0.0 < s * values[acc + 2 * k - 1]
+            if current <= 0.0 or dips:
+                start = self._first_taylor_start + (k - 1) * order
+                coeffs = full[start : start + order].tolist()
+                found = self._bracket(k - 1, coeffs, s, y, ydot, previous, current)
+                if found is not None:
+                    return found
             previous = current
-        x_end = full[size + 2 : size + 2 + n]
+        x_end = full[size + 2 : acc]
         for chunk in self._chunks[1:]:
             first = nd * chunk.d_first
             z = np.concatenate((x_end, d_flat[first : first + nd * chunk.d_count], _SIGN[s]))
-            values = chunk.rows[: chunk.size + 1].dot(z).tolist()
-            for k in range(1, chunk.size + 1):
+            product = chunk.rows.dot(z)
+            size = chunk.size
+            acc = size + 2 + n
+            values = product.tolist()
+            for k in range(1, size + 1):
                 current = s * values[k]
-                if current <= 0.0:
+                dips = s * values[acc + 2 * k - 2] < 0.0 < s * values[acc + 2 * k - 1]
+                if current <= 0.0 or dips:
                     coeffs = chunk.taylor[k - 1].dot(z).tolist()
-                    return self._refine(chunk.first + k - 1, coeffs, s, y, ydot, previous, current)
+                    found = self._bracket(
+                        chunk.first + k - 1, coeffs, s, y, ydot, previous, current
+                    )
+                    if found is not None:
+                        return found
                 previous = current
-            x_end = chunk.rows[chunk.size + 2 :].dot(z)
+            x_end = product[size + 2 : acc]
         nan = math.nan
         return BrakingPrediction(
             s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(self._q, nan), self._brake[s]
         )
+
+    def _bracket(
+        self,
+        cell: int,
+        coeffs: list[float],
+        s: int,
+        y: float,
+        ydot: float,
+        f_lo: float,
+        f_hi: float,
+    ) -> BrakingPrediction | None:
+        """The stop inside internal ``cell`` if there is one, else None.
+
+        ``s ydot`` is ``f_lo > 0`` at the cell's start and ``f_hi`` at its end. If ``f_hi <= 0``
+        the cell brackets the first zero. Otherwise ``s ydot`` decreases at the start and
+        increases at the end of the cell (the caller checked ``s yddot``), so it has an interior
+        minimum; if that minimum is ``<= 0`` the zero lies before it (a crossing that enters and
+        leaves inside the cell, which the knot values alone would miss).
+        """
+        h = self._sub_list[cell]
+        if f_hi > 0.0:
+            minimum = _interior_minimum(coeffs, s, h)
+            if minimum is None:
+                return None
+            h, f_hi = minimum
+        return self._refine(cell, coeffs, s, y, ydot, f_lo, f_hi, h)
 
     def _refine(
         self,
@@ -345,16 +394,49 @@ class BrakingPlan:
         ydot: float,
         f_lo: float,
         f_hi: float,
+        h: float,
     ) -> BrakingPrediction:
         """Stopping time inside internal ``cell``, whose Taylor coefficients of ``y`` are
-        ``coeffs``; ``s ydot`` is ``f_lo > 0`` at its start and ``f_hi <= 0`` at its end."""
-        sigma, y_stop = _stop_in_cell(coeffs, s, self._sub_list[cell], f_lo, f_hi)
+        ``coeffs``: ``s ydot`` is ``f_lo > 0`` at its start and ``f_hi <= 0`` at ``h``."""
+        sigma, y_stop = _stop_in_cell(coeffs, s, h, f_lo, f_hi)
         if self._response_lists is not None:
             c_t = np.array([_horner(self._response_lists[cell], sigma)])
         else:
             c_t = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
         t_stop = self._knot_list[cell] + sigma
         return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
+
+
+def _interior_minimum(coeffs: list[float], s: int, h: float) -> tuple[float, float] | None:
+    """``(sigma, s ydot(sigma))`` at the minimum of ``s ydot`` inside ``(0, h)`` if it is
+    ``<= 0``, else None; ``s yddot`` is negative at 0 and positive at ``h`` (bisection-safeguarded
+    Newton on ``yddot``)."""
+    lo, hi = 0.0, h
+    sigma = 0.5 * h
+    reversed_coeffs = coeffs[::-1]
+    rate = 0.0
+    for _ in range(200):
+        value = rate = accel = jerk = 0.0
+        for c in reversed_coeffs:
+            jerk = jerk * sigma + accel
+            accel = accel * sigma + rate
+            rate = rate * sigma + value
+            value = value * sigma + c
+        g = s * accel  # s yddot / 2
+        if s * rate <= 0.0:  # already at or below zero: the zero lies in [0, sigma]
+            return sigma, s * rate
+        if g < 0.0:
+            lo = sigma
+        else:
+            hi = sigma
+        step = accel / (3.0 * jerk) if jerk != 0.0 else math.inf
+        candidate = sigma - step
+        if not lo < candidate < hi:
+            candidate = 0.5 * (lo + hi)
+        if hi - lo <= ROOT_TOL or abs(candidate - sigma) <= ROOT_TOL:
+            return None
+        sigma = candidate
+    return None
 
 
 def _horner(coeffs: list[float], sigma: float) -> float:

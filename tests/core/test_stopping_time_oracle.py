@@ -306,3 +306,26 @@ def test_at_rest_with_disturbance_in_ydot() -> None:
     x = np.array([0.3, -0.25 + 1e-3])
     _check_against_oracle(cbf, x, pv)
     assert 0.0 < cbf.predict_braking(x, pv).stopping_time < 0.01
+
+
+def test_crossing_that_enters_and_leaves_inside_one_cell() -> None:
+    """Regression (found by hypothesis, seed 763): braked ``ydot`` touches zero at 0.208 s and
+    is back above it at 0.230 s, all inside one internal cell (0.158-0.250 s). The knot values
+    alone miss it; the yddot sign test at the cell ends catches it."""
+    rng = np.random.default_rng(763)
+    A, B, Bd, C = random_rd2_system(rng, 5, n_dist=1)
+    system = LinearSystem(A, B, Bd, C)
+    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    cbf = PreviewCBF(system, 1.0, u_max)
+    grid = _random_grid(rng, False)
+    pv = Preview(grid, _random_values(rng, grid.times, 1))
+    xs = [rng.normal(0.0, 1.0, size=5) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+          for _ in range(3)]  # fmt: skip
+    x = xs[1]
+    oracle = ode_stop(
+        A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
+    )
+    pred = cbf.predict_braking(x, pv)
+    assert oracle.t_stop == pytest.approx(0.2081188, abs=1e-6)
+    assert abs(pred.stopping_time - oracle.t_stop) <= T_TOL
+    assert abs(pred.y_stop - oracle.y_stop) <= Y_TOL * max(1.0, abs(oracle.y_stop))
