@@ -54,6 +54,7 @@ from prevlane.sim import SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
 from roads import Road, load_road, make_road
 from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
+from roads.preview import RoadCurvatureSignal
 
 __all__ = [
     "DEFAULT_FILTERS",
@@ -80,33 +81,6 @@ MAX_DURATION = 120.0
 #: ``first_violation_time`` (``|y| > y_max``) it ignores rounding at the edge (a filter holding
 #: the car at ``y_max`` may read ``y_max + 1e-16``).
 DEPARTURE_TOL = 1e-6
-
-
-@dataclass(frozen=True, eq=False)
-class RoadCurvatureSignal:
-    """The previewable disturbance ``d(t) = v0 * kappa(s0 + v0 t)`` (rad/s) of a road.
-
-    A :class:`prevlane.signals.Signal` (vectorised ``sample``) and a callable ``d(t)``.
-    """
-
-    road: Road
-    v0: float
-    s0: float = 0.0
-
-    @property
-    def n_disturbances(self) -> int:
-        return 1
-
-    def arc_length(self, t: Any) -> Any:
-        """``s(t) = s0 + v0 t`` (m)."""
-        return self.s0 + self.v0 * np.asarray(t, dtype=float)
-
-    def __call__(self, t: Any) -> Any:
-        out = self.v0 * np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
-        return float(out) if out.ndim == 0 else out
-
-    def sample(self, times: np.ndarray) -> np.ndarray:
-        return self(np.asarray(times, dtype=float)).reshape(-1, 1)
 
 
 def _positive(name: str, value: Any) -> float:

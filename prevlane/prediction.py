@@ -37,6 +37,7 @@ changes faster than the grid resolves.
 from __future__ import annotations
 
 import math
+import os
 from enum import Enum
 from typing import NamedTuple
 
@@ -46,6 +47,17 @@ from scipy.linalg import expm
 from prevlane.errors import NonFiniteError, ShapeError
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.system import LinearSystem
+
+try:  # the compiled kernel (setup.py); optional, the pure-Python path below is the reference
+    from prevlane import _kernel
+except ImportError:  # pragma: no cover - exercised on machines without a C compiler
+    _kernel = None
+if os.environ.get("PREVLANE_PURE_PYTHON"):
+    _kernel = None
+
+#: Which implementation :meth:`BrakingPlan.predict` uses: ``"compiled"`` (``prevlane._kernel``)
+#: or ``"python"`` (no compiled kernel, or ``PREVLANE_PURE_PYTHON`` set in the environment).
+KERNEL = "python" if _kernel is None else "compiled"
 
 #: Largest ``||A||_2 * h`` allowed on an internal cell (sub-cells are used beyond it).
 MAX_NORM_STEP = 0.5
@@ -191,6 +203,8 @@ class BrakingPlan:
         self._first_taylor_start = first.rows.shape[0]
         self._first_rows = np.vstack([first.rows, first.taylor.reshape(-1, first.rows.shape[1])])
         self._build_response_table()
+        self._c_response = self.system.C[0] @ self.response  # c_T at T_s = 0 (q,)
+        self._kernel = self._build_kernel() if _kernel is not None else None
 
     # -- precomputation ---------------------------------------------------------------------
 
@@ -291,14 +305,67 @@ class BrakingPlan:
         single = self.response.shape[1] == 1
         self._response_lists = [row[:, 0].tolist() for row in table] if single else None
 
+    def _build_kernel(self):
+        chunks = self._chunks
+        single = self._q == 1
+        return _kernel.PredictionKernel(
+            [c.rows for c in chunks], [c.taylor for c in chunks], [c.first for c in chunks],
+            [c.d_first for c in chunks], [c.d_count for c in chunks], self._sub,
+            self.internal_times, self._response_table[:, :, 0] if single else None,
+            self._n, self._l, self.order,
+        )  # fmt: skip
+
     # -- per step ------------------------------------------------------------------------------
 
     def predict(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
         """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l).
 
-        Raises :class:`NonFiniteError` if ``x`` is not finite (seen in ``ydot``: every state
-        enters it, and NaN or infinity times any coefficient is NaN).
+        Uses the compiled kernel when it is built (:data:`KERNEL`), else
+        :meth:`predict_python`; both run the same algorithm on the same matrices and agree to
+        rounding (``tests/core/test_kernel.py``). Raises :class:`NonFiniteError` if ``x`` is not
+        finite.
         """
+        kernel = self._kernel
+        if kernel is None or not (_is_float_array(x) and _is_float_array(d)):
+            return self.predict_python(x, d)
+        return self._from_kernel(kernel.predict(x, d), x)
+
+    def predict_along(
+        self, x: np.ndarray, direction: np.ndarray, u: float, d: np.ndarray
+    ) -> BrakingPrediction:
+        """:meth:`predict` from the state ``x + u * direction`` (both (n,), ``u`` a float)."""
+        kernel = self._kernel
+        if (
+            kernel is None
+            or not (_is_float_array(x) and _is_float_array(d) and _is_float_array(direction))
+            or type(u) is not float
+        ):
+            return self.predict_python(x + direction * u, d)
+        return self._from_kernel(kernel.predict(x, d, direction, u), x)
+
+    def _from_kernel(self, result: tuple, x: np.ndarray) -> BrakingPrediction:
+        code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma = result
+        if code == _FOUND:
+            if c_t == c_t:  # one-column response: c_T by the kernel
+                c_T = np.array((c_t,))
+            else:
+                c_T = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
+            return BrakingPrediction(
+                s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_T, self._brake[s]
+            )
+        if code == _NOT_IN_PREVIEW:
+            return BrakingPrediction(
+                s, y, ydot, StopStatus.NOT_IN_PREVIEW, math.nan, math.nan,
+                np.full(self._q, math.nan), self._brake[s],
+            )  # fmt: skip
+        if code == _AT_REST:
+            return BrakingPrediction(
+                0, y, ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(), np.zeros(self._m)
+            )
+        raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
+
+    def predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
+        """:meth:`predict` in pure Python and numpy: the reference for the compiled kernel."""
         n, nd = self._n, self._l
         d_flat = d.reshape(-1)
         chunk = self._chunks[0]
@@ -311,9 +378,8 @@ class BrakingPlan:
         if ydot == 0.0:
             y = float(self._first_rows[size + 1].dot(z))
             return BrakingPrediction(
-                0, y, ydot, StopStatus.AT_REST, 0.0, y, self.system.C[0] @ self.response,
-                np.zeros(self._m),
-            )  # fmt: skip
+                0, y, ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(), np.zeros(self._m)
+            )
         s = 1 if ydot > 0.0 else -1
         z[-1] = s
         # first chunk: one product gives ydot at its knots, y, x at its end, yddot at both ends
@@ -506,6 +572,13 @@ def _stop_in_cell(
 
 
 _PLAN_CACHE_SIZE = 16
+
+
+def _is_float_array(a: object) -> bool:
+    """What the compiled kernel takes without conversion (any strides)."""
+    return a.__class__ is np.ndarray and a.dtype == np.float64  # type: ignore[union-attr]
+
+_AT_REST, _FOUND, _NOT_IN_PREVIEW = 0, 1, 2
 _ZERO = np.zeros(1)
 _SIGN = {1: np.ones(1), -1: -np.ones(1)}
 

@@ -132,6 +132,15 @@ class Preview:
         return preview
 
     @classmethod
+    def _trusted(cls, grid: PreviewGrid, values: np.ndarray) -> Preview:
+        """A preview from read-only float64 values (N+1, l) already checked (finite, shape) by
+        the caller, e.g. a view into a :class:`prevlane.schedule.PreviewSchedule` table."""
+        preview = object.__new__(cls)
+        object.__setattr__(preview, "grid", grid)
+        object.__setattr__(preview, "values", values)
+        return preview
+
+    @classmethod
     def from_function(
         cls,
         d: Callable[[float], Any],

@@ -99,6 +99,9 @@ class SampledPreviewCBF(BarrierBase):
         self._next_plans = PlanCache(system, self.u_max, response=stepper.Gu)
         self._c_gamma_u = float(system.C[0] @ self._gamma_u)
         self._shifted: dict[tuple[int, bytes], tuple[PreviewGrid, np.ndarray, int, float]] = {}
+        self._grid_state: tuple = (None,)  # (grid, now plan, plan after the hold, index, lam)
+        self._nd = system.n_disturbances
+        self._u_max_scalar = float(self.u_max[0])
 
     # -- preview after one period ------------------------------------------------------------
 
@@ -138,19 +141,39 @@ class SampledPreviewCBF(BarrierBase):
 
     # -- the barrier ---------------------------------------------------------------------------
 
+    def _prepare(self, preview: Preview) -> None:
+        """Plans and the one-period shift for this preview's grid (cached on the grid)."""
+        grid = preview.grid
+        if self.horizon is not None:
+            preview.require_horizon(self.horizon)
+        self._shift(preview)  # validates the horizon against the period, fills the cache
+        new_grid, _, index, lam = self._shifted[grid.key]
+        self._grid_state = (
+            grid, self._now_plans.get(grid), self._next_plans.get(new_grid), index, lam
+        )
+
     def evaluate(
-        self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | None = None
+        self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | float | None = None
     ) -> BarrierEvaluation:
-        """Exact conditions near ``u_nominal`` (default: 0) as rows ``G u <= b``.
+        """Exact conditions near ``u_nominal`` ((1,) or float; default: 0) as rows ``G u <= b``.
 
         The rows are the tangents of ``H_up`` and ``H_lo`` at the projection of ``u_nominal``
         onto the safe interval, so the filter's projection is exact.
         """
-        x = self._check_inputs(x, preview)
-        if self.horizon is not None:
-            preview.require_horizon(self.horizon)
-        now = self._now_plans.get(preview.grid).predict(x, preview.values)
-        y_max, tau = self.y_max, self.period
+        if (
+            x.__class__ is not np.ndarray
+            or x.shape != self._state_shape
+            or x.dtype != np.float64
+            or preview.__class__ is not Preview
+            or preview.values.shape[1] != self._nd
+        ):
+            x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
+        if self._grid_state[0] is not preview.grid:
+            self._prepare(preview)
+        _, now_plan, plan1, index, lam = self._grid_state
+        values = preview.values
+        now = now_plan.predict(x, values)  # raises NonFiniteError for a non-finite x
+        y_max = self.y_max
         nan = math.nan
         if now.status is StopStatus.NOT_IN_PREVIEW:
             h_free = y_max + now.direction * now.y
@@ -163,34 +186,44 @@ class SampledPreviewCBF(BarrierBase):
         h_up = y_max - (now.y_stop if s > 0 else now.y)
         h_lo = y_max + (now.y_stop if s < 0 else now.y)
         targets = (self._target(h_up), self._target(h_lo))
-        grid1, values1, d_next = self._shift(preview)
-        plan1 = self._next_plans.get(grid1)
-        d0 = preview.values[0]
-        base = self._free_step(x, d0, d_next)
-        context = (base, plan1, values1)
+        d0 = values[0]
+        if index >= 0:
+            values1 = values[index:]
+            d_next = values[index]
+        else:
+            j = -index
+            d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
+            values1 = np.vstack([d_next[None, :], values[j:]])
+        context = (self._free_step(x, d0, d_next), plan1, values1)
 
-        u_max = float(self.u_max[0])
-        u0 = 0.0 if u_nominal is None else float(np.asarray(u_nominal).reshape(-1)[0])
+        u_max = self._u_max_scalar
+        if u_nominal is None:
+            u0 = 0.0
+        elif type(u_nominal) is float:
+            u0 = u_nominal
+        else:
+            u0 = float(np.asarray(u_nominal, dtype=float).reshape(-1)[0])
         u0 = min(max(u0, -u_max), u_max)
-        u_ref, values, feasible = self._project(u0, targets, context, u_max)
-        if values is None:
+        u_ref, after, feasible = self._project(u0, targets, context, u_max)
+        if after is None:
             return BarrierEvaluation(
                 BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
                 (nan, nan), now.u_brake, now.y, now.ydot, now.stopping_time, now.status,
                 now.y_stop,
             )  # fmt: skip
-        (H_up, g_up), (H_lo, g_lo) = values
+        (H_up, g_up), (H_lo, g_lo) = after
         if not feasible:
-            G = np.array([[0.0], [0.0]])
-            b = np.array([-1.0, -1.0])  # empty: no input meets the sampled condition
+            rows = ((0.0,), (0.0,))
+            bounds = (-1.0, -1.0)  # empty: no input meets the sampled condition
         else:
             # tangent rows: H_i(u_ref) + g_i (u - u_ref) >= target_i  <=>  -g_i u <= ...
-            G = np.array([[-g_up], [-g_lo]])
-            b = np.array([H_up - targets[0] - g_up * u_ref, H_lo - targets[1] - g_lo * u_ref])
+            rows = ((-g_up,), (-g_lo,))
+            bounds = (H_up - targets[0] - g_up * u_ref, H_lo - targets[1] - g_lo * u_ref)
+        tau = self.period
         offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, G, b, offsets, now.u_brake, now.y, now.ydot,
-            now.stopping_time, now.status, now.y_stop,
+            BarrierStatus.CERTIFIED, h_up, h_lo, rows, bounds, offsets, now.u_brake, now.y,
+            now.ydot, now.stopping_time, now.status, now.y_stop,
         )  # fmt: skip
 
     def _free_step(self, x: np.ndarray, d0: np.ndarray, d_next: np.ndarray) -> np.ndarray:
@@ -215,7 +248,7 @@ class SampledPreviewCBF(BarrierBase):
 
     def _after_hold(self, u: float, context):
         base, plan1, values1 = context
-        pred = plan1.predict(base + self._gamma_u * u, values1)
+        pred = plan1.predict_along(base, self._gamma_u, u, values1)
         if pred.status is StopStatus.NOT_IN_PREVIEW:
             return None
         y_max = self.y_max
@@ -239,10 +272,12 @@ class SampledPreviewCBF(BarrierBase):
         u = u0
         direction = 0
         for _ in range(2 * MAX_NEWTON):
-            violated = [i for i in (0, 1) if values[i][0] - targets[i] < -BOUNDARY_TOL]
-            if not violated:
+            if values[0][0] - targets[0] < -BOUNDARY_TOL:
+                i = 0
+            elif values[1][0] - targets[1] < -BOUNDARY_TOL:
+                i = 1
+            else:
                 return u, values, True
-            i = violated[0]
             H, g = values[i]
             if g == 0.0:
                 return u, values, False

@@ -25,6 +25,7 @@ from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.filter import SafetyFilter
 from prevlane.prediction import augmented_matrix
 from prevlane.preview import Preview, PreviewGrid
+from prevlane.schedule import PreviewSchedule
 from prevlane.signals import Signal, as_signal
 from prevlane.system import LinearSystem
 
@@ -157,7 +158,8 @@ def simulate(
     K, n, m = config.n_steps, system.n_states, system.n_inputs
     dt = config.dt
     t = t0 + dt * np.arange(K)
-    d_at_steps = signal.sample(np.append(t, t0 + dt * K))
+    schedule = PreviewSchedule(signal, grid, t0, dt, K)
+    d_at_steps = schedule.at_steps
     xs = np.empty((K + 1, n))
     us = np.empty((K, m))
     legacy_u = np.empty((K, m))
@@ -171,7 +173,7 @@ def simulate(
     xs[0] = x
     for k in range(K):
         tk = float(t[k])
-        preview = Preview.from_fresh_samples(grid, signal.sample(tk + grid.times))
+        preview = schedule.preview(k)
         raw = np.asarray(legacy(tk, x, preview), dtype=float).reshape(-1)
         if raw.shape != (m,):
             raise ShapeError(f"legacy controller must return {m} input(s), got shape {raw.shape}")

@@ -33,7 +33,7 @@ from roads.generators import (
 )
 from roads.geometry import Road
 from roads.io import ROAD_FILE_KEYS, load_road, road_from_dict, road_to_dict, save_road
-from roads.preview import curvature_preview, curvature_preview_values
+from roads.preview import RoadCurvatureSignal, curvature_preview, curvature_preview_values
 from roads.profile import CurvatureProfile
 
 __all__ = [
@@ -54,6 +54,7 @@ __all__ = [
     "arc",
     "curvature_preview",
     "curvature_preview_values",
+    "RoadCurvatureSignal",
     "load_road",
     "make_road",
     "max_curvature_rate",

@@ -10,6 +10,7 @@ taken on a :class:`prevlane.preview.PreviewGrid` (times relative to now, s); the
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from prevlane.preview import Preview, PreviewGrid
 from roads._checks import finite_float, nonnegative_float
 
-__all__ = ["curvature_preview", "curvature_preview_values"]
+__all__ = ["RoadCurvatureSignal", "curvature_preview", "curvature_preview_values"]
 
 
 class _HasCurvature(Protocol):
@@ -52,3 +53,36 @@ def curvature_preview(
     """
     grid = grid if isinstance(grid, PreviewGrid) else PreviewGrid(grid)
     return Preview(grid, curvature_preview_values(road, s_ego, v0, grid))
+
+
+@dataclass(frozen=True, eq=False)
+class RoadCurvatureSignal:
+    """The previewable disturbance ``d(t) = v0 * kappa(s0 + v0 t)`` (rad/s) of a road.
+
+    A :class:`prevlane.signals.Signal` (vectorised ``sample``) and a callable ``d(t)``;
+    ``t`` (s) is time since the car was at arc length ``s0`` (m), ``v0`` (m/s) its speed. With
+    ``yaw_rate=False`` it gives the curvature ``kappa(s0 + v0 t)`` (1/m) itself (what the
+    environment puts in its observation); ``yaw_rate=True`` is exactly ``v0`` times that,
+    sample for sample.
+    """
+
+    road: _HasCurvature
+    v0: float
+    s0: float = 0.0
+    yaw_rate: bool = True
+
+    @property
+    def n_disturbances(self) -> int:
+        return 1
+
+    def arc_length(self, t: Any) -> Any:
+        """``s(t) = s0 + v0 t`` (m)."""
+        return self.s0 + self.v0 * np.asarray(t, dtype=float)
+
+    def __call__(self, t: Any) -> Any:
+        kappa = np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
+        out = self.v0 * kappa if self.yaw_rate else kappa
+        return float(out) if out.ndim == 0 else out
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return self(np.asarray(times, dtype=float)).reshape(-1, 1)

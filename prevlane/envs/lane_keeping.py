@@ -71,8 +71,9 @@ from prevlane.envs.lanes import END, START, highway_lane_id, road_network
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
+from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
-from roads import Road, load_road, make_road
+from roads import Road, RoadCurvatureSignal, load_road, make_road
 
 __all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
 
@@ -186,6 +187,7 @@ class LaneKeepingEnv(gym.Env):
         self.road: HighwayRoad | None = None
         self.vehicle: EgoVehicle | None = None
         self._setup_scene(self.road_geometry, np.random.RandomState(0))
+        self._build_schedules()
         self._set_preview(0)
 
     # -- road and scene --------------------------------------------------------------------------
@@ -303,16 +305,20 @@ class LaneKeepingEnv(gym.Env):
         n = len(LateralState)
         return obs[:n].copy(), Preview(self.grid, self.v0 * obs[n:])
 
-    def _curvature_at(self, t: float) -> np.ndarray:
-        # The same arithmetic as the experiment runner's RoadCurvatureSignal, so that the
-        # disturbance samples agree bit for bit: kappa(s0 + v0 (t + t_k)).
-        s = self.s0 + self.v0 * (t + self.grid.times)
-        return np.asarray(self.road_geometry.curvature(s), dtype=float)
+    def _build_schedules(self) -> None:
+        # The experiment runner's signal and schedule (prevlane.sim.simulate), so that the
+        # disturbance samples agree bit for bit: v0 * kappa(s0 + v0 (t0 + i dt)).
+        signal = RoadCurvatureSignal(self.road_geometry, self.v0, self.s0)
+        n_steps = self.n_steps
+        self._yaw_rates = PreviewSchedule(signal, self.grid, self.t0, self.dt, n_steps)
+        self._curvatures = PreviewSchedule(
+            replace(signal, yaw_rate=False), self.grid, self.t0, self.dt, n_steps
+        )
 
     def _set_preview(self, k: int) -> None:
         self._k = k
-        self._kappa = self._curvature_at(self.t0 + self.dt * k)
-        self._preview = Preview(self.grid, self.v0 * self._kappa)
+        self._kappa = self._curvatures.values(k)[:, 0]
+        self._preview = self._yaw_rates.preview(k)
 
     def _observation(self) -> np.ndarray:
         return np.concatenate((self._x, self._kappa))
@@ -379,6 +385,7 @@ class LaneKeepingEnv(gym.Env):
         self._trail = deque(maxlen=max(1, self._trail_len))
         scene_seed = int(rng.integers(0, 2**31 - 1))
         self._setup_scene(self.road_geometry, np.random.RandomState(scene_seed))
+        self._build_schedules()
         self._set_preview(0)
         self._place_ego()
         self._done = False

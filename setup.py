@@ -1,0 +1,20 @@
+"""Build the optional compiled braking-prediction kernel (``prevlane._kernel``).
+
+Everything else is configured in ``pyproject.toml``. The extension is optional: where no C
+compiler is available the build goes on without it and prevlane uses the pure-Python path
+(same algorithm, about 5x slower per prediction; ``prevlane.prediction.KERNEL`` says which).
+"""
+
+from Cython.Build import cythonize
+from setuptools import Extension, setup
+
+extensions = [
+    Extension(
+        "prevlane._kernel",
+        ["prevlane/_kernel.pyx"],
+        extra_compile_args=["-O3"],
+        optional=True,
+    )
+]
+
+setup(ext_modules=cythonize(extensions, compiler_directives={"language_level": "3"}))

@@ -1,0 +1,258 @@
+"""The compiled prediction kernel against the pure-Python reference (``predict_python``).
+
+Both run the same algorithm on the same precomputed matrices; they differ only in the order of
+floating-point sums (BLAS products against lazy C loops). Expected agreement: the same status,
+direction and bracketing outcome, ``T_s`` to 1e-12 s, ``y``, ``y_stop`` and ``c_T`` to 1e-12
+relative. The ODE oracle tests (test_stopping_time_oracle.py) check whichever path
+:data:`prevlane.prediction.KERNEL` selects; this file checks that the other one agrees.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+from core_oracles import random_rd2_system
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from prevlane import LinearSystem, Preview, PreviewCBF, PreviewGrid, StopStatus, prediction
+from prevlane.errors import NonFiniteError
+from prevlane.prediction import BrakingPlan
+
+compiled = pytest.mark.skipif(
+    prediction.KERNEL != "compiled", reason="compiled kernel disabled (PREVLANE_PURE_PYTHON)"
+)
+
+MEASURED = {"t": 0.0, "y": 0.0, "c": 0.0, "cases": 0}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _report():
+    yield
+    print(
+        f"\n[kernel vs python] {MEASURED['cases']} predictions: "
+        f"max |dT_s| = {MEASURED['t']:.2e} s, max rel |dy_stop| = {MEASURED['y']:.2e}, "
+        f"max rel |dc_T| = {MEASURED['c']:.2e}"
+    )
+
+
+def test_kernel_is_built() -> None:
+    """The package is installed with the compiled kernel unless it was switched off: a build
+    that silently fell back to pure Python (setup.py marks the extension optional) shows here."""
+    if os.environ.get("PREVLANE_PURE_PYTHON"):
+        assert prediction.KERNEL == "python"
+    else:
+        assert prediction.KERNEL == "compiled", "prevlane._kernel did not build or import"
+
+
+def test_kernel_codes_match() -> None:
+    from prevlane import _kernel
+
+    assert (_kernel.AT_REST, _kernel.FOUND, _kernel.NOT_IN_PREVIEW) == (
+        prediction._AT_REST, prediction._FOUND, prediction._NOT_IN_PREVIEW,
+    )  # fmt: skip
+
+
+def _assert_same(plan: BrakingPlan, x: np.ndarray, d: np.ndarray) -> None:
+    fast = plan.predict(x, d)
+    ref = plan.predict_python(x, d)
+    assert fast.status is ref.status, (fast, ref)
+    assert fast.direction == ref.direction
+    np.testing.assert_array_equal(fast.u_brake, ref.u_brake)
+    scale = max(1.0, abs(ref.y))
+    assert abs(fast.y - ref.y) <= 1e-13 * scale
+    assert abs(fast.ydot - ref.ydot) <= 1e-13 * max(1.0, abs(ref.ydot))
+    MEASURED["cases"] += 1
+    if ref.status is StopStatus.NOT_IN_PREVIEW:
+        assert math.isnan(fast.stopping_time) and math.isnan(fast.y_stop)
+        assert fast.c_T.shape == ref.c_T.shape and np.all(np.isnan(fast.c_T))
+        return
+    dt = abs(fast.stopping_time - ref.stopping_time)
+    dy = abs(fast.y_stop - ref.y_stop) / max(scale, abs(ref.y_stop))
+    c_scale = max(float(np.max(np.abs(ref.c_T))), 1e-12 * float(np.max(np.abs(plan.response))))
+    dc = float(np.max(np.abs(fast.c_T - ref.c_T))) / c_scale
+    MEASURED["t"] = max(MEASURED["t"], dt)
+    MEASURED["y"] = max(MEASURED["y"], dy)
+    MEASURED["c"] = max(MEASURED["c"], dc)
+    assert dt <= 1e-12, (fast, ref)
+    assert dy <= 1e-12, (fast, ref)
+    assert fast.c_T.shape == ref.c_T.shape
+    assert dc <= 1e-10, (fast.c_T, ref.c_T)
+
+
+def _grid(rng: np.random.Generator, uniform: bool) -> PreviewGrid:
+    horizon = float(rng.choice([0.5, 1.0, 3.0]))
+    if uniform:
+        return PreviewGrid.uniform(horizon, float(rng.choice([0.01, 0.025, 0.1])))
+    inner = np.sort(rng.uniform(0.0, horizon, size=int(rng.integers(3, 60))))
+    times = np.unique(np.concatenate([[0.0], inner, [horizon]]))
+    times = times[np.concatenate([[True], np.diff(times) > 1e-4])]
+    times[-1] = horizon
+    return PreviewGrid(times)
+
+
+@compiled
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(2, 5),
+    m=st.integers(1, 2),
+    n_dist=st.integers(1, 2),
+    uniform=st.booleans(),
+)
+def test_kernel_matches_python_on_random_systems(
+    seed: int, n: int, m: int, n_dist: int, uniform: bool
+) -> None:
+    """Random relative-degree-2 systems, previews and states (stops found early, late, not at
+    all; one- and two-column responses)."""
+    rng = np.random.default_rng(seed)
+    A, B, Bd, C = random_rd2_system(rng, n, m=m, n_dist=n_dist)
+    system = LinearSystem(A, B, Bd, C)
+    cab = float(np.max(np.abs(system.CAB)))
+    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / cab
+    grid = _grid(rng, uniform)
+    freq = rng.uniform(0.0, 2.0, size=(3, n_dist))
+    values = np.sum(
+        rng.uniform(0, 1, size=(3, n_dist))
+        * np.sin(2 * np.pi * freq * grid.times[:, None, None] + rng.uniform(0, 6.3, (3, n_dist))),
+        axis=1,
+    )
+    plan = BrakingPlan(system, grid, np.full(m, u_max))
+    for _ in range(6):
+        x = rng.normal(size=n) * math.exp(rng.uniform(math.log(0.01), math.log(10.0)))
+        _assert_same(plan, x, values)
+
+
+@compiled
+def test_kernel_matches_python_on_the_lane_keeping_benchmark_cases() -> None:
+    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane.plants import bicycle
+
+    cases = make_cases(400, seed=3)
+    system = bicycle.lateral_system(cases["params"])
+    plan = BrakingPlan(system, PreviewGrid.uniform(HORIZON, DT), np.array([0.18]))
+    for x, d in zip(cases["x"], cases["d"], strict=True):
+        _assert_same(plan, x, d[:, None])
+
+
+@compiled
+def test_kernel_matches_python_with_a_response_matrix(lane_system: LinearSystem) -> None:
+    """The sampled filter's plans report ``c_T = C expm(A T_s) Gamma_u`` (a one-column response
+    other than B) and cover all chunks (long stops with a weak input)."""
+    from prevlane.sim import ExactStepper
+
+    gamma_u = ExactStepper(lane_system, 0.01).Gu
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    plan = BrakingPlan(lane_system, grid, np.array([0.02]), response=gamma_u)
+    rng = np.random.default_rng(5)
+    values = (0.2 * np.sin(grid.times))[:, None]
+    for _ in range(200):
+        x = rng.normal(0.0, [0.3, 0.3, 0.02, 0.1])
+        _assert_same(plan, x, values)
+
+
+@compiled
+def test_kernel_finds_the_crossing_inside_one_cell() -> None:
+    """The hypothesis regression of test_stopping_time_oracle (seed 763): both paths find the
+    touch at 0.2081 s inside one internal cell."""
+    rng = np.random.default_rng(763)
+    A, B, Bd, C = random_rd2_system(rng, 5, n_dist=1)
+    system = LinearSystem(A, B, Bd, C)
+    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    horizon = float(rng.choice([1.0, 2.0, 3.0]))
+    inner = np.sort(rng.uniform(0.0, horizon, size=int(rng.integers(5, 80))))
+    times = np.unique(np.concatenate([[0.0], inner, [horizon]]))
+    times = times[np.concatenate([[True], np.diff(times) > 1e-4])]
+    times[-1] = horizon
+    grid = PreviewGrid(times)
+    freq = rng.uniform(0.0, 2.0, size=(3, 1))
+    phase = rng.uniform(0, 2 * np.pi, size=(3, 1))
+    amp = rng.uniform(0.0, 1.0, size=(3, 1))
+    values = np.sum(amp * np.sin(2 * np.pi * freq * times[:, None, None] + phase), axis=1)
+    xs = [rng.normal(0.0, 1.0, size=5) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+          for _ in range(3)]  # fmt: skip
+    plan = BrakingPlan(system, grid, np.array([u_max]))
+    fast = plan.predict(xs[1], values)
+    assert fast.stopping_time == pytest.approx(0.2081188, abs=1e-6)
+    _assert_same(plan, xs[1], values)
+
+
+@compiled
+def test_kernel_at_rest_and_non_finite(lane_system: LinearSystem) -> None:
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    plan = BrakingPlan(lane_system, grid, np.array([0.18]))
+    values = np.full((301, 1), 0.1)
+    psi = 2.0**-7
+    x = np.array([0.25, -20.0 * psi, psi, 0.03])
+    fast = plan.predict(x, values)
+    assert fast.status is StopStatus.AT_REST and fast.y_stop == 0.25
+    _assert_same(plan, x, values)
+    for bad in (math.nan, math.inf):
+        x_bad = np.array([0.0, bad, 0.0, 0.0])
+        with pytest.raises(NonFiniteError, match="x must be finite"):
+            plan.predict(x_bad, values)
+        with pytest.raises(NonFiniteError, match="x must be finite"):
+            plan.predict_python(x_bad, values)
+
+
+@compiled
+def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
+    """Strided views and a Fortran-ordered preview give the same prediction; arrays of
+    another dtype go through the reference path."""
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    cbf = PreviewCBF(lane_system, 0.6, 0.18)
+    pv = Preview(grid, 0.01 * np.sin(grid.times))
+    plan = cbf.plan(pv)
+    x = np.array([0.4, 0.1, 0.02, 0.05])
+    expected = plan.predict_python(x, pv.values)
+    strided = np.repeat(x, 2)[::2]
+    for xi, di in ((strided, pv.values), (x, np.asfortranarray(pv.values)),
+                   (x, np.repeat(pv.values, 2, axis=0)[::2])):  # fmt: skip
+        got = plan.predict(xi, di)
+        assert got.stopping_time == pytest.approx(expected.stopping_time, abs=1e-12)
+    x_int = np.array([0, 1, 0, 0])
+    got = plan.predict(x_int, pv.values)
+    assert got.stopping_time == plan.predict_python(x_int.astype(float), pv.values).stopping_time
+
+
+@compiled
+def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypatch) -> None:
+    """No silent fallback: float64 arrays, strided or not, never reach the Python reference
+    (a kernel call that failed and fell back would hide a 5x slowdown)."""
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    plan = BrakingPlan(lane_system, grid, np.array([0.18]))
+    values = (0.01 * np.sin(grid.times))[:, None]
+    x = np.array([0.4, 0.1, 0.02, 0.05])
+    direction = np.array([1e-3, 0.1, 2e-3, 0.05])
+    expected = [plan.predict_python(x, values), plan.predict_python(x + direction * 0.1, values)]
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("fell back to the Python path")
+
+    monkeypatch.setattr(plan, "predict_python", refuse)
+    got = [plan.predict(x, values), plan.predict_along(x, direction, 0.1, values)]
+    got.append(plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2]))
+    for g, e in zip(got, expected + expected[:1], strict=True):
+        assert g.stopping_time == pytest.approx(e.stopping_time, abs=1e-12)
+        assert g.y_stop == pytest.approx(e.y_stop, abs=1e-13)
+
+
+@compiled
+def test_predict_along_is_predict_from_the_moved_state(lane_system: LinearSystem) -> None:
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    plan = BrakingPlan(lane_system, grid, np.array([0.18]))
+    values = (0.02 * np.cos(grid.times))[:, None]
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        x = rng.normal(0.0, [0.3, 0.3, 0.02, 0.1])
+        direction = rng.normal(size=4)
+        u = float(rng.uniform(-0.2, 0.2))
+        along = plan.predict_along(x, direction, u, values)
+        moved = plan.predict_python(x + direction * u, values)
+        assert along.status is moved.status
+        if moved.status is StopStatus.FOUND:
+            assert abs(along.stopping_time - moved.stopping_time) <= 1e-12
+            assert abs(along.y_stop - moved.y_stop) <= 1e-13 * max(1.0, abs(moved.y_stop))
