@@ -17,10 +17,28 @@ cdef double LAST_STEP = 2e-5
 cdef int MAX_ITER = 200
 
 #: Outcome codes of ``predict`` (mirrored in prevlane.prediction).
-AT_REST = 0
-FOUND = 1
-NOT_IN_PREVIEW = 2
-NOT_FINITE = 3
+cdef enum:
+    AT_REST_C = 0
+    FOUND_C = 1
+    NOT_IN_PREVIEW_C = 2
+    NOT_FINITE_C = 3
+
+AT_REST = AT_REST_C
+FOUND = FOUND_C
+NOT_IN_PREVIEW = NOT_IN_PREVIEW_C
+NOT_FINITE = NOT_FINITE_C
+
+
+cdef struct Outcome:
+    int code
+    int s
+    Py_ssize_t cell
+    double y
+    double ydot
+    double t_stop
+    double y_stop
+    double c_t
+    double sigma
 
 
 cdef inline double _dot(const double* row, const double* z, Py_ssize_t w) noexcept nogil:
@@ -165,6 +183,7 @@ cdef class PredictionKernel:
     cdef double[::1] _z
     cdef double[::1] _coeffs
     cdef double[::1] _x_end
+    cdef double[::1] _base  # scratch state for sampled_step
 
     def __init__(self, rows, taylor, chunk_first, chunk_d_first, chunk_d_count, sub, knots,
                  response, int n, int nd, int order):
@@ -210,6 +229,7 @@ cdef class PredictionKernel:
         self._z = np.zeros(self._max_w)
         self._coeffs = np.zeros(self._count)
         self._x_end = np.zeros(n)
+        self._base = np.zeros(n)
 
     def predict(self, const double[:] x, const double[:, :] d, const double[:] direction=None,
                 double u=0.0):
@@ -217,6 +237,22 @@ cdef class PredictionKernel:
         ``x + u * direction`` if ``direction`` (n,) is given, and preview samples ``d`` (N+1, l);
         codes AT_REST, FOUND, NOT_IN_PREVIEW, NOT_FINITE. ``c_t`` is NaN without a one-column
         response table."""
+        cdef Outcome out
+        if x.shape[0] != self._n or d.shape[1] != self._nd:
+            raise ValueError(f"x must have {self._n} entries and d {self._nd} column(s)")
+        if direction is not None:
+            if direction.shape[0] != self._n:
+                raise ValueError(f"direction must have {self._n} entries")
+            self._run(x, d, &direction[0], direction.strides[0], u, &out)
+        else:
+            self._run(x, d, NULL, 0, 0.0, &out)
+        return (out.code, out.s, out.y, out.ydot, out.t_stop, out.y_stop, out.c_t, out.cell,
+                out.sigma)
+
+    cdef int _run(self, const double[:] x, const double[:, :] d, const double* direction,
+                  Py_ssize_t direction_stride, double u, Outcome* out) except -1:
+        """The prediction from ``x + u * direction`` (``direction`` NULL: from ``x``) into
+        ``out``; shapes of ``x`` and ``d`` checked by the caller."""
         cdef Py_ssize_t n = self._n, nd = self._nd
         cdef int count = self._count
         cdef double* z = &self._z[0]
@@ -224,20 +260,23 @@ cdef class PredictionKernel:
         cdef double* x_end = &self._x_end[0]
         cdef long* meta = &self._meta[0]
         cdef Py_ssize_t c, i, j, k, first, size, d_first, d_count, w, acc, cell
+        cdef Py_ssize_t step = direction_stride // sizeof(double)
         cdef const double* rows
         cdef const double* taylor
-        cdef double ydot, y, previous, current, a_start, a_end, h, f_hi, sigma, y_stop, c_t
-        cdef int s, dips, hit
-        if x.shape[0] != n or d.shape[1] != nd:
-            raise ValueError(f"x must have {n} entries and d {nd} column(s)")
-        if direction is not None:
-            if direction.shape[0] != n:
-                raise ValueError(f"direction must have {n} entries")
+        cdef double ydot = 0.0, y = 0.0, previous = 0.0, current, a_start, a_end, h, f_hi
+        cdef double sigma, y_stop, c_t
+        cdef int s = 0, dips, hit
+        if direction != NULL:
             for i in range(n):
-                x_end[i] = x[i] + u * direction[i]
+                x_end[i] = x[i] + u * direction[i * step]
         else:
             for i in range(n):
                 x_end[i] = x[i]
+        out.cell = -1
+        out.sigma = NAN
+        out.t_stop = NAN
+        out.y_stop = NAN
+        out.c_t = NAN
         for c in range(self._n_chunks):
             first = meta[7 * c]
             size = meta[7 * c + 1]
@@ -256,12 +295,23 @@ cdef class PredictionKernel:
             if c == 0:
                 z[w - 1] = 0.0
                 ydot = _dot(rows, z, w)
+                out.ydot = ydot
                 if not isfinite(ydot):
-                    return (NOT_FINITE, 0, NAN, ydot, NAN, NAN, NAN, -1, NAN)
+                    out.code = NOT_FINITE_C
+                    out.s = 0
+                    out.y = NAN
+                    return 0
                 y = _dot(rows + (size + 1) * w, z, w)
+                out.y = y
                 if ydot == 0.0:
-                    return (AT_REST, 0, y, ydot, 0.0, y, NAN, -1, 0.0)
+                    out.code = AT_REST_C
+                    out.s = 0
+                    out.t_stop = 0.0
+                    out.y_stop = y
+                    out.sigma = 0.0
+                    return 0
                 s = 1 if ydot > 0.0 else -1
+                out.s = s
                 previous = s * ydot
             z[w - 1] = s
             acc = size + 2 + n
@@ -288,9 +338,143 @@ cdef class PredictionKernel:
                             c_t = _horner(self._response + cell * count, count, sigma)
                         else:
                             c_t = NAN
-                        return (FOUND, s, y, ydot, self._knots[cell] + sigma, y_stop, c_t, cell,
-                                sigma)
+                        out.code = FOUND_C
+                        out.t_stop = self._knots[cell] + sigma
+                        out.y_stop = y_stop
+                        out.c_t = c_t
+                        out.cell = cell
+                        out.sigma = sigma
+                        return 0
                 previous = current
             for i in range(n):
                 x_end[i] = _dot(rows + (size + 2 + i) * w, z, w)
-        return (NOT_IN_PREVIEW, s, y, ydot, NAN, NAN, NAN, -1, NAN)
+        out.code = NOT_IN_PREVIEW_C
+        return 0
+
+
+cdef int _after_hold(
+    PredictionKernel plan, const double[:] base, const double[:] direction, const double[:, :] d,
+    double u, double y_max, double c_direction, double* values,
+) except -1:
+    """Barriers after holding ``u`` (``values`` = H_up, dH_up/du, H_lo, dH_lo/du); returns the
+    prediction's code (NOT_IN_PREVIEW and NOT_FINITE leave ``values`` unset)."""
+    cdef Outcome out
+    cdef double up, lo, g_up, g_lo
+    plan._run(base, d, &direction[0], direction.strides[0], u, &out)
+    if out.code == NOT_IN_PREVIEW_C or out.code == NOT_FINITE_C:
+        return out.code
+    if out.s > 0:
+        up, g_up = out.y_stop, out.c_t
+        lo, g_lo = out.y, c_direction
+    elif out.s < 0:
+        up, g_up = out.y, c_direction
+        lo, g_lo = out.y_stop, out.c_t
+    else:
+        up = lo = out.y
+        g_up = g_lo = c_direction
+    values[0] = y_max - up
+    values[1] = -g_up
+    values[2] = y_max + lo
+    values[3] = g_lo
+    return out.code
+
+
+def project(
+    PredictionKernel plan, const double[:] base, const double[:] direction,
+    const double[:, :] d, double u0, double target_up, double target_lo, double u_max,
+    double y_max, double c_direction, double tol, int max_newton,
+):
+    """:meth:`prevlane.sampled.SampledPreviewCBF._project_python` compiled: the nearest input to
+    ``u0`` whose barriers after one held period meet both targets, by monotone Newton.
+
+    ``plan`` predicts from the state after the hold, ``base + u direction`` (``direction`` =
+    Gamma_u, its response table must be ``C expm(A T) Gamma_u``), on the shifted preview ``d``.
+    Returns ``(code, u, H_up, dH_up/du, H_lo, dH_lo/du)``: code 0 feasible, 1 no input meets
+    the targets, 2 no braked stop after the hold inside the preview, 3 non-finite state.
+    """
+    cdef double values[4]
+    cdef double targets[2]
+    cdef double u = u0, u_new, H, g
+    cdef int code, it, i, direction_sign = 0, step_sign
+    if base.shape[0] != plan._n or direction.shape[0] != plan._n or d.shape[1] != plan._nd:
+        raise ValueError("base, direction and d must match the plan's dimensions")
+    if plan._response == NULL:
+        raise ValueError("the plan needs a one-column response table")
+    targets[0] = target_up
+    targets[1] = target_lo
+    code = _after_hold(plan, base, direction, d, u, y_max, c_direction, values)
+    if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
+        return (2 if code == NOT_IN_PREVIEW_C else 3, u, NAN, NAN, NAN, NAN)
+    for it in range(2 * max_newton):
+        if values[0] - targets[0] < -tol:
+            i = 0
+        elif values[2] - targets[1] < -tol:
+            i = 1
+        else:
+            return (0, u, values[0], values[1], values[2], values[3])
+        H = values[2 * i]
+        g = values[2 * i + 1]
+        if g == 0.0:
+            return (1, u, values[0], values[1], values[2], values[3])
+        step_sign = 1 if g > 0.0 else -1
+        if direction_sign != 0 and step_sign != direction_sign:
+            return (1, u, values[0], values[1], values[2], values[3])
+        direction_sign = step_sign
+        u_new = u + (targets[i] - H) / g
+        if u_new > u_max or u_new < -u_max:
+            u_new = copysign(u_max, u_new)
+            if u_new == u:
+                return (1, u, values[0], values[1], values[2], values[3])
+        u = u_new
+        code = _after_hold(plan, base, direction, d, u, y_max, c_direction, values)
+        if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
+            return (2 if code == NOT_IN_PREVIEW_C else 3, u, NAN, NAN, NAN, NAN)
+    return (1, u, values[0], values[1], values[2], values[3])
+
+
+def sampled_step(
+    PredictionKernel now_plan, PredictionKernel next_plan, const double[:] x,
+    const double[:, :] d, const double[:, :] d_after, const double[:] d_next,
+    const double[:, :] free_map, const double[:] direction, double u0, double y_max,
+    double period, double gamma, double u_max, double c_direction, double tol, int max_newton,
+):
+    """:meth:`prevlane.sampled.SampledPreviewCBF.evaluate` compiled, for ``alpha(h) = gamma h``.
+
+    ``d`` (N+1, l): the preview now; ``d_after``: the preview one period later, ``d_next`` its
+    first sample; ``free_map`` (n, n + 2l): the state after the hold with ``u = 0`` is
+    ``free_map [x; d(0); d_next]``; ``direction`` = Gamma_u. Returns ``(now_code, s, y, ydot,
+    t_stop, y_stop, h_up, h_lo, target_up, target_lo, code, u, H_up, dH_up/du, H_lo,
+    dH_lo/du)``; when ``now_code`` is NOT_IN_PREVIEW or NOT_FINITE the fields after ``ydot``
+    are NaN and ``code`` is -1; otherwise ``code`` is that of :func:`project`.
+    """
+    cdef Outcome now
+    cdef Py_ssize_t n = now_plan._n, nd = now_plan._nd, i, j
+    cdef double h_up, h_lo, t_up, t_lo, acc
+    cdef double[::1] base
+    if (x.shape[0] != n or d.shape[1] != nd or d_after.shape[1] != nd or d_next.shape[0] != nd
+            or free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd):
+        raise ValueError("x, d, d_after, d_next and free_map must match the plan's dimensions")
+    now_plan._run(x, d, NULL, 0, 0.0, &now)
+    if now.code == NOT_IN_PREVIEW_C or now.code == NOT_FINITE_C:
+        return (now.code, now.s, now.y, now.ydot, NAN, NAN, NAN, NAN, NAN, NAN, -1, NAN, NAN,
+                NAN, NAN, NAN)
+    h_up = y_max - (now.y_stop if now.s > 0 else now.y)
+    h_lo = y_max + (now.y_stop if now.s < 0 else now.y)
+    t_up = h_up - period * (gamma * h_up)
+    if h_up >= 0.0 and t_up < 0.0:
+        t_up = 0.0
+    t_lo = h_lo - period * (gamma * h_lo)
+    if h_lo >= 0.0 and t_lo < 0.0:
+        t_lo = 0.0
+    base = next_plan._base
+    for i in range(n):
+        acc = 0.0
+        for j in range(n):
+            acc = acc + free_map[i, j] * x[j]
+        for j in range(nd):
+            acc = acc + free_map[i, n + j] * d[0, j] + free_map[i, n + nd + j] * d_next[j]
+        base[i] = acc
+    result = project(next_plan, base, direction, d_after, u0, t_up, t_lo, u_max, y_max,
+                     c_direction, tol, max_newton)
+    return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo) \
+        + result

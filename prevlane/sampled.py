@@ -53,9 +53,10 @@ import numpy as np
 
 from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
-from prevlane.classk import DEFAULT_GAMMA
-from prevlane.errors import ConfigurationError
+from prevlane.classk import DEFAULT_GAMMA, LinearClassK
+from prevlane.errors import ConfigurationError, NonFiniteError
 from prevlane.prediction import PlanCache, StopStatus
+from prevlane.prediction import _kernel as _compiled
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
@@ -100,6 +101,8 @@ class SampledPreviewCBF(BarrierBase):
         self._c_gamma_u = float(system.C[0] @ self._gamma_u)
         self._shifted: dict[tuple[int, bytes], tuple[PreviewGrid, np.ndarray, int, float]] = {}
         self._grid_state: tuple = (None,)  # (grid, now plan, plan after the hold, index, lam)
+        self._compiled = False
+        self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
         self._nd = system.n_disturbances
         self._u_max_scalar = float(self.u_max[0])
 
@@ -148,8 +151,13 @@ class SampledPreviewCBF(BarrierBase):
             preview.require_horizon(self.horizon)
         self._shift(preview)  # validates the horizon against the period, fills the cache
         new_grid, _, index, lam = self._shifted[grid.key]
-        self._grid_state = (
-            grid, self._now_plans.get(grid), self._next_plans.get(new_grid), index, lam
+        now_plan, next_plan = self._now_plans.get(grid), self._next_plans.get(new_grid)
+        self._grid_state = (grid, now_plan, next_plan, index, lam)
+        self._compiled = (
+            _compiled is not None
+            and self._gamma is not None
+            and now_plan._kernel is not None
+            and next_plan._kernel is not None
         )
 
     def evaluate(
@@ -158,7 +166,9 @@ class SampledPreviewCBF(BarrierBase):
         """Exact conditions near ``u_nominal`` ((1,) or float; default: 0) as rows ``G u <= b``.
 
         The rows are the tangents of ``H_up`` and ``H_lo`` at the projection of ``u_nominal``
-        onto the safe interval, so the filter's projection is exact.
+        onto the safe interval, so the filter's projection is exact. Runs in the compiled
+        kernel for ``alpha(h) = gamma h`` when it is built; :meth:`evaluate_python` is the
+        reference (the same steps).
         """
         if (
             x.__class__ is not np.ndarray
@@ -170,32 +180,42 @@ class SampledPreviewCBF(BarrierBase):
             x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
         if self._grid_state[0] is not preview.grid:
             self._prepare(preview)
+        u0 = self._nominal(u_nominal)
+        if not self._compiled:
+            return self._evaluate_python(x, preview.values, u0)
         _, now_plan, plan1, index, lam = self._grid_state
         values = preview.values
-        now = now_plan.predict(x, values)  # raises NonFiniteError for a non-finite x
-        y_max = self.y_max
-        nan = math.nan
-        if now.status is StopStatus.NOT_IN_PREVIEW:
-            h_free = y_max + now.direction * now.y
-            h_up, h_lo = (nan, h_free) if now.direction > 0 else (h_free, nan)
-            return BarrierEvaluation(
-                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
-                (nan, nan), now.u_brake, now.y, now.ydot, nan, now.status, nan,
-            )  # fmt: skip
-        s = now.direction
-        h_up = y_max - (now.y_stop if s > 0 else now.y)
-        h_lo = y_max + (now.y_stop if s < 0 else now.y)
-        targets = (self._target(h_up), self._target(h_lo))
-        d0 = values[0]
-        if index >= 0:
-            values1 = values[index:]
-            d_next = values[index]
+        values1, d_next = self._after_period(values, index, lam)
+        (now_code, s, y, ydot, t_stop, y_stop, h_up, h_lo, t_up, t_lo, code, u_ref, H_up, g_up,
+         H_lo, g_lo) = _compiled.sampled_step(
+            now_plan._kernel, plan1._kernel, x, values, values1, d_next, self._stepper._free,
+            self._gamma_u, u0, self.y_max, self.period, self._gamma, self._u_max_scalar,
+            self._c_gamma_u, BOUNDARY_TOL, MAX_NEWTON,
+        )  # fmt: skip
+        if now_code == _compiled.NOT_FINITE or code == 3:
+            raise NonFiniteError(f"x must be finite, got {x.tolist()}")
+        if now_code == _compiled.NOT_IN_PREVIEW:
+            return self._no_stop_now(s, y, ydot, now_plan._brake[s])
+        if now_code == _compiled.FOUND:
+            stop_status, u_brake = StopStatus.FOUND, now_plan._brake[s]
         else:
-            j = -index
-            d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
-            values1 = np.vstack([d_next[None, :], values[j:]])
-        context = (self._free_step(x, d0, d_next), plan1, values1)
+            stop_status, u_brake = StopStatus.AT_REST, np.zeros(1)
+        after = None if code == 2 else ((H_up, g_up), (H_lo, g_lo))
+        return self._certified(
+            h_up, h_lo, (t_up, t_lo), u_ref, after, code == 0, u_brake, y, ydot, t_stop,
+            stop_status, y_stop,
+        )  # fmt: skip
 
+    def evaluate_python(
+        self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | float | None = None
+    ) -> BarrierEvaluation:
+        """:meth:`evaluate` in Python and numpy (any class-K ``alpha``): the reference."""
+        x = self._check_inputs(x, preview, finite=False)
+        if self._grid_state[0] is not preview.grid:
+            self._prepare(preview)
+        return self._evaluate_python(x, preview.values, self._nominal(u_nominal))
+
+    def _nominal(self, u_nominal: np.ndarray | float | None) -> float:
         u_max = self._u_max_scalar
         if u_nominal is None:
             u0 = 0.0
@@ -203,13 +223,55 @@ class SampledPreviewCBF(BarrierBase):
             u0 = u_nominal
         else:
             u0 = float(np.asarray(u_nominal, dtype=float).reshape(-1)[0])
-        u0 = min(max(u0, -u_max), u_max)
-        u_ref, after, feasible = self._project(u0, targets, context, u_max)
-        if after is None:
+        return min(max(u0, -u_max), u_max)
+
+    @staticmethod
+    def _after_period(
+        values: np.ndarray, index: int, lam: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Preview samples one period later and their first sample ``d(t + period)``."""
+        if index >= 0:
+            return values[index:], values[index]
+        j = -index
+        d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
+        return np.vstack([d_next[None, :], values[j:]]), d_next
+
+    def _no_stop_now(self, s: int, y: float, ydot: float, u_brake: np.ndarray):
+        nan = math.nan
+        h_free = self.y_max + s * y
+        h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
+        return BarrierEvaluation(
+            BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
+            (nan, nan), u_brake, y, ydot, nan, StopStatus.NOT_IN_PREVIEW, nan,
+        )  # fmt: skip
+
+    def _evaluate_python(self, x: np.ndarray, values: np.ndarray, u0: float):
+        _, now_plan, plan1, index, lam = self._grid_state
+        now = now_plan.predict_python(x, values)  # raises NonFiniteError for a non-finite x
+        if now.status is StopStatus.NOT_IN_PREVIEW:
+            return self._no_stop_now(now.direction, now.y, now.ydot, now.u_brake)
+        s, y_max = now.direction, self.y_max
+        h_up = y_max - (now.y_stop if s > 0 else now.y)
+        h_lo = y_max + (now.y_stop if s < 0 else now.y)
+        targets = (self._target(h_up), self._target(h_lo))
+        values1, d_next = self._after_period(values, index, lam)
+        context = (self._free_step(x, values[0], d_next), plan1, values1)
+        u_ref, after, feasible = self._project_python(u0, targets, context, self._u_max_scalar)
+        return self._certified(
+            h_up, h_lo, targets, u_ref, after, feasible, now.u_brake, now.y, now.ydot,
+            now.stopping_time, now.status, now.y_stop,
+        )  # fmt: skip
+
+    def _certified(
+        self, h_up, h_lo, targets, u_ref, after, feasible, u_brake, y, ydot, t_stop, stop_status,
+        y_stop,
+    ) -> BarrierEvaluation:  # fmt: skip
+        """The evaluation from the barriers now and after the hold (tangent rows at u_ref)."""
+        if after is None:  # no braked stop inside the preview after the hold
+            nan = math.nan
             return BarrierEvaluation(
                 BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
-                (nan, nan), now.u_brake, now.y, now.ydot, now.stopping_time, now.status,
-                now.y_stop,
+                (nan, nan), u_brake, y, ydot, t_stop, stop_status, y_stop,
             )  # fmt: skip
         (H_up, g_up), (H_lo, g_lo) = after
         if not feasible:
@@ -222,14 +284,13 @@ class SampledPreviewCBF(BarrierBase):
         tau = self.period
         offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, rows, bounds, offsets, now.u_brake, now.y,
-            now.ydot, now.stopping_time, now.status, now.y_stop,
+            BarrierStatus.CERTIFIED, h_up, h_lo, rows, bounds, offsets, u_brake, y, ydot, t_stop,
+            stop_status, y_stop,
         )  # fmt: skip
 
     def _free_step(self, x: np.ndarray, d0: np.ndarray, d_next: np.ndarray) -> np.ndarray:
         """State one period ahead with ``u = 0`` (``x1(u) = this + Gamma_u u``)."""
-        st = self._stepper
-        return st.Phi.dot(x) + st.Gd.dot(d0) + st.Gs.dot(d_next - d0)
+        return self._stepper.free_step(x, d0, d_next)
 
     def _target(self, h: float) -> float:
         """Discrete-time counterpart of ``hdot >= -alpha(h)``: ``h - tau alpha(h)``, >= 0 if
@@ -248,7 +309,7 @@ class SampledPreviewCBF(BarrierBase):
 
     def _after_hold(self, u: float, context):
         base, plan1, values1 = context
-        pred = plan1.predict_along(base, self._gamma_u, u, values1)
+        pred = plan1.predict_python(base + self._gamma_u * u, values1)
         if pred.status is StopStatus.NOT_IN_PREVIEW:
             return None
         y_max = self.y_max
@@ -264,8 +325,10 @@ class SampledPreviewCBF(BarrierBase):
             g_up = g_lo = self._c_gamma_u
         return (y_max - up, -g_up), (y_max + lo, g_lo)
 
-    def _project(self, u0: float, targets: tuple[float, float], context, u_max: float):
-        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets (concave H)."""
+    def _project_python(self, u0: float, targets: tuple[float, float], context, u_max: float):
+        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets (concave H):
+        ``(u, ((H_up, dH_up/du), (H_lo, dH_lo/du)) or None, feasible)``. The reference of the
+        compiled ``prevlane._kernel.project``."""
         values = self._after_hold(u0, context)
         if values is None:
             return u0, None, False

@@ -46,13 +46,20 @@ class ExactStepper:
         self.Gu = np.ascontiguousarray(block[:, n : n + m])
         self.Gd = np.ascontiguousarray(block[:, n + m : n + m + nd])
         self.Gs = np.ascontiguousarray(block[:, n + m + nd :] / self.dt)
+        # x(t + dt) = [Phi, Gu, Gd - Gs, Gs] [x; u; d_now; d_next]: one product per step
+        self._stacked = np.hstack([self.Phi, self.Gu, self.Gd - self.Gs, self.Gs])
+        self._free = np.hstack([self.Phi, self.Gd - self.Gs, self.Gs])
 
     def step(
         self, x: np.ndarray, u: np.ndarray, d_now: np.ndarray, d_next: np.ndarray
     ) -> np.ndarray:
         """State after one period from ``x`` (n,) with input ``u`` (m,) held and ``d`` going
         linearly from ``d_now`` to ``d_next`` (l,)."""
-        return self.Phi.dot(x) + self.Gu.dot(u) + self.Gd.dot(d_now) + self.Gs.dot(d_next - d_now)
+        return self._stacked.dot(np.concatenate((x, u, d_now, d_next)))
+
+    def free_step(self, x: np.ndarray, d_now: np.ndarray, d_next: np.ndarray) -> np.ndarray:
+        """:meth:`step` with ``u = 0`` (then ``x(t + dt) = this + Gu u``)."""
+        return self._free.dot(np.concatenate((x, d_now, d_next)))
 
 
 @dataclass(frozen=True)
@@ -181,7 +188,7 @@ def simulate(
         if safety_filter is None:
             u = np.clip(raw, -bound, bound)
         else:
-            res = safety_filter.step(x, preview, raw)
+            res = safety_filter.step(x, preview, float(raw[0]) if m == 1 else raw)
             u = res.u
             h_up[k], h_lo[k], stop[k] = res.h_up, res.h_lo, res.stopping_time
             intervened[k], feasible[k] = res.intervened, res.feasible

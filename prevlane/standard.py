@@ -30,8 +30,8 @@ import math
 import numpy as np
 
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
-from prevlane.classk import DEFAULT_GAMMA
-from prevlane.errors import ConfigurationError
+from prevlane.classk import DEFAULT_GAMMA, LinearClassK
+from prevlane.errors import ConfigurationError, NonFiniteError
 from prevlane.prediction import StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
@@ -65,6 +65,14 @@ class StandardCBF(BarrierBase):
         self._ca = system.CA[0]
         self._cab = system.CAB[0]
         self._uses_rate = bool(np.any(self._cbd != 0.0))
+        # [y, ydot, f0 without the rate term] = W x + D d(t)
+        self._W = np.vstack([c, self._ca, self._ca2])
+        self._D = np.vstack([np.zeros(bd.shape[1]), self._cbd, self._cabd])
+        self._m = system.n_inputs
+        self._nd = system.n_disturbances
+        self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
+        self._brakes = {1: self.braking_input, -1: -self.braking_input, 0: np.zeros(self._m)}
+        self._cab0 = float(self._cab[0])
 
     @property
     def feasible(self) -> bool:
@@ -73,50 +81,67 @@ class StandardCBF(BarrierBase):
 
     def evaluate(self, x: np.ndarray, preview: Preview) -> BarrierEvaluation:
         """Barrier values and rows ``G u <= b`` (2 barrier rows, 2 acceleration rows)."""
-        x = self._check_inputs(x, preview)
+        if (
+            x.__class__ is not np.ndarray
+            or x.shape != self._state_shape
+            or x.dtype != np.float64
+            or preview.__class__ is not Preview
+            or preview.values.shape[1] != self._nd
+        ):
+            x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
         values = preview.values
         d0 = values[0]
-        y = float(self.system.C[0] @ x)
-        ydot = float(self._ca @ x + self._cbd @ d0)
+        y, ydot, f0 = (self._W.dot(x) + self._D.dot(d0)).tolist()
+        if not math.isfinite(y + ydot + f0):  # any NaN or infinity in x reaches all three
+            raise NonFiniteError(f"x must be finite, got {x.tolist()}")
         s = (ydot > 0.0) - (ydot < 0.0)
-        u_brake = s * self.braking_input
-        m = self.system.n_inputs
-        if not self.feasible:
+        u_brake = self._brakes[s]
+        m = self._m
+        if not self.a_max > 0.0:
             nan = math.nan
             return BarrierEvaluation(
                 BarrierStatus.NO_AUTHORITY, nan, nan, np.zeros((0, m)), np.zeros(0), (nan, nan),
                 u_brake, y, ydot, nan, StopStatus.NOT_IN_PREVIEW, nan,
             )  # fmt: skip
-        f0 = float(self._ca2 @ x + self._cabd @ d0)
         if self._uses_rate:
             rate = (values[1] - values[0]) / preview.times[1]
             f0 += float(self._cbd @ rate)
-        a_max, alpha = self.a_max, self.alpha
+        a_max = self.a_max
         speed = abs(ydot)
-        brake_row = (ydot / a_max) * self._cab
-        zero = np.zeros(m)
+        if m == 1:
+            cab = self._cab0
+            brake_row: object = ((ydot / a_max) * cab,)
+            zero: object = (0.0,)
+            accel_rows: tuple = ((cab,), (-cab,))
+        else:
+            brake_row = (ydot / a_max) * self._cab
+            zero = np.zeros(m)
+            accel_rows = (self._cab, -self._cab)
         if s > 0:
             h_up = self.y_max - y - ydot * ydot / (2.0 * a_max)
             h_lo = self.y_max + y
             offsets = (-speed - ydot * f0 / a_max, speed)
-            rows = [brake_row, zero]
+            rows = (brake_row, zero)
         elif s < 0:
             h_up = self.y_max - y
             h_lo = self.y_max + y - ydot * ydot / (2.0 * a_max)
             offsets = (speed, -speed - ydot * f0 / a_max)
-            rows = [zero, brake_row]
+            rows = (zero, brake_row)
         else:
             h_up, h_lo = self.y_max - y, self.y_max + y
             offsets = (0.0, 0.0)
-            rows = [zero, zero]
-        G = np.array([rows[0], rows[1], self._cab, -self._cab])
-        b = np.array([alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1], a_max - f0, a_max + f0])
+            rows = (zero, zero)
+        if self._gamma is not None:
+            a_up, a_lo = self._gamma * h_up, self._gamma * h_lo
+        else:
+            a_up, a_lo = self.alpha(h_up), self.alpha(h_lo)
+        bounds = (a_up + offsets[0], a_lo + offsets[1], a_max - f0, a_max + f0)
         stop = speed / a_max
         status = StopStatus.FOUND if s else StopStatus.AT_REST
         y_stop = y + s * ydot * ydot / (2.0 * a_max)
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, G, b, offsets, u_brake, y, ydot, stop, status,
-            y_stop,
+            BarrierStatus.CERTIFIED, h_up, h_lo, rows + accel_rows, bounds, offsets, u_brake, y,
+            ydot, stop, status, y_stop,
         )  # fmt: skip
 
     def __repr__(self) -> str:

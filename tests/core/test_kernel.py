@@ -256,3 +256,68 @@ def test_predict_along_is_predict_from_the_moved_state(lane_system: LinearSystem
         if moved.status is StopStatus.FOUND:
             assert abs(along.stopping_time - moved.stopping_time) <= 1e-12
             assert abs(along.y_stop - moved.y_stop) <= 1e-13 * max(1.0, abs(moved.y_stop))
+
+
+# ------------------------------------------------------------ the sampled filter's kernel
+
+
+def _assert_same_evaluation(cbf, x, pv, u0) -> None:
+    fast = cbf.evaluate(x, pv, np.array([u0]))
+    ref = cbf.evaluate_python(x, pv, np.array([u0]))
+    assert fast.status is ref.status and fast.stop_status is ref.stop_status, (fast, ref)
+    for name in ("h_up", "h_lo", "y", "ydot", "stopping_time", "y_stop"):
+        a, b = getattr(fast, name), getattr(ref, name)
+        assert (math.isnan(a) and math.isnan(b)) or abs(a - b) <= 1e-12 * max(1.0, abs(b)), name
+    np.testing.assert_array_equal(fast.u_brake, ref.u_brake)
+    if ref.status.value == "certified":
+        np.testing.assert_allclose(fast.G, ref.G, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(fast.b, ref.b, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(fast.hdot_offset, ref.hdot_offset, rtol=1e-7, atol=1e-9)
+
+
+@compiled
+@pytest.mark.parametrize("period", [0.01, 0.015])
+def test_sampled_kernel_matches_python(period: float) -> None:
+    """Lane keeping near the edges with curves entering the preview; a period on the preview
+    grid (0.01 s) and one between its samples (0.015 s: the shifted preview starts with an
+    interpolated sample)."""
+    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane.plants import bicycle
+    from prevlane.sampled import SampledPreviewCBF
+
+    cases = make_cases(300, seed=8)
+    system = bicycle.lateral_system(cases["params"])
+    cbf = SampledPreviewCBF(system, 0.6, 0.18, period=period, alpha=10.0)
+    grid = PreviewGrid.uniform(HORIZON, DT)
+    for x, d, k in zip(cases["x"], cases["d"], cases["k"], strict=True):
+        pv = Preview(grid, d)
+        _assert_same_evaluation(cbf, x, pv, float(np.clip(k, -0.18, 0.18)))
+    assert cbf._compiled
+
+
+@compiled
+def test_sampled_kernel_on_the_exoskeleton(exo_system: LinearSystem) -> None:
+    from core_oracles import exo_torque
+
+    from prevlane.sampled import SampledPreviewCBF
+
+    cbf = SampledPreviewCBF(exo_system, 0.2, 1.1, period=1e-3)
+    grid = PreviewGrid.uniform(2.0, 0.01)
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        pv = Preview.from_function(exo_torque, grid, start=float(rng.uniform(0.0, 18.0)))
+        x = np.array([rng.uniform(-0.25, 0.25), rng.normal(0.0, 0.5)])
+        _assert_same_evaluation(cbf, x, pv, float(rng.uniform(-1.1, 1.1)))
+
+
+def test_sampled_filter_with_a_nonlinear_alpha_uses_the_reference(lane_system) -> None:
+    from prevlane.sampled import SampledPreviewCBF
+
+    cbf = SampledPreviewCBF(lane_system, 0.6, 0.18, period=0.01, alpha=lambda h: 5.0 * h**3)
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    pv = Preview(grid, np.zeros(grid.n_samples))
+    x = np.array([0.5, 0.2, 0.0, 0.0])
+    ev = cbf.evaluate(x, pv, np.array([0.0]))
+    assert not cbf._compiled
+    ref = cbf.evaluate_python(x, pv, np.array([0.0]))
+    assert ev.bounds == ref.bounds and ev.rows == ref.rows
