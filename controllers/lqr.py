@@ -169,7 +169,7 @@ class LaneKeepingLQR:
     def __call__(self, t: float, x: np.ndarray, preview: Preview) -> np.ndarray:
         r_d = float(preview.values[0, 0])
         # -K (x - x_ff) = -K x + K_r r_d
-        return np.array([self._k_r * r_d - float(self._k @ x)])
+        return np.array((self._k_r * r_d - self._k.dot(x),))
 
     def __repr__(self) -> str:
         return f"LaneKeepingLQR(K={np.array2string(self.K[0], precision=5)})"

@@ -97,7 +97,8 @@ class BarrierBase:
     """
 
     n_constraints = 2
-    #: True if ``evaluate`` takes the saturated legacy input as a third argument.
+    #: True if ``evaluate`` takes the saturated legacy input as a third argument: an (m,) array,
+    #: or a float for one input (what :class:`prevlane.SafetyFilter`'s exact path passes).
     uses_nominal_input = False
 
     def __init__(self, system: LinearSystem, y_max: float, u_max: object, alpha: object) -> None:

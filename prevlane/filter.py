@@ -159,7 +159,7 @@ class SafetyFilter:
         u_max = self._u_max_scalar
         saturated = -u_max if k0 < -u_max else u_max if k0 > u_max else k0
         if self._uses_nominal:
-            ev = self.barrier.evaluate(x, preview, np.array((saturated,)))
+            ev = self.barrier.evaluate(x, preview, saturated)
         else:
             ev = self.barrier.evaluate(x, preview)
         k = np.array((k0,))

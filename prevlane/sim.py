@@ -170,36 +170,44 @@ def simulate(
     xs = np.empty((K + 1, n))
     us = np.empty((K, m))
     legacy_u = np.empty((K, m))
-    h_up = np.full(K, math.nan)
-    h_lo = np.full(K, math.nan)
-    stop = np.full(K, math.nan)
-    intervened = np.zeros(K, dtype=bool)
-    feasible = np.ones(K, dtype=bool)
-    status = np.full(K, "none" if safety_filter is None else "ok", dtype=object)
-    ftime = np.full(K, math.nan)
     xs[0] = x
+    times = t.tolist()
+    results: list = []
+    filter_step = None if safety_filter is None else safety_filter.step
     for k in range(K):
-        tk = float(t[k])
+        tk = times[k]
         preview = schedule.preview(k)
         raw = np.asarray(legacy(tk, x, preview), dtype=float).reshape(-1)
         if raw.shape != (m,):
             raise ShapeError(f"legacy controller must return {m} input(s), got shape {raw.shape}")
         legacy_u[k] = raw
-        if safety_filter is None:
+        if filter_step is None:
             u = np.clip(raw, -bound, bound)
         else:
-            res = safety_filter.step(x, preview, float(raw[0]) if m == 1 else raw)
+            res = filter_step(x, preview, float(raw[0]) if m == 1 else raw)
+            results.append((res.h_up, res.h_lo, res.stopping_time, res.intervened, res.feasible,
+                            res.status, res.solve_time))  # fmt: skip
             u = res.u
-            h_up[k], h_lo[k], stop[k] = res.h_up, res.h_lo, res.stopping_time
-            intervened[k], feasible[k] = res.intervened, res.feasible
-            status[k] = res.status.value
-            ftime[k] = res.solve_time
         us[k] = u
         x = stepper.step(x, u, d_at_steps[k], d_at_steps[k + 1])
         xs[k + 1] = x
+    if results:
+        columns = list(zip(*results, strict=True))
+        h_up, h_lo, stop = (np.array(c, dtype=float) for c in columns[:3])
+        intervened, feasible = (np.array(c, dtype=bool) for c in columns[3:5])
+        status = np.array([value.value for value in columns[5]], dtype=str)
+        ftime = np.array(columns[6], dtype=float)
+    else:
+        h_up = np.full(K, math.nan)
+        h_lo = np.full(K, math.nan)
+        stop = np.full(K, math.nan)
+        intervened = np.zeros(K, dtype=bool)
+        feasible = np.ones(K, dtype=bool)
+        status = np.full(K, "none")
+        ftime = np.full(K, math.nan)
     y = xs[:-1] @ system.C[0]
     return Trajectory(
         t=t, x=xs, y=y, u=us, u_legacy=legacy_u, u_nominal=np.clip(legacy_u, -bound, bound),
         h_up=h_up, h_lo=h_lo, stopping_time=stop, intervened=intervened, feasible=feasible,
-        status=status.astype(str), filter_time=ftime, d=d_at_steps[:K], dt=dt,
+        status=status, filter_time=ftime, d=d_at_steps[:K], dt=dt,
     )  # fmt: skip
