@@ -15,7 +15,9 @@ to one thread (``threadpoolctl``); the first ``warmup`` cases are run but not ti
 (a) ``prevlane`` Prev-CBF filter step (``SafetyFilter(PreviewCBF(...), solver="exact").step``);
 (b) the straightforward implementation :func:`experiments.straightforward.prevcbf_step`;
 (c) ``prevlane`` standard CBF step (``SafetyFilter(StandardCBF(...), solver="exact").step``);
-(d) OSQP ``update`` + ``solve`` of the same one-input QP alone (set up once, polishing off).
+(d) OSQP ``update`` + ``solve`` of the same one-input QP alone (set up once, polishing off);
+(e) (a) with the braking prediction in pure Python (``BrakingPlan.predict_python``, the
+    reference of the compiled kernel ``prevlane._kernel``), to show what the kernel buys.
 
 The standard CBF needs ``a_max = (Cf u_max - F0_max) / M``. Here ``F0_max = M v0^2 / R_min`` with
 ``R_min = 100 m`` is the road term of ``F0`` alone at the sharpest curve of the benchmark: a
@@ -160,6 +162,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
 
     from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
     from prevlane.plants import bicycle
+    from prevlane.prediction import KERNEL
 
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
@@ -181,6 +184,18 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         PreviewCBF(system, y_max=params.y_max, u_max=u_max, alpha=gamma), solver="exact"
     )
     res_a, ns_a = _time_calls(lambda i: prev_filter.step(xs[i], previews[i], ks[i]), total, warmup)
+
+    # (e) (a) on the pure-Python prediction.
+    class _PythonPreviewCBF(PreviewCBF):
+        def predict_braking(self, x, preview):
+            return self.plan(preview).predict_python(x, preview.values)
+
+    python_filter = SafetyFilter(
+        _PythonPreviewCBF(system, y_max=params.y_max, u_max=u_max, alpha=gamma), solver="exact"
+    )
+    res_e, ns_e = _time_calls(
+        lambda i: python_filter.step(xs[i], previews[i], ks[i]), total, warmup
+    )
 
     # (b) straightforward.
     A, B, Bd, C = params.A, params.B, params.Bd, params.C
@@ -249,6 +264,10 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     b_med, b_p99 = _stats(ns_b)
     c_med, c_p99 = _stats(ns_c)
     d_med, d_p99 = _stats(ns_d)
+    e_med, e_p99 = _stats(ns_e)
+    du_python = [
+        abs(float(res_a[i].u[0]) - float(res_e[i].u[0])) for i in timed
+    ]
     return {
         "prevcbf_us_median": a_med,
         "prevcbf_us_p99": a_p99,
@@ -258,6 +277,10 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         "standard_us_p99": c_p99,
         "osqp_us_median": d_med,
         "osqp_us_p99": d_p99,
+        "prevcbf_python_us_median": e_med,
+        "prevcbf_python_us_p99": e_p99,
+        "max_abs_du_compiled_vs_python": float(max(du_python)),
+        "prediction_kernel": KERNEL,
         "speedup_vs_straightforward": b_med / a_med,
         "max_abs_du_vs_straightforward": float(max(du)),
         "feasibility_mismatches_vs_straightforward": int(feas_mismatch),
@@ -328,7 +351,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"preview {result['horizon']:g} s / {result['dt'] * 1e3:g} ms (N = {result['N']}), "
         f"{result['steps']} steps, seed {result['seed']}",
         f"python {result['python']}, numpy {result['numpy']}, scipy {result['scipy']}, "
-        f"osqp {result['osqp']}, BLAS threads: {result['blas_threads']}",
+        f"osqp {result['osqp']}, BLAS threads: {result['blas_threads']}, "
+        f"prediction: {result['prediction_kernel']}",
         "",
         f"{'name':<34}{'median us':>12}{'p99 us':>12}",
     ]
@@ -337,6 +361,7 @@ def format_report(result: dict[str, Any]) -> str:
         ("Prev-CBF step (straightforward)", "straightforward"),
         ("standard CBF step (prevlane)", "standard"),
         ("OSQP update+solve (1-D QP)", "osqp"),
+        ("Prev-CBF step, pure-Python predict", "prevcbf_python"),
     ):
         lines.append(
             f"{label:<34}{result[key + '_us_median']:>12.1f}{result[key + '_us_p99']:>12.1f}"
@@ -345,7 +370,8 @@ def format_report(result: dict[str, Any]) -> str:
         "",
         f"speedup vs straightforward: {result['speedup_vs_straightforward']:.1f}x; "
         f"max |du| = {result['max_abs_du_vs_straightforward']:.2e} rad, "
-        f"feasibility mismatches = {result['feasibility_mismatches_vs_straightforward']}",
+        f"feasibility mismatches = {result['feasibility_mismatches_vs_straightforward']}; "
+        f"compiled vs pure-Python max |du| = {result['max_abs_du_compiled_vs_python']:.1e} rad",
         f"Prev-CBF intervened in {100 * result['prevcbf_intervened_fraction']:.0f} % of steps, "
         f"infeasible in {100 * result['prevcbf_infeasible_fraction']:.1f} %; standard CBF "
         f"(a_max = {result['standard_a_max']:.3f} m/s^2 from F0_max = {result['F0_max']:.0f} N) "

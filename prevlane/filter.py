@@ -164,13 +164,25 @@ class SafetyFilter:
             ev = self.barrier.evaluate(x, preview)
         k = np.array((k0,))
         if ev.status is not BarrierStatus.CERTIFIED:
-            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
+            return self._fallback_exact(k, saturated, ev, _STATUS_OF_BARRIER[ev.status], start)
         u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
         if u0 is None:
-            return self._fallback(k, ev, self._empty_status(ev), start)
+            status = FilterStatus.H_NEGATIVE if ev.h < 0.0 else FilterStatus.EMPTY_SET
+            return self._fallback_exact(k, saturated, ev, status, start)
         return FilterResult(
             np.array((u0,)), k, abs(u0 - saturated) > self.intervention_tol, True,
             FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
+        )  # fmt: skip
+
+    def _fallback_exact(
+        self, k: np.ndarray, saturated: float, ev: BarrierEvaluation, status: FilterStatus,
+        start: float,
+    ) -> FilterResult:  # fmt: skip
+        """:meth:`_fallback` for one input (scalar arithmetic)."""
+        u = self.recovery_input(ev, status)
+        return FilterResult(
+            u, k, abs(float(u[0]) - saturated) > self.intervention_tol, False, status, ev.h_up,
+            ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
         )  # fmt: skip
 
     @staticmethod
@@ -182,14 +194,15 @@ class SafetyFilter:
         the bound at risk. Without a stopping time that is the braking input ``u_b``; otherwise
         the bound with the smaller barrier value decides (if it is the braking side this is
         ``u_b`` again; if it is the other side, ``u_b`` would push the output further out)."""
-        inward = self._inward  # -diag(sgn(C A B)) u_max: drives y down
+        h_up, h_lo = ev.h_up, ev.h_lo
         if status is FilterStatus.NO_STOPPING_TIME or not (
-            math.isfinite(ev.h_up) and math.isfinite(ev.h_lo)
+            math.isfinite(h_up) and math.isfinite(h_lo)
         ):
             side = (ev.ydot > 0.0) - (ev.ydot < 0.0) or (ev.y > 0.0) - (ev.y < 0.0) or 1
         else:
-            side = 1 if ev.h_up <= ev.h_lo else -1
-        return side * inward
+            side = 1 if h_up <= h_lo else -1
+        # self._inward = -diag(sgn(C A B)) u_max drives y down; a copy the caller may keep
+        return self._inward.copy() if side > 0 else -self._inward
 
     def _fallback(
         self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
