@@ -126,13 +126,19 @@ def ode_stop(
     u_b: np.ndarray,
     rtol: float = 1e-12,
     atol: float = 1e-14,
+    scan: float = 1e-3,
 ) -> OdeStop:
     """First zero of ``ydot = C A x + C Bd d`` under the held input ``u_b``.
 
     ``d`` is the piecewise-linear interpolation of ``values`` (N+1, l) on ``times`` (N+1,); the
-    integration runs cell by cell (DOP853) so no kink of ``d`` lies inside a step, with a
-    terminal event on ``s ydot`` decreasing through 0 (``s = sgn(ydot(0))``).
+    integration runs cell by cell (DOP853, dense output) so no kink of ``d`` lies inside a step.
+    ``s ydot`` (``s = sgn(ydot(0))``) is scanned on the dense output every ``scan`` seconds and
+    its first sign change is refined by ``brentq`` on the dense output: unlike a solver event,
+    which only compares the ends of each step, this also finds a crossing that enters and
+    leaves inside one solver step (a dip wider than ``scan``).
     """
+    from scipy.optimize import brentq
+
     x = np.asarray(x0, dtype=float).copy()
     values = np.asarray(values, dtype=float).reshape(times.size, -1)
     CA = (C @ A)[0]
@@ -148,23 +154,27 @@ def ode_stop(
         def rhs(t, z, v0=v0, slope=slope, t0=t0):
             return A @ z + bu + Bd @ (v0 + slope * (t - t0))
 
-        def event(t, z, v0=v0, slope=slope, t0=t0):
-            return s * (CA @ z + CBd @ (v0 + slope * (t - t0)))
-
-        event.terminal = True
-        event.direction = -1
         sol = solve_ivp(
-            rhs,
-            (t0, t1),
-            x,
-            method="DOP853",
-            rtol=rtol,
-            atol=atol,
-            events=event,
+            rhs, (t0, t1), x, method="DOP853", rtol=rtol, atol=atol, dense_output=True
         )
-        if sol.t_events[0].size:
-            t_e = float(sol.t_events[0][0])
-            z = sol.y_events[0][0]
+
+        def f(t, sol=sol, v0=v0, slope=slope, t0=t0):
+            t = np.atleast_1d(t)
+            z = sol.sol(t)
+            d = v0[:, None] + slope[:, None] * (t - t0)
+            return s * (CA @ z + CBd @ d)
+
+        grid = np.linspace(t0, t1, max(2, math.ceil((t1 - t0) / scan) + 1))
+        grid = np.unique(np.concatenate([grid, sol.t]))
+        values_f = f(grid)
+        below = np.flatnonzero(values_f[1:] <= 0.0)
+        if below.size:
+            k = int(below[0])
+            a, b = float(grid[k]), float(grid[k + 1])
+            t_e = b if values_f[k + 1] == 0.0 else brentq(
+                lambda t: float(f(t)[0]), a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps
+            )
+            z = sol.sol(t_e)
             d_e = v0 + slope * (t_e - t0)
             yddot = CA @ (A @ z + bu + Bd @ d_e) + CBd @ slope
             return OdeStop(t_e, float(c @ z), float(s * yddot), math.nan)

@@ -329,3 +329,27 @@ def test_crossing_that_enters_and_leaves_inside_one_cell() -> None:
     assert oracle.t_stop == pytest.approx(0.2081188, abs=1e-6)
     assert abs(pred.stopping_time - oracle.t_stop) <= T_TOL
     assert abs(pred.y_stop - oracle.y_stop) <= Y_TOL * max(1.0, abs(oracle.y_stop))
+
+
+def test_dip_inside_one_solver_step_is_found_by_both() -> None:
+    """Regression (found by hypothesis, seed 477, n = 2): braked ``s ydot`` dips below zero
+    from 0.2079 s to 0.2383 s inside one preview cell (0.19-0.29 s) and inside one step of the
+    ODE solver, then crosses again at 0.72 s. A solver event compares step ends only and
+    reported 0.72 s; the oracle's dense-output scan and the prediction both give 0.2079 s."""
+    rng = np.random.default_rng(477)
+    A, B, Bd, C = random_rd2_system(rng, 2, n_dist=1)
+    system = LinearSystem(A, B, Bd, C)
+    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    cbf = PreviewCBF(system, 1.0, u_max)
+    grid = _random_grid(rng, False)
+    pv = Preview(grid, _random_values(rng, grid.times, 1))
+    xs = [rng.normal(0.0, 1.0, size=2) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+          for _ in range(3)]  # fmt: skip
+    x = xs[1]
+    oracle = ode_stop(
+        A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
+    )
+    pred = cbf.predict_braking(x, pv)
+    assert oracle.t_stop == pytest.approx(0.2078989, abs=1e-6)
+    assert abs(pred.stopping_time - oracle.t_stop) <= T_TOL
+    assert abs(pred.y_stop - oracle.y_stop) <= Y_TOL * max(1.0, abs(oracle.y_stop))
