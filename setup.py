@@ -17,4 +17,8 @@ extensions = [
     )
 ]
 
-setup(ext_modules=cythonize(extensions, compiler_directives={"language_level": "3"}))
+compiled = cythonize(extensions, compiler_directives={"language_level": "3"})
+for extension in compiled:  # cythonize builds new Extension objects; keep them optional
+    extension.optional = True
+
+setup(ext_modules=compiled)
