@@ -45,7 +45,10 @@ def test_kernel_is_built() -> None:
     if os.environ.get("PREVLANE_PURE_PYTHON"):
         assert prediction.KERNEL == "python"
     else:
-        assert prediction.KERNEL == "compiled", "prevlane._kernel did not build or import"
+        assert prediction.KERNEL == "compiled", (
+            "prevlane._kernel did not build or import (no C compiler at install time?): "
+            "install gcc and reinstall, or set PREVLANE_PURE_PYTHON=1 to test the reference"
+        )
 
 
 def test_kernel_codes_match() -> None:
