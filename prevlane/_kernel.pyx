@@ -9,6 +9,7 @@ leaves inside one cell, the safeguarded Halley refinement on the cell's Taylor p
 """
 
 from libc.math cimport copysign, fabs, isfinite, sqrt, INFINITY, NAN
+from libc.stdlib cimport free, malloc
 
 import numpy as np
 
@@ -183,7 +184,6 @@ cdef class PredictionKernel:
     cdef double[::1] _z
     cdef double[::1] _coeffs
     cdef double[::1] _x_end
-    cdef double[::1] _base  # scratch state for sampled_step
 
     def __init__(self, rows, taylor, chunk_first, chunk_d_first, chunk_d_count, sub, knots,
                  response, int n, int nd, int order):
@@ -229,7 +229,6 @@ cdef class PredictionKernel:
         self._z = np.zeros(self._max_w)
         self._coeffs = np.zeros(self._count)
         self._x_end = np.zeros(n)
-        self._base = np.zeros(n)
 
     def predict(self, const double[:] x, const double[:, :] d, const double[:] direction=None,
                 double u=0.0):
@@ -243,16 +242,19 @@ cdef class PredictionKernel:
         if direction is not None:
             if direction.shape[0] != self._n:
                 raise ValueError(f"direction must have {self._n} entries")
-            self._run(x, d, &direction[0], direction.strides[0], u, &out)
+            self._run(&x[0], x.strides[0], d, &direction[0], direction.strides[0], u, &out)
         else:
-            self._run(x, d, NULL, 0, 0.0, &out)
+            self._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &out)
         return (out.code, out.s, out.y, out.ydot, out.t_stop, out.y_stop, out.c_t, out.cell,
                 out.sigma)
 
-    cdef int _run(self, const double[:] x, const double[:, :] d, const double* direction,
-                  Py_ssize_t direction_stride, double u, Outcome* out) except -1:
-        """The prediction from ``x + u * direction`` (``direction`` NULL: from ``x``) into
-        ``out``; shapes of ``x`` and ``d`` checked by the caller."""
+    cdef int _run(self, const double* x, Py_ssize_t x_stride, const double[:, :] d,
+                  const double* direction, Py_ssize_t direction_stride, double u,
+                  Outcome* out) except -1:
+        """The prediction from ``x + u * direction`` (``direction`` NULL: from ``x``; strides in
+        bytes) into ``out``; the lengths of ``x``, ``direction`` and ``d`` are checked by the
+        caller. Uses the scratch buffers of this kernel and calls no Python code (the GIL is
+        held throughout, so concurrent threads cannot interleave inside it)."""
         cdef Py_ssize_t n = self._n, nd = self._nd
         cdef int count = self._count
         cdef double* z = &self._z[0]
@@ -261,6 +263,7 @@ cdef class PredictionKernel:
         cdef long* meta = &self._meta[0]
         cdef Py_ssize_t c, i, j, k, first, size, d_first, d_count, w, acc, cell
         cdef Py_ssize_t step = direction_stride // sizeof(double)
+        cdef Py_ssize_t x_step = x_stride // sizeof(double)
         cdef const double* rows
         cdef const double* taylor
         cdef double ydot = 0.0, y = 0.0, previous = 0.0, current, a_start, a_end, h, f_hi
@@ -268,10 +271,10 @@ cdef class PredictionKernel:
         cdef int s = 0, dips, hit
         if direction != NULL:
             for i in range(n):
-                x_end[i] = x[i] + u * direction[i * step]
+                x_end[i] = x[i * x_step] + u * direction[i * step]
         else:
             for i in range(n):
-                x_end[i] = x[i]
+                x_end[i] = x[i * x_step]
         out.cell = -1
         out.sigma = NAN
         out.t_stop = NAN
@@ -353,14 +356,15 @@ cdef class PredictionKernel:
 
 
 cdef int _after_hold(
-    PredictionKernel plan, const double[:] base, const double[:] direction, const double[:, :] d,
-    double u, double y_max, double c_direction, double* values,
+    PredictionKernel plan, const double* base, const double* direction,
+    Py_ssize_t direction_stride, const double[:, :] d, double u, double y_max,
+    double c_direction, double* values,
 ) except -1:
     """Barriers after holding ``u`` (``values`` = H_up, dH_up/du, H_lo, dH_lo/du); returns the
     prediction's code (NOT_IN_PREVIEW and NOT_FINITE leave ``values`` unset)."""
     cdef Outcome out
     cdef double up, lo, g_up, g_lo
-    plan._run(base, d, &direction[0], direction.strides[0], u, &out)
+    plan._run(base, sizeof(double), d, direction, direction_stride, u, &out)
     if out.code == NOT_IN_PREVIEW_C or out.code == NOT_FINITE_C:
         return out.code
     if out.s > 0:
@@ -379,57 +383,63 @@ cdef int _after_hold(
     return out.code
 
 
-def project(
-    PredictionKernel plan, const double[:] base, const double[:] direction,
-    const double[:, :] d, double u0, double target_up, double target_lo, double u_max,
-    double y_max, double c_direction, double tol, int max_newton,
-):
-    """:meth:`prevlane.sampled.SampledPreviewCBF._project_python` compiled: the nearest input to
+cdef int _project(
+    PredictionKernel plan, const double* base, const double* direction,
+    Py_ssize_t direction_stride, const double[:, :] d, double u0, double target_up,
+    double target_lo, double u_max, double y_max, double c_direction, double tol,
+    int max_newton, double* result,
+) except -1:
+    """:meth:`prevlane.sampled.SampledPreviewCBF._project_python` in C: the nearest input to
     ``u0`` whose barriers after one held period meet both targets, by monotone Newton.
 
     ``plan`` predicts from the state after the hold, ``base + u direction`` (``direction`` =
-    Gamma_u, its response table must be ``C expm(A T) Gamma_u``), on the shifted preview ``d``.
-    Returns ``(code, u, H_up, dH_up/du, H_lo, dH_lo/du)``: code 0 feasible, 1 no input meets
-    the targets, 2 no braked stop after the hold inside the preview, 3 non-finite state.
+    Gamma_u; the plan's response table must be ``C expm(A T) Gamma_u``), on the shifted preview
+    ``d``. ``result`` = u, H_up, dH_up/du, H_lo, dH_lo/du. Returns 0 feasible, 1 no input meets
+    the targets, 2 no braked stop after the hold inside the preview (barriers unset), 3
+    non-finite state (barriers unset).
     """
     cdef double values[4]
     cdef double targets[2]
     cdef double u = u0, u_new, H, g
-    cdef int code, it, i, direction_sign = 0, step_sign
-    if base.shape[0] != plan._n or direction.shape[0] != plan._n or d.shape[1] != plan._nd:
-        raise ValueError("base, direction and d must match the plan's dimensions")
-    if plan._response == NULL:
-        raise ValueError("the plan needs a one-column response table")
+    cdef int code, it, i, direction_sign = 0, step_sign, outcome = 1
     targets[0] = target_up
     targets[1] = target_lo
-    code = _after_hold(plan, base, direction, d, u, y_max, c_direction, values)
+    code = _after_hold(plan, base, direction, direction_stride, d, u, y_max, c_direction, values)
     if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
-        return (2 if code == NOT_IN_PREVIEW_C else 3, u, NAN, NAN, NAN, NAN)
+        result[0] = u
+        return 2 if code == NOT_IN_PREVIEW_C else 3
     for it in range(2 * max_newton):
         if values[0] - targets[0] < -tol:
             i = 0
         elif values[2] - targets[1] < -tol:
             i = 1
         else:
-            return (0, u, values[0], values[1], values[2], values[3])
+            outcome = 0
+            break
         H = values[2 * i]
         g = values[2 * i + 1]
         if g == 0.0:
-            return (1, u, values[0], values[1], values[2], values[3])
+            break
         step_sign = 1 if g > 0.0 else -1
         if direction_sign != 0 and step_sign != direction_sign:
-            return (1, u, values[0], values[1], values[2], values[3])
+            break  # the two conditions pull apart: empty set
         direction_sign = step_sign
         u_new = u + (targets[i] - H) / g
         if u_new > u_max or u_new < -u_max:
             u_new = copysign(u_max, u_new)
             if u_new == u:
-                return (1, u, values[0], values[1], values[2], values[3])
+                break
         u = u_new
-        code = _after_hold(plan, base, direction, d, u, y_max, c_direction, values)
+        code = _after_hold(
+            plan, base, direction, direction_stride, d, u, y_max, c_direction, values
+        )
         if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
-            return (2 if code == NOT_IN_PREVIEW_C else 3, u, NAN, NAN, NAN, NAN)
-    return (1, u, values[0], values[1], values[2], values[3])
+            result[0] = u
+            return 2 if code == NOT_IN_PREVIEW_C else 3
+    result[0] = u
+    for i in range(4):
+        result[1 + i] = values[i]
+    return outcome
 
 
 def sampled_step(
@@ -445,16 +455,22 @@ def sampled_step(
     ``free_map [x; d(0); d_next]``; ``direction`` = Gamma_u. Returns ``(now_code, s, y, ydot,
     t_stop, y_stop, h_up, h_lo, target_up, target_lo, code, u, H_up, dH_up/du, H_lo,
     dH_lo/du)``; when ``now_code`` is NOT_IN_PREVIEW or NOT_FINITE the fields after ``ydot``
-    are NaN and ``code`` is -1; otherwise ``code`` is that of :func:`project`.
+    are NaN and ``code`` is -1; otherwise ``code`` is that of ``_project`` (0 feasible, 1 empty,
+    2 no stop after the hold, 3 non-finite; for 2 and 3 the barrier fields are NaN).
     """
     cdef Outcome now
     cdef Py_ssize_t n = now_plan._n, nd = now_plan._nd, i, j
     cdef double h_up, h_lo, t_up, t_lo, acc
-    cdef double[::1] base
+    cdef double result[5]
+    cdef double* base
+    cdef int code
     if (x.shape[0] != n or d.shape[1] != nd or d_after.shape[1] != nd or d_next.shape[0] != nd
-            or free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd):
-        raise ValueError("x, d, d_after, d_next and free_map must match the plan's dimensions")
-    now_plan._run(x, d, NULL, 0, 0.0, &now)
+            or free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd
+            or direction.shape[0] != n or next_plan._n != n or next_plan._nd != nd):
+        raise ValueError("x, d, d_after, d_next, free_map and direction must match the plans")
+    if next_plan._response == NULL:
+        raise ValueError("the plan after the hold needs a one-column response table")
+    now_plan._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &now)
     if now.code == NOT_IN_PREVIEW_C or now.code == NOT_FINITE_C:
         return (now.code, now.s, now.y, now.ydot, NAN, NAN, NAN, NAN, NAN, NAN, -1, NAN, NAN,
                 NAN, NAN, NAN)
@@ -466,15 +482,23 @@ def sampled_step(
     t_lo = h_lo - period * (gamma * h_lo)
     if h_lo >= 0.0 and t_lo < 0.0:
         t_lo = 0.0
-    base = next_plan._base
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc = acc + free_map[i, j] * x[j]
-        for j in range(nd):
-            acc = acc + free_map[i, n + j] * d[0, j] + free_map[i, n + nd + j] * d_next[j]
-        base[i] = acc
-    result = project(next_plan, base, direction, d_after, u0, t_up, t_lo, u_max, y_max,
-                     c_direction, tol, max_newton)
-    return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo) \
-        + result
+    base = <double*>malloc(n * sizeof(double))
+    if base == NULL:
+        raise MemoryError()
+    try:
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc = acc + free_map[i, j] * x[j]
+            for j in range(nd):
+                acc = acc + free_map[i, n + j] * d[0, j] + free_map[i, n + nd + j] * d_next[j]
+            base[i] = acc
+        code = _project(next_plan, base, &direction[0], direction.strides[0], d_after, u0, t_up,
+                        t_lo, u_max, y_max, c_direction, tol, max_newton, result)
+    finally:
+        free(base)
+    if code >= 2:
+        return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
+                code, result[0], NAN, NAN, NAN, NAN)
+    return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
+            code, result[0], result[1], result[2], result[3], result[4])

@@ -328,7 +328,7 @@ class SampledPreviewCBF(BarrierBase):
     def _project_python(self, u0: float, targets: tuple[float, float], context, u_max: float):
         """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets (concave H):
         ``(u, ((H_up, dH_up/du), (H_lo, dH_lo/du)) or None, feasible)``. The reference of the
-        compiled ``prevlane._kernel.project``."""
+        compiled ``_project`` of ``prevlane._kernel`` (run by ``sampled_step``)."""
         values = self._after_hold(u0, context)
         if values is None:
             return u0, None, False
