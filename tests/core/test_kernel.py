@@ -324,3 +324,39 @@ def test_sampled_filter_with_a_nonlinear_alpha_uses_the_reference(lane_system) -
     assert not cbf._compiled
     ref = cbf.evaluate_python(x, pv, np.array([0.0]))
     assert ev.bounds == ref.bounds and ev.rows == ref.rows
+
+
+@compiled
+def test_threads_sharing_plans_get_the_sequential_results() -> None:
+    """Plans (and their kernels' scratch buffers) are shared process-wide; Dask workers run
+    tasks in threads. Four threads filtering the same cases at once give, bit for bit, what one
+    thread gives."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane import SafetyFilter
+    from prevlane.plants import bicycle
+    from prevlane.sampled import SampledPreviewCBF
+
+    cases = make_cases(300, seed=4)
+    system = bicycle.lateral_system(cases["params"])
+    grid = PreviewGrid.uniform(HORIZON, DT)
+    previews = [Preview(grid, d) for d in cases["d"]]
+
+    def run(_: int) -> list[tuple[float, float, float]]:
+        filters = (
+            SafetyFilter(SampledPreviewCBF(system, 0.6, 0.18, period=0.01)),
+            SafetyFilter(PreviewCBF(system, 0.6, 0.18)),
+        )
+        out = []
+        for x, pv, k in zip(cases["x"], previews, cases["k"], strict=True):
+            for f in filters:
+                r = f.step(x, pv, float(k))
+                out.append((float(r.u[0]), r.h_up, r.stopping_time))
+        return out
+
+    sequential = run(0)
+    with ThreadPoolExecutor(4) as pool:
+        parallel = list(pool.map(run, range(4)))
+    for result in parallel:
+        np.testing.assert_array_equal(np.array(result), np.array(sequential))
