@@ -25,6 +25,11 @@ matrix-vector product per chunk until ``s ydot`` changes sign, then safeguarded 
 on the exact-to-rounding Taylor polynomial of ``y`` over the bracketing internal cell, refined
 to 1e-13 s.
 
+The per-step search runs in the compiled kernel ``prevlane._kernel`` when it is built
+(:data:`KERNEL`), on the same precomputed matrices and with the same steps, evaluating rows
+knot by knot instead of as one product; :meth:`BrakingPlan.predict_python` is the pure-Python
+reference it is tested against (``tests/core/test_kernel.py``: equal to about 1e-15).
+
 A crossing can enter and leave inside one internal cell with ``s ydot > 0`` at both knots (a
 shallow touch). The chunk products also give ``yddot`` at both ends of every cell; where
 ``s ydot`` decreases at the start and increases at the end, the cell's interior minimum is
