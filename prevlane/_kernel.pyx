@@ -108,7 +108,7 @@ cdef void _stop_in_cell(
     const double* coeffs, int count, int s, double h, double f_lo, double f_hi,
     double* sigma_out, double* y_out,
 ) noexcept nogil:
-    """First root of ydot in [0, h] and y there (see prediction._stop_in_cell)."""
+    """First root of ydot in [0, h] and y there (see prevlane.cell_roots.stop_in_cell)."""
     cdef double lo = 0.0, hi = h, slope, curv, sigma, disc, q, r1, r2, r
     cdef double value, rate, accel, jerk, f, d1, denominator, step, candidate
     cdef int it

@@ -49,6 +49,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
+from prevlane.cell_roots import horner, interior_minimum, stop_in_cell
 from prevlane.errors import NonFiniteError, ShapeError
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.system import LinearSystem
@@ -68,11 +69,6 @@ KERNEL = "python" if _kernel is None else "compiled"
 MAX_NORM_STEP = 0.5
 #: Knots per chunk of the internal grid; the last size repeats.
 CHUNK_SIZES = (16, 32, 64, 128, 256)
-#: Newton stops when the bracket or the step is below this many seconds.
-ROOT_TOL = 1e-13
-#: A Halley step this small (s) is taken as the last: the error after it is of order
-#: ``step**3 / T**2`` with T the time scale of A (about 0.05 s here), below 1e-12 s.
-LAST_STEP = 2e-5
 
 
 class StopStatus(Enum):
@@ -450,7 +446,7 @@ class BrakingPlan:
         """
         h = self._sub_list[cell]
         if f_hi > 0.0:
-            minimum = _interior_minimum(coeffs, s, h)
+            minimum = interior_minimum(coeffs, s, h)
             if minimum is None:
                 return None
             h, f_hi = minimum
@@ -469,114 +465,13 @@ class BrakingPlan:
     ) -> BrakingPrediction:
         """Stopping time inside internal ``cell``, whose Taylor coefficients of ``y`` are
         ``coeffs``: ``s ydot`` is ``f_lo > 0`` at its start and ``f_hi <= 0`` at ``h``."""
-        sigma, y_stop = _stop_in_cell(coeffs, s, h, f_lo, f_hi)
+        sigma, y_stop = stop_in_cell(coeffs, s, h, f_lo, f_hi)
         if self._response_lists is not None:
-            c_t = np.array([_horner(self._response_lists[cell], sigma)])
+            c_t = np.array([horner(self._response_lists[cell], sigma)])
         else:
             c_t = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
         t_stop = self._knot_list[cell] + sigma
         return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
-
-
-def _interior_minimum(coeffs: list[float], s: int, h: float) -> tuple[float, float] | None:
-    """``(sigma, s ydot(sigma))`` at the minimum of ``s ydot`` inside ``(0, h)`` if it is
-    ``<= 0``, else None; ``s yddot`` is negative at 0 and positive at ``h`` (bisection-safeguarded
-    Newton on ``yddot``)."""
-    lo, hi = 0.0, h
-    sigma = 0.5 * h
-    reversed_coeffs = coeffs[::-1]
-    rate = 0.0
-    for _ in range(200):
-        value = rate = accel = jerk = 0.0
-        for c in reversed_coeffs:
-            jerk = jerk * sigma + accel
-            accel = accel * sigma + rate
-            rate = rate * sigma + value
-            value = value * sigma + c
-        g = s * accel  # s yddot / 2
-        if s * rate <= 0.0:  # already at or below zero: the zero lies in [0, sigma]
-            return sigma, s * rate
-        if g < 0.0:
-            lo = sigma
-        else:
-            hi = sigma
-        step = accel / (3.0 * jerk) if jerk != 0.0 else math.inf
-        candidate = sigma - step
-        if not lo < candidate < hi:
-            candidate = 0.5 * (lo + hi)
-        if hi - lo <= ROOT_TOL or abs(candidate - sigma) <= ROOT_TOL:
-            return None
-        sigma = candidate
-    return None
-
-
-def _horner(coeffs: list[float], sigma: float) -> float:
-    value = 0.0
-    for c in reversed(coeffs):
-        value = value * sigma + c
-    return value
-
-
-def _stop_in_cell(
-    coeffs: list[float], s: int, h: float, f_lo: float, f_hi: float
-) -> tuple[float, float]:
-    """First root ``sigma`` in ``[0, h]`` of ``ydot`` and ``y(sigma)``, for the polynomial
-    ``y(sigma) = sum_j coeffs[j] sigma^j``.
-
-    ``f_lo = s ydot(0) > 0`` and ``f_hi = s ydot(h) <= 0`` are the exact knot values. The first
-    guess is the root of the quadratic through ``f(0)``, ``f'(0)`` and ``f(h)`` (error of order
-    ``h^3``); then Halley steps (cubic convergence) safeguarded by the bracket (a step leaving
-    it is replaced by bisection). A step below :data:`LAST_STEP` is the last; ``y`` is then
-    corrected to second order, ``y(sigma - step) = y - ydot step + yddot step^2 / 2``.
-    """
-    if f_hi == 0.0:
-        return h, _horner(coeffs, h)
-    lo, hi = 0.0, h
-    slope = 2.0 * s * coeffs[2]
-    curv = (f_hi - f_lo - slope * h) / (h * h)
-    sigma = h * f_lo / (f_lo - f_hi)  # secant guess, replaced by the quadratic's root if valid
-    if curv != 0.0:
-        disc = slope * slope - 4.0 * curv * f_lo
-        if disc >= 0.0:
-            q = -0.5 * (slope + math.copysign(math.sqrt(disc), slope))
-            if q != 0.0:
-                r1, r2 = f_lo / q, q / curv
-                r = min(r1 if 0.0 < r1 < h else h, r2 if 0.0 < r2 < h else h)
-                if r < h:
-                    sigma = r
-    reversed_coeffs = coeffs[::-1]
-    for _ in range(200):
-        # Horner for y and its first three derivatives (scaled by 1, 1, 1/2, 1/6) at once
-        value = rate = accel = jerk = 0.0
-        for c in reversed_coeffs:
-            jerk = jerk * sigma + accel
-            accel = accel * sigma + rate
-            rate = rate * sigma + value
-            value = value * sigma + c
-        f = s * rate
-        if f == 0.0:
-            return sigma, value
-        if f > 0.0:
-            lo = sigma
-        else:
-            hi = sigma
-        # Halley on ydot: g = rate, g' = 2 accel, g'' = 6 jerk
-        d1 = 2.0 * accel
-        denominator = d1 * d1 - 3.0 * rate * jerk
-        step = rate * d1 / denominator if denominator != 0.0 else math.inf
-        candidate = sigma - step
-        if lo <= candidate <= hi:
-            if abs(step) <= LAST_STEP:
-                return candidate, value - step * (rate - step * accel)
-        else:
-            candidate = 0.5 * (lo + hi)
-        if hi - lo <= ROOT_TOL:
-            return candidate, _horner(coeffs, candidate)
-        sigma = candidate
-    return sigma, _horner(coeffs, sigma)
-
-
-_PLAN_CACHE_SIZE = 16
 
 
 def _is_float_array(a: object) -> bool:
@@ -586,53 +481,6 @@ def _is_float_array(a: object) -> bool:
 _AT_REST, _FOUND, _NOT_IN_PREVIEW = 0, 1, 2
 _ZERO = np.zeros(1)
 _SIGN = {1: np.ones(1), -1: -np.ones(1)}
-
-
-#: Plans shared by every cache in the process, keyed on the system's matrices, the grid, the
-#: input bound and the response matrix: runs of a sweep that rebuild the same system reuse them.
-_SHARED_PLANS: dict[tuple, BrakingPlan] = {}
-_SHARED_SIZE = 32
-
-
-def _shared_plan(
-    system: LinearSystem, grid: PreviewGrid, u_max: np.ndarray, response
-) -> BrakingPlan:
-    R = system.B if response is None else np.asarray(response, dtype=float)
-    key = (
-        system.A.tobytes(), system.B.tobytes(), system.Bd.tobytes(), system.C.tobytes(),
-        system.A.shape, system.B.shape, system.Bd.shape, grid.key,
-        np.asarray(u_max, dtype=float).tobytes(), R.tobytes(), R.shape,
-    )  # fmt: skip
-    plan = _SHARED_PLANS.pop(key, None)
-    if plan is None:
-        plan = BrakingPlan(system, grid, u_max, response)
-        if len(_SHARED_PLANS) >= _SHARED_SIZE:
-            _SHARED_PLANS.pop(next(iter(_SHARED_PLANS)))
-    _SHARED_PLANS[key] = plan
-    return plan
-
-
-class PlanCache:
-    """Small LRU cache of :class:`BrakingPlan` keyed on the preview grid's sample times (backed
-    by a process-wide cache keyed on the matrices, so equal systems share plans)."""
-
-    def __init__(
-        self, system: LinearSystem, u_max: np.ndarray, response: np.ndarray | None = None
-    ) -> None:
-        self.system = system
-        self.u_max = u_max
-        self.response = response
-        self._plans: dict[tuple[int, bytes], BrakingPlan] = {}
-
-    def get(self, grid: PreviewGrid) -> BrakingPlan:
-        key = grid.key
-        plan = self._plans.pop(key, None)  # re-inserted below: most recently used last
-        if plan is None:
-            plan = _shared_plan(self.system, grid, self.u_max, self.response)
-            if len(self._plans) >= _PLAN_CACHE_SIZE:
-                self._plans.pop(next(iter(self._plans)))
-        self._plans[key] = plan
-        return plan
 
 
 def predict_braking(

@@ -77,7 +77,8 @@ import numpy as np
 from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
-from prevlane.prediction import BrakingPlan, BrakingPrediction, PlanCache, StopStatus
+from prevlane.plan_cache import PlanCache
+from prevlane.prediction import BrakingPlan, BrakingPrediction, StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
 

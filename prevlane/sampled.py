@@ -55,7 +55,8 @@ from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
 from prevlane.errors import ConfigurationError, NonFiniteError
-from prevlane.prediction import PlanCache, StopStatus
+from prevlane.plan_cache import PlanCache
+from prevlane.prediction import StopStatus
 from prevlane.prediction import _kernel as _compiled
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
