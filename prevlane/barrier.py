@@ -110,6 +110,21 @@ class BarrierBase:
         self.alpha = as_class_k(alpha)  # type: ignore[arg-type]
         self.braking_input = -system.braking_direction * self.u_max  # u_b for ydot > 0
         self._state_shape = (system.n_states,)
+        self._nd = system.n_disturbances
+
+    def _state(self, x: Any, preview: Any) -> np.ndarray:
+        """``x`` itself if it is a float64 state of the right shape and ``preview`` a matching
+        :class:`Preview` (the per-step case, no copy); otherwise :meth:`_check_inputs` without
+        the finiteness check (each barrier detects a non-finite state in its own arithmetic)."""
+        if (
+            x.__class__ is not np.ndarray
+            or x.shape != self._state_shape
+            or x.dtype != np.float64
+            or preview.__class__ is not Preview
+            or preview.values.shape[1] != self._nd
+        ):
+            return self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
+        return x
 
     def _check_inputs(self, x: object, preview: object, finite: bool = True) -> np.ndarray:
         """``x`` as a float vector of the right shape, checked finite unless ``finite`` is

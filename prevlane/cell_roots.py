@@ -25,14 +25,8 @@ def interior_minimum(coeffs: list[float], s: int, h: float) -> tuple[float, floa
     lo, hi = 0.0, h
     sigma = 0.5 * h
     reversed_coeffs = coeffs[::-1]
-    rate = 0.0
     for _ in range(200):
-        value = rate = accel = jerk = 0.0
-        for c in reversed_coeffs:
-            jerk = jerk * sigma + accel
-            accel = accel * sigma + rate
-            rate = rate * sigma + value
-            value = value * sigma + c
+        _, rate, accel, jerk = derivatives(reversed_coeffs, sigma)
         g = s * accel  # s yddot / 2
         if s * rate <= 0.0:  # already at or below zero: the zero lies in [0, sigma]
             return sigma, s * rate
@@ -51,10 +45,23 @@ def interior_minimum(coeffs: list[float], s: int, h: float) -> tuple[float, floa
 
 
 def horner(coeffs: list[float], sigma: float) -> float:
+    """``sum_j coeffs[j] sigma^j``."""
     value = 0.0
     for c in reversed(coeffs):
         value = value * sigma + c
     return value
+
+
+def derivatives(reversed_coeffs: list[float], sigma: float) -> tuple[float, float, float, float]:
+    """``y`` and its first three derivatives scaled by 1, 1, 1/2 and 1/6 at ``sigma``, by one
+    Horner pass over the coefficients from the highest power down."""
+    value = rate = accel = jerk = 0.0
+    for c in reversed_coeffs:
+        jerk = jerk * sigma + accel
+        accel = accel * sigma + rate
+        rate = rate * sigma + value
+        value = value * sigma + c
+    return value, rate, accel, jerk
 
 
 def stop_in_cell(
@@ -86,13 +93,7 @@ def stop_in_cell(
                     sigma = r
     reversed_coeffs = coeffs[::-1]
     for _ in range(200):
-        # Horner for y and its first three derivatives (scaled by 1, 1, 1/2, 1/6) at once
-        value = rate = accel = jerk = 0.0
-        for c in reversed_coeffs:
-            jerk = jerk * sigma + accel
-            accel = accel * sigma + rate
-            rate = rate * sigma + value
-            value = value * sigma + c
+        value, rate, accel, jerk = derivatives(reversed_coeffs, sigma)
         f = s * rate
         if f == 0.0:
             return sigma, value

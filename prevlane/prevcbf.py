@@ -113,7 +113,6 @@ class PreviewCBF(BarrierBase):
         self._plans = PlanCache(system, self.u_max)
         self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
         self._m = system.n_inputs
-        self._nd = system.n_disturbances
         # |u_b| along the braking direction for one input: u_b = -s * _unit_brake
         self._unit_brake = float(-self.braking_input[0]) if self._m == 1 else math.nan
         self._last_grid: object = None
@@ -131,14 +130,7 @@ class PreviewCBF(BarrierBase):
 
     def predict_braking(self, x: np.ndarray, preview: Preview) -> BrakingPrediction:
         """Stopping time and braked extreme from state ``x`` (n,) with ``preview``."""
-        if (
-            x.__class__ is not np.ndarray
-            or x.shape != self._state_shape
-            or x.dtype != np.float64
-            or preview.__class__ is not Preview
-            or preview.values.shape[1] != self._nd
-        ):
-            x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
+        x = self._state(x, preview)
         grid = preview.grid
         plan = self._last_plan if grid is self._last_grid else self.plan(preview)
         return plan.predict(x, preview.values)

@@ -104,7 +104,6 @@ class SampledPreviewCBF(BarrierBase):
         self._grid_state: tuple = (None,)  # (grid, now plan, plan after the hold, index, lam)
         self._compiled = False
         self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
-        self._nd = system.n_disturbances
         self._u_max_scalar = float(self.u_max[0])
 
     # -- preview after one period ------------------------------------------------------------
@@ -133,14 +132,7 @@ class SampledPreviewCBF(BarrierBase):
                 self._shifted.pop(next(iter(self._shifted)))
             self._shifted[grid.key] = entry
         new_grid, _, index, lam = entry
-        values = preview.values
-        if index >= 0:
-            shifted = values[index:]
-            d_next = values[index]
-        else:
-            j = -index
-            d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
-            shifted = np.vstack([d_next[None, :], values[j:]])
+        shifted, d_next = self._after_period(preview.values, index, lam)
         return new_grid, shifted, d_next
 
     # -- the barrier ---------------------------------------------------------------------------
@@ -171,14 +163,7 @@ class SampledPreviewCBF(BarrierBase):
         kernel for ``alpha(h) = gamma h`` when it is built; :meth:`evaluate_python` is the
         reference (the same steps).
         """
-        if (
-            x.__class__ is not np.ndarray
-            or x.shape != self._state_shape
-            or x.dtype != np.float64
-            or preview.__class__ is not Preview
-            or preview.values.shape[1] != self._nd
-        ):
-            x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
+        x = self._state(x, preview)
         if self._grid_state[0] is not preview.grid:
             self._prepare(preview)
         u0 = self._nominal(u_nominal)

@@ -69,7 +69,6 @@ class StandardCBF(BarrierBase):
         self._W = np.vstack([c, self._ca, self._ca2])
         self._D = np.vstack([np.zeros(bd.shape[1]), self._cbd, self._cabd])
         self._m = system.n_inputs
-        self._nd = system.n_disturbances
         self._gamma = self.alpha.gamma if isinstance(self.alpha, LinearClassK) else None
         self._brakes = {1: self.braking_input, -1: -self.braking_input, 0: np.zeros(self._m)}
         self._cab0 = float(self._cab[0])
@@ -81,14 +80,7 @@ class StandardCBF(BarrierBase):
 
     def evaluate(self, x: np.ndarray, preview: Preview) -> BarrierEvaluation:
         """Barrier values and rows ``G u <= b`` (2 barrier rows, 2 acceleration rows)."""
-        if (
-            x.__class__ is not np.ndarray
-            or x.shape != self._state_shape
-            or x.dtype != np.float64
-            or preview.__class__ is not Preview
-            or preview.values.shape[1] != self._nd
-        ):
-            x = self._check_inputs(x, preview, finite=False)  # converts, or says what is wrong
+        x = self._state(x, preview)
         values = preview.values
         d0 = values[0]
         y, ydot, f0 = (self._W.dot(x) + self._D.dot(d0)).tolist()

@@ -102,6 +102,45 @@ def random_rd2_system(
     raise RuntimeError("could not draw a relative-degree-2 system")
 
 
+def random_grid(rng: np.random.Generator, uniform: bool):
+    """A preview grid of 1, 2 or 3 s: uniform (10-100 ms) or 5-80 random knots."""
+    from prevlane import PreviewGrid
+
+    horizon = float(rng.choice([1.0, 2.0, 3.0]))
+    if uniform:
+        return PreviewGrid.uniform(horizon, float(rng.choice([0.01, 0.025, 0.05, 0.1])))
+    inner = np.sort(rng.uniform(0.0, horizon, size=int(rng.integers(5, 80))))
+    times = np.unique(np.concatenate([[0.0], inner, [horizon]]))
+    times = times[np.concatenate([[True], np.diff(times) > 1e-4])]
+    times[-1] = horizon
+    return PreviewGrid(times)
+
+
+def random_values(rng: np.random.Generator, times: np.ndarray, n_dist: int) -> np.ndarray:
+    """A sum of three random sines per disturbance at ``times``, shape (N+1, n_dist)."""
+    freq = rng.uniform(0.0, 2.0, size=(3, n_dist))
+    phase = rng.uniform(0, 2 * np.pi, size=(3, n_dist))
+    amp = rng.uniform(0.0, 1.0, size=(3, n_dist))
+    return np.sum(amp * np.sin(2 * np.pi * freq * times[:, None, None] + phase), axis=1)
+
+
+def random_stopping_case(seed: int, n: int, n_dist: int = 1, uniform: bool = False):
+    """``(system, u_max, preview, states)`` of the random stopping-time test for these
+    hypothesis arguments: braking deceleration ``|C A B| u_max`` log-uniform in [0.1, 20] and
+    three states of log-uniform scale in [0.05, 3]."""
+    from prevlane import LinearSystem, Preview
+
+    rng = np.random.default_rng(seed)
+    A, B, Bd, C = random_rd2_system(rng, n, n_dist=n_dist)
+    system = LinearSystem(A, B, Bd, C)
+    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    grid = random_grid(rng, uniform)
+    preview = Preview(grid, random_values(rng, grid.times, n_dist))
+    states = [rng.normal(0.0, 1.0, size=n) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+              for _ in range(3)]  # fmt: skip
+    return system, u_max, preview, states
+
+
 # ---------------------------------------------------------------- ODE stopping-time oracle
 
 

@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 import pytest
-from core_oracles import random_rd2_system
+from core_oracles import random_rd2_system, random_stopping_case
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -161,23 +161,9 @@ def test_kernel_matches_python_with_a_response_matrix(lane_system: LinearSystem)
 def test_kernel_finds_the_crossing_inside_one_cell() -> None:
     """The hypothesis regression of test_stopping_time_oracle (seed 763): both paths find the
     touch at 0.2081 s inside one internal cell."""
-    rng = np.random.default_rng(763)
-    A, B, Bd, C = random_rd2_system(rng, 5, n_dist=1)
-    system = LinearSystem(A, B, Bd, C)
-    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
-    horizon = float(rng.choice([1.0, 2.0, 3.0]))
-    inner = np.sort(rng.uniform(0.0, horizon, size=int(rng.integers(5, 80))))
-    times = np.unique(np.concatenate([[0.0], inner, [horizon]]))
-    times = times[np.concatenate([[True], np.diff(times) > 1e-4])]
-    times[-1] = horizon
-    grid = PreviewGrid(times)
-    freq = rng.uniform(0.0, 2.0, size=(3, 1))
-    phase = rng.uniform(0, 2 * np.pi, size=(3, 1))
-    amp = rng.uniform(0.0, 1.0, size=(3, 1))
-    values = np.sum(amp * np.sin(2 * np.pi * freq * times[:, None, None] + phase), axis=1)
-    xs = [rng.normal(0.0, 1.0, size=5) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
-          for _ in range(3)]  # fmt: skip
-    plan = BrakingPlan(system, grid, np.array([u_max]))
+    system, u_max, pv, xs = random_stopping_case(763, 5)
+    values = pv.values
+    plan = BrakingPlan(system, pv.grid, np.array([u_max]))
     fast = plan.predict(xs[1], values)
     assert fast.stopping_time == pytest.approx(0.2081188, abs=1e-6)
     _assert_same(plan, xs[1], values)

@@ -30,7 +30,7 @@ from core_oracles import (
     exo_torque,
     lane_matrices,
     ode_stop,
-    random_rd2_system,
+    random_stopping_case,
 )
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -161,24 +161,6 @@ def test_lane_keeping_stopping_time_matches_ode(
 # ------------------------------------------------------------- (c) random RD-2 systems
 
 
-def _random_grid(rng: np.random.Generator, uniform: bool) -> PreviewGrid:
-    horizon = float(rng.choice([1.0, 2.0, 3.0]))
-    if uniform:
-        return PreviewGrid.uniform(horizon, float(rng.choice([0.01, 0.025, 0.05, 0.1])))
-    inner = np.sort(rng.uniform(0.0, horizon, size=int(rng.integers(5, 80))))
-    times = np.unique(np.concatenate([[0.0], inner, [horizon]]))
-    times = times[np.concatenate([[True], np.diff(times) > 1e-4])]
-    times[-1] = horizon
-    return PreviewGrid(times)
-
-
-def _random_values(rng: np.random.Generator, times: np.ndarray, n_dist: int) -> np.ndarray:
-    freq = rng.uniform(0.0, 2.0, size=(3, n_dist))
-    phase = rng.uniform(0, 2 * np.pi, size=(3, n_dist))
-    amp = rng.uniform(0.0, 1.0, size=(3, n_dist))
-    return np.sum(amp * np.sin(2 * np.pi * freq * times[:, None, None] + phase), axis=1)
-
-
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
 @given(
     seed=st.integers(0, 2**32 - 1),
@@ -187,19 +169,14 @@ def _random_values(rng: np.random.Generator, times: np.ndarray, n_dist: int) -> 
     uniform=st.booleans(),
 )
 def test_random_systems_match_ode(seed: int, n: int, n_dist: int, uniform: bool) -> None:
-    rng = np.random.default_rng(seed)
-    A, B, Bd, C = random_rd2_system(rng, n, n_dist=n_dist)
-    system = LinearSystem(A, B, Bd, C)
-    cab = abs(float(system.CAB[0, 0]))
     # braking deceleration |CAB| u_max log-uniform in [0.1, 20]: small values often cannot stop
     # the output inside the preview (NOT_IN_PREVIEW), large ones stop it quickly
-    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / cab
+    system, u_max, pv, states = random_stopping_case(seed, n, n_dist, uniform)
+    A, B, Bd, C = system.A, system.B, system.Bd, system.C
     cbf = PreviewCBF(system, 1.0, u_max)
-    grid = _random_grid(rng, uniform)
-    pv = Preview(grid, _random_values(rng, grid.times, n_dist))
+    grid = pv.grid
     checked = 0
-    for _ in range(3):
-        x = rng.normal(0.0, 1.0, size=n) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+    for x in states:
         pred = cbf.predict_braking(x, pv)
         u_b = _braking_input(system, x, pv.values[0], u_max)
         oracle = ode_stop(A, B, Bd, C, x, pv.times, pv.values, u_b)
@@ -312,15 +289,9 @@ def test_crossing_that_enters_and_leaves_inside_one_cell() -> None:
     """Regression (found by hypothesis, seed 763): braked ``ydot`` touches zero at 0.208 s and
     is back above it at 0.230 s, all inside one internal cell (0.158-0.250 s). The knot values
     alone miss it; the yddot sign test at the cell ends catches it."""
-    rng = np.random.default_rng(763)
-    A, B, Bd, C = random_rd2_system(rng, 5, n_dist=1)
-    system = LinearSystem(A, B, Bd, C)
-    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    system, u_max, pv, xs = random_stopping_case(763, 5)
+    A, B, Bd, C = system.A, system.B, system.Bd, system.C
     cbf = PreviewCBF(system, 1.0, u_max)
-    grid = _random_grid(rng, False)
-    pv = Preview(grid, _random_values(rng, grid.times, 1))
-    xs = [rng.normal(0.0, 1.0, size=5) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
-          for _ in range(3)]  # fmt: skip
     x = xs[1]
     oracle = ode_stop(
         A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
@@ -336,15 +307,9 @@ def test_dip_inside_one_solver_step_is_found_by_both() -> None:
     from 0.2079 s to 0.2383 s inside one preview cell (0.19-0.29 s) and inside one step of the
     ODE solver, then crosses again at 0.72 s. A solver event compares step ends only and
     reported 0.72 s; the oracle's dense-output scan and the prediction both give 0.2079 s."""
-    rng = np.random.default_rng(477)
-    A, B, Bd, C = random_rd2_system(rng, 2, n_dist=1)
-    system = LinearSystem(A, B, Bd, C)
-    u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
+    system, u_max, pv, xs = random_stopping_case(477, 2)
+    A, B, Bd, C = system.A, system.B, system.Bd, system.C
     cbf = PreviewCBF(system, 1.0, u_max)
-    grid = _random_grid(rng, False)
-    pv = Preview(grid, _random_values(rng, grid.times, 1))
-    xs = [rng.normal(0.0, 1.0, size=2) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
-          for _ in range(3)]  # fmt: skip
     x = xs[1]
     oracle = ode_stop(
         A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
