@@ -285,36 +285,27 @@ def test_at_rest_with_disturbance_in_ydot() -> None:
     assert 0.0 < cbf.predict_braking(x, pv).stopping_time < 0.01
 
 
-def test_crossing_that_enters_and_leaves_inside_one_cell() -> None:
-    """Regression (found by hypothesis, seed 763): braked ``ydot`` touches zero at 0.208 s and
-    is back above it at 0.230 s, all inside one internal cell (0.158-0.250 s). The knot values
-    alone miss it; the yddot sign test at the cell ends catches it."""
-    system, u_max, pv, xs = random_stopping_case(763, 5)
-    A, B, Bd, C = system.A, system.B, system.Bd, system.C
+@pytest.mark.parametrize(
+    ("seed", "n", "t_stop"),
+    [
+        # braked ydot touches zero at 0.208 s and is back above it at 0.230 s, inside one
+        # internal cell (0.158-0.250 s): the knot values alone miss it; the yddot sign test at
+        # the cell ends catches it
+        (763, 5, 0.2081188),
+        # s ydot dips below zero from 0.2079 s to 0.2383 s inside one preview cell (0.19-0.29 s)
+        # and one step of the ODE solver, then crosses again at 0.72 s: solver events compare
+        # step ends only and gave 0.72 s; the oracle's dense-output scan finds 0.2079 s
+        (477, 2, 0.2078989),
+    ],
+)
+def test_crossings_that_enter_and_leave_inside_one_cell(seed: int, n: int, t_stop: float) -> None:
+    """Regressions found by hypothesis in test_random_systems_match_ode (state 2 of 3)."""
+    system, u_max, pv, xs = random_stopping_case(seed, n)
     cbf = PreviewCBF(system, 1.0, u_max)
     x = xs[1]
-    oracle = ode_stop(
-        A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
-    )
+    u_b = _braking_input(system, x, pv.values[0], u_max)
+    oracle = ode_stop(system.A, system.B, system.Bd, system.C, x, pv.times, pv.values, u_b)
     pred = cbf.predict_braking(x, pv)
-    assert oracle.t_stop == pytest.approx(0.2081188, abs=1e-6)
-    assert abs(pred.stopping_time - oracle.t_stop) <= T_TOL
-    assert abs(pred.y_stop - oracle.y_stop) <= Y_TOL * max(1.0, abs(oracle.y_stop))
-
-
-def test_dip_inside_one_solver_step_is_found_by_both() -> None:
-    """Regression (found by hypothesis, seed 477, n = 2): braked ``s ydot`` dips below zero
-    from 0.2079 s to 0.2383 s inside one preview cell (0.19-0.29 s) and inside one step of the
-    ODE solver, then crosses again at 0.72 s. A solver event compares step ends only and
-    reported 0.72 s; the oracle's dense-output scan and the prediction both give 0.2079 s."""
-    system, u_max, pv, xs = random_stopping_case(477, 2)
-    A, B, Bd, C = system.A, system.B, system.Bd, system.C
-    cbf = PreviewCBF(system, 1.0, u_max)
-    x = xs[1]
-    oracle = ode_stop(
-        A, B, Bd, C, x, pv.times, pv.values, _braking_input(system, x, pv.values[0], u_max)
-    )
-    pred = cbf.predict_braking(x, pv)
-    assert oracle.t_stop == pytest.approx(0.2078989, abs=1e-6)
+    assert oracle.t_stop == pytest.approx(t_stop, abs=1e-6)
     assert abs(pred.stopping_time - oracle.t_stop) <= T_TOL
     assert abs(pred.y_stop - oracle.y_stop) <= Y_TOL * max(1.0, abs(oracle.y_stop))
