@@ -167,8 +167,7 @@ class SafetyFilter:
             return self._fallback_exact(k, saturated, ev, _STATUS_OF_BARRIER[ev.status], start)
         u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
         if u0 is None:
-            status = FilterStatus.H_NEGATIVE if ev.h < 0.0 else FilterStatus.EMPTY_SET
-            return self._fallback_exact(k, saturated, ev, status, start)
+            return self._fallback_exact(k, saturated, ev, self._empty_status(ev), start)
         return FilterResult(
             np.array((u0,)), k, abs(u0 - saturated) > self.intervention_tol, True,
             FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
