@@ -230,21 +230,14 @@ cdef class PredictionKernel:
         self._coeffs = np.zeros(self._count)
         self._x_end = np.zeros(n)
 
-    def predict(self, const double[:] x, const double[:, :] d, const double[:] direction=None,
-                double u=0.0):
-        """``(code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma)`` from state ``x`` (n,), or
-        ``x + u * direction`` if ``direction`` (n,) is given, and preview samples ``d`` (N+1, l);
-        codes AT_REST, FOUND, NOT_IN_PREVIEW, NOT_FINITE. ``c_t`` is NaN without a one-column
-        response table."""
+    def predict(self, const double[:] x, const double[:, :] d):
+        """``(code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma)`` from state ``x`` (n,) and
+        preview samples ``d`` (N+1, l); codes AT_REST, FOUND, NOT_IN_PREVIEW, NOT_FINITE.
+        ``c_t`` is NaN without a one-column response table."""
         cdef Outcome out
         if x.shape[0] != self._n or d.shape[1] != self._nd:
             raise ValueError(f"x must have {self._n} entries and d {self._nd} column(s)")
-        if direction is not None:
-            if direction.shape[0] != self._n:
-                raise ValueError(f"direction must have {self._n} entries")
-            self._run(&x[0], x.strides[0], d, &direction[0], direction.strides[0], u, &out)
-        else:
-            self._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &out)
+        self._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &out)
         return (out.code, out.s, out.y, out.ydot, out.t_stop, out.y_stop, out.c_t, out.cell,
                 out.sigma)
 

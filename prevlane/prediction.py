@@ -331,19 +331,6 @@ class BrakingPlan:
             return self.predict_python(x, d)
         return self._from_kernel(kernel.predict(x, d), x)
 
-    def predict_along(
-        self, x: np.ndarray, direction: np.ndarray, u: float, d: np.ndarray
-    ) -> BrakingPrediction:
-        """:meth:`predict` from the state ``x + u * direction`` (both (n,), ``u`` a float)."""
-        kernel = self._kernel
-        if (
-            kernel is None
-            or not (_is_float_array(x) and _is_float_array(d) and _is_float_array(direction))
-            or type(u) is not float
-        ):
-            return self.predict_python(x + direction * u, d)
-        return self._from_kernel(kernel.predict(x, d, direction, u), x)
-
     def _from_kernel(self, result: tuple, x: np.ndarray) -> BrakingPrediction:
         code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma = result
         if code == _FOUND:

@@ -210,41 +210,21 @@ def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
 @compiled
 def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypatch) -> None:
     """No silent fallback: float64 arrays, strided or not, never reach the Python reference
-    (a kernel call that failed and fell back would hide a 5x slowdown)."""
+    (a kernel call that failed and fell back would hide a 2-3x slowdown)."""
     grid = PreviewGrid.uniform(3.0, 0.01)
     plan = BrakingPlan(lane_system, grid, np.array([0.18]))
     values = (0.01 * np.sin(grid.times))[:, None]
     x = np.array([0.4, 0.1, 0.02, 0.05])
-    direction = np.array([1e-3, 0.1, 2e-3, 0.05])
-    expected = [plan.predict_python(x, values), plan.predict_python(x + direction * 0.1, values)]
+    expected = plan.predict_python(x, values)
 
     def refuse(*args, **kwargs):
         raise AssertionError("fell back to the Python path")
 
     monkeypatch.setattr(plan, "predict_python", refuse)
-    got = [plan.predict(x, values), plan.predict_along(x, direction, 0.1, values)]
-    got.append(plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2]))
-    for g, e in zip(got, expected + expected[:1], strict=True):
-        assert g.stopping_time == pytest.approx(e.stopping_time, abs=1e-12)
-        assert g.y_stop == pytest.approx(e.y_stop, abs=1e-13)
-
-
-@compiled
-def test_predict_along_is_predict_from_the_moved_state(lane_system: LinearSystem) -> None:
-    grid = PreviewGrid.uniform(3.0, 0.01)
-    plan = BrakingPlan(lane_system, grid, np.array([0.18]))
-    values = (0.02 * np.cos(grid.times))[:, None]
-    rng = np.random.default_rng(11)
-    for _ in range(100):
-        x = rng.normal(0.0, [0.3, 0.3, 0.02, 0.1])
-        direction = rng.normal(size=4)
-        u = float(rng.uniform(-0.2, 0.2))
-        along = plan.predict_along(x, direction, u, values)
-        moved = plan.predict_python(x + direction * u, values)
-        assert along.status is moved.status
-        if moved.status is StopStatus.FOUND:
-            assert abs(along.stopping_time - moved.stopping_time) <= 1e-12
-            assert abs(along.y_stop - moved.y_stop) <= 1e-13 * max(1.0, abs(moved.y_stop))
+    for got in (plan.predict(x, values),
+                plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2])):  # fmt: skip
+        assert got.stopping_time == pytest.approx(expected.stopping_time, abs=1e-12)
+        assert got.y_stop == pytest.approx(expected.y_stop, abs=1e-13)
 
 
 # ------------------------------------------------------------ the sampled filter's kernel
