@@ -28,16 +28,14 @@ and exercised; it is reported with the results.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import gc
-import json
 import platform
-import sys
 import time
 from typing import Any
 
 import numpy as np
 
+from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
 from experiments.straightforward import prevcbf_step
 
 #: Defaults of the benchmark setup.
@@ -131,27 +129,13 @@ def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
     return out, ns
 
 
-def _single_threaded_blas() -> tuple[Any, str]:
-    """A context that limits BLAS to one thread, and a label for the report.
-
-    The matrices here are tiny; on a loaded machine OpenBLAS worker threads otherwise turn some
-    ``expm``/LAPACK calls into multi-millisecond stalls that swamp the p99.
-    """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return contextlib.nullcontext(), "library default (threadpoolctl not installed)"
-    return threadpool_limits(limits=1, user_api="blas"), "1"
-
-
 def run_core_benchmark(
     steps: int = 2000, seed: int = 0, u_max: float = U_MAX, gamma: float = GAMMA
 ) -> dict[str, Any]:
     """Time (a)-(d) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
-    limits, blas_threads = _single_threaded_blas()
-    with limits:
+    with single_threaded_blas():
         result = _run_core_benchmark(steps, seed, u_max, gamma)
-    result["blas_threads"] = blas_threads
+    result["blas_threads"] = 1
     return result
 
 
@@ -378,21 +362,13 @@ def format_report(result: dict[str, Any]) -> str:
         f"intervened in {100 * result['standard_intervened_fraction']:.0f} %",
         "",
     ]
-    for text, passed, measured in target_checks(result):
-        lines.append(f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})")
+    lines += target_lines(target_checks(result))
     return "\n".join(lines)
 
 
 def _run(args: argparse.Namespace) -> int:
     result = run_core_benchmark(steps=args.steps, seed=args.seed, u_max=args.u_max)
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(format_report(result))
-    sys.stdout.flush()
-    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
-        return 1
-    return 0
+    return emit(result, args, format_report, target_checks)
 
 
 #: ``prevlane bench core`` lives in the ``bench`` group of :mod:`experiments.cli`.
@@ -409,9 +385,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the cases (default 0)")
     parser.add_argument("--u-max", type=float, default=U_MAX, help="input bound (rad)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument(
-        "--strict", action="store_true", help="exit with status 1 if a target fails"
-    )
+    add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import platform
 import sys
 import tempfile
@@ -29,6 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
 
 #: Targets printed with PASS/FAIL.
 TARGET_STEP_MEDIAN_MS = 0.3
@@ -130,15 +131,7 @@ def _time_video(frames: int) -> dict[str, Any]:
 
 def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -> dict[str, Any]:
     """(a)-(c) of the module docstring; returns a JSON-ready dict."""
-    try:
-        from threadpoolctl import threadpool_limits
-
-        limits: Any = threadpool_limits(limits=1, user_api="blas")
-    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
-        import contextlib
-
-        limits = contextlib.nullcontext()
-    with limits:
+    with single_threaded_blas():
         env = _make()
         step_median, step_p99 = _stats_ms(_time_steps(env, steps, warmup))
         wrapped = _make(wrapper="prev")
@@ -228,8 +221,7 @@ def format_report(result: dict[str, Any]) -> str:
     )
     lines.append(f"video size: {result['video_bytes_per_frame'] / 1e3:.1f} kB per frame")
     lines.append("")
-    for text, passed, measured in target_checks(result):
-        lines.append(f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})")
+    lines += target_lines(target_checks(result))
     return "\n".join(lines)
 
 
@@ -239,14 +231,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     result = run_env_benchmark(steps=args.steps, frames=args.frames,
                                warmup=min(200, args.steps))  # fmt: skip
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(format_report(result))
-    sys.stdout.flush()
-    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
-        return 1
-    return 0
+    return emit(result, args, format_report, target_checks)
 
 
 #: ``prevlane bench env`` lives in the ``bench`` group of :mod:`experiments.cli`.
@@ -262,10 +247,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument("--steps", type=int, default=5000, help="timed steps (default 5000)")
     parser.add_argument("--frames", type=int, default=200, help="video frames (default 200)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument(
-        "--strict", action="store_true", help="exit with status 1 if a target fails"
-    )
+    add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser
 

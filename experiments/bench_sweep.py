@@ -21,29 +21,20 @@ Targets (printed with PASS/FAIL): ratio >= 1.7 on 2 workers, and the Prev-CBF ep
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
 import os
 import platform
 import statistics
-import sys
 import tempfile
 import time
 from typing import Any
+
+from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
 
 #: Targets printed with PASS/FAIL.
 TARGET_RATIO = 1.7
 TARGET_EPISODE_S = 0.15
 
 COMMAND_GROUP = "bench"
-
-
-def _single_thread_blas() -> contextlib.AbstractContextManager[Any]:
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover
-        return contextlib.nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def bench_spec(roads: int, duration: float):
@@ -149,7 +140,7 @@ def episode_benchmark(repeats: int = 7, u_max: float = 0.18) -> dict[str, Any]:
         u_max_values=(u_max,), filters=("prev",),
     )  # fmt: skip
     out: dict[str, Any] = {"episode_steps": experiment.config().n_steps, "episode_u_max": u_max}
-    with _single_thread_blas():
+    with single_threaded_blas():
         _ = experiment.reference  # the LQR-alone run behind the F0 bound: once
         for name in ("prev", "prev-ct", "standard"):
             times = []
@@ -229,8 +220,7 @@ def format_report(result: dict[str, Any]) -> str:
     full = r["episode_prev_run_one_s_median"]
     lines.append(f"    {'prev with metrics (run_one)':<32}{full:.3f} s")
     lines.append("")
-    for text, passed, measured in target_checks(r):
-        lines.append(f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})")
+    lines += target_lines(target_checks(r))
     return "\n".join(lines)
 
 
@@ -238,14 +228,7 @@ def _run(args: argparse.Namespace) -> int:
     result = run_benchmark(roads=args.roads, duration=args.duration,
                            dask_workers=args.dask_workers, repeats=args.repeats,
                            rounds=args.rounds)  # fmt: skip
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(format_report(result))
-    sys.stdout.flush()
-    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
-        return 1
-    return 0
+    return emit(result, args, format_report, target_checks)
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -266,8 +249,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     parser.add_argument("--rounds", type=int, default=2,
                         help="alternations in process / Dask; the best of each counts "
                         "(default 2)")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--strict", action="store_true",
-                        help="exit with status 1 if a target fails")
+    add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser

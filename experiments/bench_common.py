@@ -1,0 +1,54 @@
+"""What the ``prevlane bench`` commands share: one-thread BLAS, the target lines, the output."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from threadpoolctl import threadpool_limits
+
+#: ``(description, passed, measured)`` of one target.
+TargetCheck = tuple[str, bool, str]
+
+
+def single_threaded_blas() -> Any:
+    """A context that limits BLAS to one thread while timing.
+
+    The matrices here are tiny; on a loaded machine OpenBLAS worker threads otherwise turn some
+    ``expm``/LAPACK calls into multi-millisecond stalls that swamp the p99.
+    """
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def target_lines(checks: list[TargetCheck]) -> list[str]:
+    """``target: ...: PASS (measured)`` for each check."""
+    return [
+        f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})"
+        for text, passed, measured in checks
+    ]
+
+
+def add_output_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--json`` and ``--strict``, read by :func:`emit`."""
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--strict", action="store_true", help="exit with status 1 if a target fails"
+    )
+
+
+def emit(
+    result: dict[str, Any],
+    args: argparse.Namespace,
+    format_report: Callable[[dict[str, Any]], str],
+    target_checks: Callable[[dict[str, Any]], list[TargetCheck]],
+) -> int:
+    """Print ``result`` (JSON with ``--json``, else the report); exit status 1 under
+    ``--strict`` if a target failed, else 0."""
+    print(json.dumps(result, indent=2) if args.json else format_report(result))
+    sys.stdout.flush()
+    if args.strict and not all(passed for _, passed, _ in target_checks(result)):
+        return 1
+    return 0
