@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from experiments.cli_args import road_param
+from experiments.cli_args import add_barrier_arguments, add_road_arguments
 
 TABLE_COLUMNS = [
     ("filter", "filter"),
@@ -41,23 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "Prev-CBF",
         description=__doc__,
     )
-    road = parser.add_argument_group("road")
-    road.add_argument(
-        "--road",
-        default=None,
-        metavar="NAME",
-        help="road generator: straight, arc, s-curve, random (default s-curve)",
-    )
-    road.add_argument("--seed", type=int, default=None, help="seed of a random road")
-    road.add_argument(
-        "--road-param",
-        type=road_param,
-        action="append",
-        default=None,
-        metavar="KEY=VALUE",
-        help="generator parameter (repeatable); replaces the built-in defaults",
-    )
-    road.add_argument("--road-file", type=Path, default=None, help="JSON road file")
+    add_road_arguments(parser)
     parser.add_argument("--v0", type=float, default=20.0, help="speed (m/s), default 20")
     parser.add_argument(
         "--u-max",
@@ -67,12 +51,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="steering bounds (rad), default: the paper's 0.1 0.18 0.5",
     )
     parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(DEFAULT_FILTERS))
-    parser.add_argument(
-        "--alpha",
-        type=float,
-        default=None,
-        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
-    )
+    add_barrier_arguments(parser)
     parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
     parser.add_argument(
         "--duration",
@@ -91,12 +70,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="diagonal of Q for [y, nu, psi, r], default 1 0 0.1 0",
     )
     parser.add_argument("--lqr-r", type=float, default=None, help="input weight R, default 200")
-    parser.add_argument(
-        "--f0-bound",
-        default="state-bounds",
-        help="standard CBF bound on |F0|: state-bounds, trajectory or a number "
-        "(N); default state-bounds",
-    )
     parser.add_argument(
         "--nu-max",
         type=float,

@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from experiments.cli_args import road_param
+from experiments.cli_args import add_barrier_arguments, add_road_arguments
 
 #: Panel titles of the compositions.
 LABELS = {
@@ -48,25 +48,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    road = parser.add_argument_group("road")
-    road.add_argument(
-        "--road",
-        default=None,
-        metavar="NAME",
-        help="road generator: straight, arc, s-curve, random (default s-curve)",
-    )
-    road.add_argument(
-        "--seed", type=int, default=None, help="seed of a random road (and of the traffic)"
-    )
-    road.add_argument(
-        "--road-param",
-        type=road_param,
-        action="append",
-        default=None,
-        metavar="KEY=VALUE",
-        help="generator parameter (repeatable)",
-    )
-    road.add_argument("--road-file", type=Path, default=None, help="JSON road file")
+    road = add_road_arguments(parser, seed_help="seed of a random road (and of the traffic)")
     road.add_argument("--lanes", type=int, default=None, help="number of lanes (default: road's)")
     road.add_argument(
         "--traffic",
@@ -85,17 +67,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         choices=("none", "standard", "prev", "prev-ct"),
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
-    parser.add_argument(
-        "--alpha",
-        type=float,
-        default=None,
-        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
-    )
-    parser.add_argument(
-        "--f0-bound",
-        default="state-bounds",
-        help="standard CBF bound on |F0|: state-bounds, trajectory or N",
-    )
+    add_barrier_arguments(parser)
     parser.add_argument("--dt", type=float, default=0.01, help="control period (s), default 0.01")
     parser.add_argument(
         "--duration",
