@@ -334,10 +334,8 @@ class BrakingPlan:
     def _from_kernel(self, result: tuple, x: np.ndarray) -> BrakingPrediction:
         code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma = result
         if code == _FOUND:
-            if c_t == c_t:  # one-column response: c_T by the kernel
-                c_T = np.array((c_t,))
-            else:
-                c_T = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
+            # c_t is NaN unless the response has one column (then the kernel computed it)
+            c_T = np.array((c_t,)) if c_t == c_t else self._c_T(cell, sigma)
             return BrakingPrediction(
                 s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_T, self._brake[s]
             )
@@ -423,7 +421,8 @@ class BrakingPlan:
         f_lo: float,
         f_hi: float,
     ) -> BrakingPrediction | None:
-        """The stop inside internal ``cell`` if there is one, else None.
+        """The stop inside internal ``cell`` if there is one, else None; ``coeffs`` are the
+        cell's Taylor coefficients of ``y``.
 
         ``s ydot`` is ``f_lo > 0`` at the cell's start and ``f_hi`` at its end. If ``f_hi <= 0``
         the cell brackets the first zero. Otherwise ``s ydot`` decreases at the start and
@@ -437,28 +436,17 @@ class BrakingPlan:
             if minimum is None:
                 return None
             h, f_hi = minimum
-        return self._refine(cell, coeffs, s, y, ydot, f_lo, f_hi, h)
-
-    def _refine(
-        self,
-        cell: int,
-        coeffs: list[float],
-        s: int,
-        y: float,
-        ydot: float,
-        f_lo: float,
-        f_hi: float,
-        h: float,
-    ) -> BrakingPrediction:
-        """Stopping time inside internal ``cell``, whose Taylor coefficients of ``y`` are
-        ``coeffs``: ``s ydot`` is ``f_lo > 0`` at its start and ``f_hi <= 0`` at ``h``."""
         sigma, y_stop = stop_in_cell(coeffs, s, h, f_lo, f_hi)
         if self._response_lists is not None:
             c_t = np.array([horner(self._response_lists[cell], sigma)])
         else:
-            c_t = sigma ** np.arange(self.order + 1) @ self._response_table[cell]
+            c_t = self._c_T(cell, sigma)
         t_stop = self._knot_list[cell] + sigma
         return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
+
+    def _c_T(self, cell: int, sigma: float) -> np.ndarray:
+        """``c_T`` (q,) at ``sigma`` into internal ``cell``, from its Taylor table."""
+        return sigma ** np.arange(self.order + 1) @ self._response_table[cell]
 
 
 def _is_float_array(a: object) -> bool:
