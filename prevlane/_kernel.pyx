@@ -376,41 +376,53 @@ cdef int _after_hold(
     return out.code
 
 
+cdef inline int _violated(const double* values, const double* targets, double tol) noexcept:
+    """Index of the first condition violated by more than ``tol`` (0 upper, 1 lower), or -1."""
+    if values[0] - targets[0] < -tol:
+        return 0
+    if values[2] - targets[1] < -tol:
+        return 1
+    return -1
+
+
 cdef int _project(
     PredictionKernel plan, const double* base, const double* direction,
     Py_ssize_t direction_stride, const double[:, :] d, double u0, double target_up,
     double target_lo, double u_max, double y_max, double c_direction, double tol,
-    int max_newton, double* result,
+    double bracket_width, int max_newton, double* result, int* active_out,
 ) except -1:
     """:meth:`prevlane.sampled.SampledPreviewCBF._project_python` in C: the nearest input to
-    ``u0`` whose barriers after one held period meet both targets, by monotone Newton.
+    ``u0`` whose barriers after one held period meet both targets, by Newton steps and, where a
+    step lands past the boundary (``H`` is not concave everywhere), bisection between that
+    point and the previous iterate (``_bracket`` of the reference).
 
     ``plan`` predicts from the state after the hold, ``base + u direction`` (``direction`` =
     Gamma_u; the plan's response table must be ``C expm(A T) Gamma_u``), on the shifted preview
-    ``d``. ``result`` = u, H_up, dH_up/du, H_lo, dH_lo/du. Returns 0 feasible, 1 no input meets
-    the targets, 2 no braked stop after the hold inside the preview (barriers unset), 3
-    non-finite state (barriers unset).
+    ``d``. ``result`` = u, H_up, dH_up/du, H_lo, dH_lo/du; ``active_out``: the condition whose
+    boundary u lies on (0 upper, 1 lower, -1 none). Returns 0 feasible, 1 no input meets the
+    targets, 2 no braked stop after the hold inside the preview (barriers unset), 3 non-finite
+    state (barriers unset).
     """
     cdef double values[4]
+    cdef double good[4]
     cdef double targets[2]
-    cdef double u = u0, u_new, H, g
-    cdef int code, it, i, direction_sign = 0, step_sign, outcome = 1
+    cdef double u = u0, u_new, u_bad = NAN, mid, H, g
+    cdef int code, it, i, direction_sign = 0, step_sign, outcome = 1, active = -1
     targets[0] = target_up
     targets[1] = target_lo
+    active_out[0] = -1
     code = _after_hold(plan, base, direction, direction_stride, d, u, y_max, c_direction, values)
     if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
         result[0] = u
         return 2 if code == NOT_IN_PREVIEW_C else 3
     for it in range(2 * max_newton):
-        if values[0] - targets[0] < -tol:
-            i = 0
-        elif values[2] - targets[1] < -tol:
-            i = 1
-        else:
+        i = _violated(values, targets, tol)
+        if i < 0:
             outcome = 0
             break
         H = values[2 * i]
         g = values[2 * i + 1]
+        active = i
         if g == 0.0:
             break
         step_sign = 1 if g > 0.0 else -1
@@ -422,14 +434,37 @@ cdef int _project(
             u_new = copysign(u_max, u_new)
             if u_new == u:
                 break
+        u_bad = u
         u = u_new
         code = _after_hold(
             plan, base, direction, direction_stride, d, u, y_max, c_direction, values
         )
         if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
             result[0] = u
+            active_out[0] = active
             return 2 if code == NOT_IN_PREVIEW_C else 3
+    if outcome == 0 and active >= 0 and values[2 * active] - targets[active] > tol:
+        for i in range(4):
+            good[i] = values[i]
+        while good[2 * active] - targets[active] > tol and fabs(u - u_bad) > bracket_width:
+            mid = 0.5 * (u_bad + u)
+            code = _after_hold(
+                plan, base, direction, direction_stride, d, mid, y_max, c_direction, values
+            )
+            if code == NOT_FINITE_C:
+                result[0] = mid
+                active_out[0] = active
+                return 3
+            if code != NOT_IN_PREVIEW_C and _violated(values, targets, tol) < 0:
+                u = mid
+                for i in range(4):
+                    good[i] = values[i]
+            else:
+                u_bad = mid
+        for i in range(4):
+            values[i] = good[i]
     result[0] = u
+    active_out[0] = active
     for i in range(4):
         result[1 + i] = values[i]
     return outcome
@@ -439,7 +474,8 @@ def sampled_step(
     PredictionKernel now_plan, PredictionKernel next_plan, const double[:] x,
     const double[:, :] d, const double[:, :] d_after, const double[:] d_next,
     const double[:, :] free_map, const double[:] direction, double u0, double y_max,
-    double period, double gamma, double u_max, double c_direction, double tol, int max_newton,
+    double period, double gamma, double u_max, double c_direction, double tol,
+    double bracket_width, int max_newton,
 ):
     """:meth:`prevlane.sampled.SampledPreviewCBF.evaluate` compiled, for ``alpha(h) = gamma h``.
 
@@ -447,7 +483,7 @@ def sampled_step(
     first sample; ``free_map`` (n, n + 2l): the state after the hold with ``u = 0`` is
     ``free_map [x; d(0); d_next]``; ``direction`` = Gamma_u. Returns ``(now_code, s, y, ydot,
     t_stop, y_stop, h_up, h_lo, target_up, target_lo, code, u, H_up, dH_up/du, H_lo,
-    dH_lo/du)``; when ``now_code`` is NOT_IN_PREVIEW or NOT_FINITE the fields after ``ydot``
+    dH_lo/du, active)`` (``active``: the condition whose boundary u lies on, -1 none); when ``now_code`` is NOT_IN_PREVIEW or NOT_FINITE the fields after ``ydot``
     are NaN and ``code`` is -1; otherwise ``code`` is that of ``_project`` (0 feasible, 1 empty,
     2 no stop after the hold, 3 non-finite; for 2 and 3 the barrier fields are NaN).
     """
@@ -456,7 +492,7 @@ def sampled_step(
     cdef double h_up, h_lo, t_up, t_lo, acc
     cdef double result[5]
     cdef double* base
-    cdef int code
+    cdef int code, active = -1
     if (x.shape[0] != n or d.shape[1] != nd or d_after.shape[1] != nd or d_next.shape[0] != nd
             or free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd
             or direction.shape[0] != n or next_plan._n != n or next_plan._nd != nd):
@@ -466,7 +502,7 @@ def sampled_step(
     now_plan._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &now)
     if now.code == NOT_IN_PREVIEW_C or now.code == NOT_FINITE_C:
         return (now.code, now.s, now.y, now.ydot, NAN, NAN, NAN, NAN, NAN, NAN, -1, NAN, NAN,
-                NAN, NAN, NAN)
+                NAN, NAN, NAN, -1)
     h_up = y_max - (now.y_stop if now.s > 0 else now.y)
     h_lo = y_max + (now.y_stop if now.s < 0 else now.y)
     t_up = h_up - period * (gamma * h_up)
@@ -487,11 +523,12 @@ def sampled_step(
                 acc = acc + free_map[i, n + j] * d[0, j] + free_map[i, n + nd + j] * d_next[j]
             base[i] = acc
         code = _project(next_plan, base, &direction[0], direction.strides[0], d_after, u0, t_up,
-                        t_lo, u_max, y_max, c_direction, tol, max_newton, result)
+                        t_lo, u_max, y_max, c_direction, tol, bracket_width, max_newton, result,
+                        &active)
     finally:
         free(base)
     if code >= 2:
         return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
-                code, result[0], NAN, NAN, NAN, NAN)
+                code, result[0], NAN, NAN, NAN, NAN, active)
     return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
-            code, result[0], result[1], result[2], result[3], result[4])
+            code, result[0], result[1], result[2], result[3], result[4], active)

@@ -109,6 +109,7 @@ class SafetyFilter:
         self._m = m
         self._uses_nominal = bool(getattr(barrier, "uses_nominal_input", False))
         self._inward = -barrier.system.braking_direction * barrier.u_max
+        self._own_recovery = getattr(barrier, "recovery_input", None)
         self._u_max = barrier.u_max
         self._lower = -barrier.u_max
         self._u_max_scalar = float(barrier.u_max[0])
@@ -137,15 +138,15 @@ class SafetyFilter:
         else:
             ev = self.barrier.evaluate(x, preview)
         if ev.status is not BarrierStatus.CERTIFIED:
-            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start)
+            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start, x, preview)
         if np.all(ev.G @ saturated_k <= ev.b):
             u = saturated_k
         else:
             u, outcome = self._osqp.solve(k, ev.G, ev.b)
             if outcome == "failed":
-                return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start)
+                return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start, x, preview)
             if u is None:
-                return self._fallback(k, ev, self._empty_status(ev), start)
+                return self._fallback(k, ev, self._empty_status(ev), start, x, preview)
         intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
         return FilterResult(
             u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
@@ -164,10 +165,12 @@ class SafetyFilter:
             ev = self.barrier.evaluate(x, preview)
         k = np.array((k0,))
         if ev.status is not BarrierStatus.CERTIFIED:
-            return self._fallback_exact(k, saturated, ev, _STATUS_OF_BARRIER[ev.status], start)
+            status = _STATUS_OF_BARRIER[ev.status]
+            return self._fallback_exact(k, saturated, ev, status, start, x, preview)
         u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
         if u0 is None:
-            return self._fallback_exact(k, saturated, ev, self._empty_status(ev), start)
+            status = self._empty_status(ev)
+            return self._fallback_exact(k, saturated, ev, status, start, x, preview)
         return FilterResult(
             np.array((u0,)), k, abs(u0 - saturated) > self.intervention_tol, True,
             FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
@@ -175,10 +178,10 @@ class SafetyFilter:
 
     def _fallback_exact(
         self, k: np.ndarray, saturated: float, ev: BarrierEvaluation, status: FilterStatus,
-        start: float,
+        start: float, x: np.ndarray, preview: Preview,
     ) -> FilterResult:  # fmt: skip
         """:meth:`_fallback` for one input (scalar arithmetic)."""
-        u = self.recovery_input(ev, status)
+        u = self.recovery_input(ev, status, x, preview)
         return FilterResult(
             u, k, abs(float(u[0]) - saturated) > self.intervention_tol, False, status, ev.h_up,
             ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
@@ -188,11 +191,26 @@ class SafetyFilter:
     def _empty_status(ev: BarrierEvaluation) -> FilterStatus:
         return FilterStatus.H_NEGATIVE if ev.h < 0.0 else FilterStatus.EMPTY_SET
 
-    def recovery_input(self, ev: BarrierEvaluation, status: FilterStatus) -> np.ndarray:
+    def recovery_input(
+        self,
+        ev: BarrierEvaluation,
+        status: FilterStatus,
+        x: np.ndarray | None = None,
+        preview: Preview | None = None,
+    ) -> np.ndarray:
         """The input applied when the condition cannot be met: full input toward the inside of
-        the bound at risk. Without a stopping time that is the braking input ``u_b``; otherwise
-        the bound with the smaller barrier value decides (if it is the braking side this is
-        ``u_b`` again; if it is the other side, ``u_b`` would push the output further out)."""
+        the bound at risk.
+
+        A barrier that predicts over the coming period defines the bound at risk itself: if it
+        has a method ``recovery_input(x, preview) -> (m,)`` (as
+        :class:`prevlane.SampledPreviewCBF` does, comparing the input extremes by the barrier
+        predicted after one held period) and ``x`` and ``preview`` are given, that input is
+        applied. Otherwise, without a stopping time, the braking input ``u_b`` of the current
+        ``sgn(ydot)``; with one, the bound with the smaller barrier value decides (if it is the
+        braking side this is ``u_b`` again; if it is the other side, ``u_b`` would push the
+        output further out)."""
+        if self._own_recovery is not None and x is not None and preview is not None:
+            return self._own_recovery(x, preview)
         h_up, h_lo = ev.h_up, ev.h_lo
         if status is FilterStatus.NO_STOPPING_TIME or not (
             math.isfinite(h_up) and math.isfinite(h_lo)
@@ -204,9 +222,10 @@ class SafetyFilter:
         return self._inward.copy() if side > 0 else -self._inward
 
     def _fallback(
-        self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float
-    ) -> FilterResult:
-        u = self.recovery_input(ev, status)
+        self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float,
+        x: np.ndarray, preview: Preview,
+    ) -> FilterResult:  # fmt: skip
+        u = self.recovery_input(ev, status, x, preview)
         saturated = np.minimum(np.maximum(k, self._lower), self._u_max)
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(

@@ -28,7 +28,9 @@ to 1e-13 s.
 The per-step search runs in the compiled kernel ``prevlane._kernel`` when it is built
 (:data:`KERNEL`), on the same precomputed matrices and with the same steps, evaluating rows
 knot by knot instead of as one product; :meth:`BrakingPlan.predict_python` is the pure-Python
-reference it is tested against (``tests/core/test_kernel.py``: equal to about 1e-15).
+reference it is tested against (``tests/core/test_kernel.py``: equal to about 1e-15). Where the
+kernel is not built (no C compiler at install) the first plan warns once and the pure-Python
+path runs; ``PREVLANE_PURE_PYTHON=1`` chooses it on purpose (:func:`pure_python_requested`).
 
 A crossing can enter and leave inside one internal cell with ``s ydot > 0`` at both knots (a
 shallow touch). The chunk products also give ``yddot`` at both ends of every cell; where
@@ -43,6 +45,8 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
+from collections.abc import Mapping
 from enum import Enum
 from typing import NamedTuple
 
@@ -50,20 +54,70 @@ import numpy as np
 from scipy.linalg import expm
 
 from prevlane.cell_roots import horner, interior_minimum, stop_in_cell
-from prevlane.errors import NonFiniteError, ShapeError
+from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.system import LinearSystem
 
+#: The environment variable that forces the pure-Python path: ``1``, ``true`` or ``yes`` (any
+#: case) force it; ``0``, ``false``, ``no`` or empty (or unset) leave the compiled kernel on.
+PURE_PYTHON_VARIABLE = "PREVLANE_PURE_PYTHON"
+_FORCE_VALUES = ("1", "true", "yes")
+_NO_FORCE_VALUES = ("", "0", "false", "no")
+
+
+def pure_python_requested(environ: Mapping[str, str] = os.environ) -> bool:
+    """Whether :data:`PURE_PYTHON_VARIABLE` in ``environ`` forces the pure-Python path.
+
+    Raises :class:`ConfigurationError` for a value that is neither a yes nor a no.
+    """
+    value = environ.get(PURE_PYTHON_VARIABLE, "")
+    text = value.strip().lower()
+    if text in _FORCE_VALUES or text in _NO_FORCE_VALUES:
+        return text in _FORCE_VALUES
+    raise ConfigurationError(
+        f"{PURE_PYTHON_VARIABLE} must be 1, true or yes (force the pure-Python path) or 0, "
+        f"false, no or empty (use the compiled kernel), in any case; got {value!r}"
+    )
+
+
 try:  # the compiled kernel (setup.py); optional, the pure-Python path below is the reference
     from prevlane import _kernel
-except ImportError:  # pragma: no cover - exercised on machines without a C compiler
-    _kernel = None
-if os.environ.get("PREVLANE_PURE_PYTHON"):
-    _kernel = None
 
+    _missing: str | None = None
+except ImportError as exc:  # a build without a C compiler (setup.py marks it optional)
+    _kernel = None
+    _missing = f"prevlane._kernel is not built: {exc}"
+_forced = pure_python_requested()
+if _forced:
+    _kernel = None
+#: Why the pure-Python path is used, or None when the compiled kernel is.
+KERNEL_REASON: str | None = (
+    f"{PURE_PYTHON_VARIABLE}={os.environ[PURE_PYTHON_VARIABLE]}" if _forced else _missing
+)
 #: Which implementation :meth:`BrakingPlan.predict` uses: ``"compiled"`` (``prevlane._kernel``)
-#: or ``"python"`` (no compiled kernel, or ``PREVLANE_PURE_PYTHON`` set in the environment).
+#: or ``"python"`` (no compiled kernel, or forced by :data:`PURE_PYTHON_VARIABLE`).
 KERNEL = "python" if _kernel is None else "compiled"
+#: :data:`KERNEL` for people: ``"compiled"`` or ``"pure-Python (<why>)"`` (``prevlane
+#: --version`` and the benchmarks print it).
+KERNEL_DESCRIPTION = "compiled" if _kernel is not None else f"pure-Python ({KERNEL_REASON})"
+# the slower path is announced at its first use when it was not asked for
+_warn_pending = _missing is not None and not _forced
+
+
+def _warn_missing_kernel() -> None:
+    """Warn, once per process, that the pure-Python path runs because the kernel is not built."""
+    global _warn_pending
+    if not _warn_pending:
+        return
+    _warn_pending = False
+    warnings.warn(
+        f"prevlane: {_missing}; the braking prediction runs on its pure-Python path (same "
+        f"results, slower). Reinstall prevlane with a C compiler to build it, or set "
+        f"{PURE_PYTHON_VARIABLE}=1 to choose the pure-Python path on purpose.",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+
 
 #: Largest ``||A||_2 * h`` allowed on an internal cell (sub-cells are used beyond it).
 MAX_NORM_STEP = 0.5
@@ -205,7 +259,11 @@ class BrakingPlan:
         self._first_rows = np.vstack([first.rows, first.taylor.reshape(-1, first.rows.shape[1])])
         self._build_response_table()
         self._c_response = self.system.C[0] @ self.response  # c_T at T_s = 0 (q,)
-        self._kernel = self._build_kernel() if _kernel is not None else None
+        if _kernel is None:
+            self._kernel = None
+            _warn_missing_kernel()
+        else:
+            self._kernel = self._build_kernel()
 
     # -- precomputation ---------------------------------------------------------------------
 
@@ -410,6 +468,22 @@ class BrakingPlan:
         return BrakingPrediction(
             s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(self._q, nan), self._brake[s]
         )
+
+    def end_state(self, x: np.ndarray, d: np.ndarray, direction: int) -> np.ndarray:
+        """Exact state (n,) at the last preview sample when the braking input of ``direction``
+        (+1: the one that slows a rising output, -1 its opposite) is held from ``x`` (n,) with
+        preview samples ``d`` (N+1, l), whether or not the output stops on the way."""
+        n, nd = self._n, self._l
+        d_flat = d.reshape(-1)
+        sign = _SIGN[direction]
+        chunk = self._chunks[0]
+        z = np.concatenate((x, d_flat[: nd * chunk.d_count], sign))
+        x_end = self._first_rows[chunk.size + 2 : chunk.size + 2 + n].dot(z)
+        for chunk in self._chunks[1:]:
+            first = nd * chunk.d_first
+            z = np.concatenate((x_end, d_flat[first : first + nd * chunk.d_count], sign))
+            x_end = chunk.rows[chunk.size + 2 : chunk.size + 2 + n].dot(z)
+        return x_end
 
     def _bracket(
         self,

@@ -23,12 +23,22 @@ is the discrete-time analogue of ``hdot >= -alpha(h)``::
 
     H_i(u) >= h_i - tau * alpha(h_i)      (and >= 0 whenever h_i >= 0),   i in {up, lo}
 
-where ``h_i`` are the barriers at the current state. The braked maximum is the maximum over
-time of functions affine in ``u``, so it is convex in ``u`` and ``H_i`` is concave: each
-condition is an interval of ``u`` (one input). Its boundary is found by Newton's method from
-the legacy input, which for a concave function approaches the boundary monotonically from the
-infeasible side; the derivative is exact by the envelope argument
-(``dH_up/du = -C e^{A T_s'} Gamma_u``, ``T_s'`` the stopping time after the hold).
+where ``h_i`` are the barriers at the current state. While the sign of ``ydot(t + tau)`` and
+the branch of the braked stop do not change with ``u``, the braked extreme is the maximum over
+time of functions affine in ``u``, so ``H_i`` is concave there. It is not concave everywhere:
+where ``ydot(t + tau)`` changes sign with ``u`` (at a turning point near the bound) ``H_i``
+switches between the braked extreme and ``y(t + tau)``, and where the braked ``ydot`` has a
+dip that touches zero for one ``u`` and not for the next, the first stopping time jumps and
+``H_i`` is discontinuous in ``u``. The boundary nearest the legacy input is found by Newton's
+method from it (the derivative is exact by the envelope argument,
+``dH_up/du = -C e^{A T_s'} Gamma_u``, ``T_s'`` the stopping time after the hold); where a
+Newton step lands past the boundary, bisection between that point and the previous iterate
+finds it. The input returned as feasible has always been evaluated and meets both conditions
+to :data:`BOUNDARY_TOL` (``tests/test_sampled_safeguards.py``).
+
+When no input meets the conditions the filter applies :meth:`SampledPreviewCBF.recovery_input`:
+the input extreme with the larger barrier predicted after one held period, so that the bound at
+risk over the coming period is protected whichever way the output moves now.
 
 Guarantee: at every control instant ``h >= 0`` is kept (forward invariance of the sampled
 set), so ``|y| <= y_max`` at the instants. Between them the output can pass a turning point
@@ -62,11 +72,24 @@ from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
-#: Newton on the barrier boundary stops when ``|H - target|`` (units of y) is below this; the
-#: iterates approach the boundary from the infeasible side, so this bounds the violation.
+#: An input meets a sampled condition when ``H - target >= -BOUNDARY_TOL`` (units of y); the
+#: projection stops on a boundary once ``H - target`` is within this of zero.
 BOUNDARY_TOL = 1e-10
 #: Largest number of Newton steps on one boundary.
 MAX_NEWTON = 30
+#: Bisection on a boundary (after a Newton step past it) stops when the bracket is narrower
+#: than this times ``u_max``; the input returned is the end that meets both conditions.
+BRACKET_TOL = 1e-12
+
+
+def _violated(values, targets: tuple[float, float]) -> int:
+    """Index of the first condition ``H_i >= target_i`` violated by more than
+    :data:`BOUNDARY_TOL` (0 upper, 1 lower), or -1."""
+    if values[0][0] - targets[0] < -BOUNDARY_TOL:
+        return 0
+    if values[1][0] - targets[1] < -BOUNDARY_TOL:
+        return 1
+    return -1
 
 
 class SampledPreviewCBF(BarrierBase):
@@ -173,10 +196,10 @@ class SampledPreviewCBF(BarrierBase):
         values = preview.values
         values1, d_next = self._after_period(values, index, lam)
         (now_code, s, y, ydot, t_stop, y_stop, h_up, h_lo, t_up, t_lo, code, u_ref, H_up, g_up,
-         H_lo, g_lo) = _compiled.sampled_step(
+         H_lo, g_lo, active) = _compiled.sampled_step(
             now_plan._kernel, plan1._kernel, x, values, values1, d_next, self._stepper._free,
             self._gamma_u, u0, self.y_max, self.period, self._gamma, self._u_max_scalar,
-            self._c_gamma_u, BOUNDARY_TOL, MAX_NEWTON,
+            self._c_gamma_u, BOUNDARY_TOL, BRACKET_TOL * self._u_max_scalar, MAX_NEWTON,
         )  # fmt: skip
         if now_code == _compiled.NOT_FINITE or code == 3:
             raise NonFiniteError(f"x must be finite, got {x.tolist()}")
@@ -188,8 +211,8 @@ class SampledPreviewCBF(BarrierBase):
             stop_status, u_brake = StopStatus.AT_REST, np.zeros(1)
         after = None if code == 2 else ((H_up, g_up), (H_lo, g_lo))
         return self._certified(
-            h_up, h_lo, (t_up, t_lo), u_ref, after, code == 0, u_brake, y, ydot, t_stop,
-            stop_status, y_stop,
+            h_up, h_lo, (t_up, t_lo), u0, u_ref, active, after, code == 0, u_brake, y, ydot,
+            t_stop, stop_status, y_stop,
         )  # fmt: skip
 
     def evaluate_python(
@@ -242,17 +265,25 @@ class SampledPreviewCBF(BarrierBase):
         targets = (self._target(h_up), self._target(h_lo))
         values1, d_next = self._after_period(values, index, lam)
         context = (self._free_step(x, values[0], d_next), plan1, values1)
-        u_ref, after, feasible = self._project_python(u0, targets, context, self._u_max_scalar)
+        u_ref, after, feasible, active = self._project_python(
+            u0, targets, context, self._u_max_scalar
+        )
         return self._certified(
-            h_up, h_lo, targets, u_ref, after, feasible, now.u_brake, now.y, now.ydot,
-            now.stopping_time, now.status, now.y_stop,
+            h_up, h_lo, targets, u0, u_ref, active, after, feasible, now.u_brake, now.y,
+            now.ydot, now.stopping_time, now.status, now.y_stop,
         )  # fmt: skip
 
     def _certified(
-        self, h_up, h_lo, targets, u_ref, after, feasible, u_brake, y, ydot, t_stop, stop_status,
-        y_stop,
+        self, h_up, h_lo, targets, u0, u_ref, active, after, feasible, u_brake, y, ydot, t_stop,
+        stop_status, y_stop,
     ) -> BarrierEvaluation:  # fmt: skip
-        """The evaluation from the barriers now and after the hold (tangent rows at u_ref)."""
+        """The evaluation from the barriers now and after the hold.
+
+        The rows are the tangents of ``H_up`` and ``H_lo`` at ``u_ref`` (the projection of the
+        nominal input ``u0``), placed so that the filter's projection of ``u0`` onto them is
+        ``u_ref`` exactly, the input the projection verified: the row of the ``active``
+        condition passes through ``u_ref`` and excludes ``u0``; the other row keeps ``u_ref``
+        (a slack below zero, within the tolerance, counts as zero)."""
         if after is None:  # no braked stop inside the preview after the hold
             nan = math.nan
             return BarrierEvaluation(
@@ -264,9 +295,16 @@ class SampledPreviewCBF(BarrierBase):
             rows = ((0.0,), (0.0,))
             bounds = (-1.0, -1.0)  # empty: no input meets the sampled condition
         else:
-            # tangent rows: H_i(u_ref) + g_i (u - u_ref) >= target_i  <=>  -g_i u <= ...
-            rows = ((-g_up,), (-g_lo,))
-            bounds = (H_up - targets[0] - g_up * u_ref, H_lo - targets[1] - g_lo * u_ref)
+            # H_i(u_ref) + g_i (u - u_ref) >= target_i  <=>  -g_i u <= slack_i - g_i u_ref
+            gradients = [g_up, g_lo]
+            slacks = [max(H_up - targets[0], 0.0), max(H_lo - targets[1], 0.0)]
+            if active >= 0:
+                slacks[active] = 0.0
+                moved = 1.0 if u_ref > u0 else -1.0
+                if not gradients[active] * moved > 0.0:
+                    gradients[active] = moved  # a row that excludes u0 whatever the local slope
+            rows = ((-gradients[0],), (-gradients[1],))
+            bounds = (slacks[0] - gradients[0] * u_ref, slacks[1] - gradients[1] * u_ref)
         tau = self.period
         offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
@@ -293,6 +331,45 @@ class SampledPreviewCBF(BarrierBase):
         base = self._free_step(x, d0, d_next)
         return self._after_hold(u, (base, self._next_plans.get(grid1), values1))
 
+    def recovery_input(self, x: np.ndarray, preview: Preview) -> np.ndarray:
+        """The input (1,) applied when no input meets the sampled condition: the input extreme,
+        ``+u_max`` or ``-u_max``, with the larger :meth:`recovery_margin` (``+u_max`` on a tie).
+
+        This protects the bound that is at risk over the coming period, whichever way the
+        output is moving now: a car on the centre line entering a curve it cannot follow drifts
+        out of the curve, and the extreme that steers into the curve is chosen even though
+        ``ydot`` is still zero or points the other way."""
+        u_max = self._u_max_scalar
+        context = self._recovery_context(x, preview)
+        better = self._recovery_margin(u_max, context) >= self._recovery_margin(-u_max, context)
+        return np.array((u_max if better else -u_max,))
+
+    def recovery_margin(self, u: float, x: np.ndarray, preview: Preview) -> float:
+        """The smaller barrier (m) after holding ``u`` for one period from ``x``:
+        ``min(H_up, H_lo)`` of :meth:`barriers_after_hold`, where, if the output braked after
+        the hold does not stop inside the preview, its braked extreme is its value at the end
+        of the preview (the farthest the preview lets the prediction go)."""
+        return self._recovery_margin(u, self._recovery_context(x, preview))
+
+    def _recovery_context(self, x: np.ndarray, preview: Preview):
+        x = self._check_inputs(x, preview)
+        grid1, values1, d_next = self._shift(preview)
+        base = self._free_step(x, preview.values[0], d_next)
+        return base, self._next_plans.get(grid1), values1
+
+    def _recovery_margin(self, u: float, context) -> float:
+        base, plan1, values1 = context
+        x1 = base + self._gamma_u * u
+        pred = plan1.predict(x1, values1)
+        if pred.status is StopStatus.NOT_IN_PREVIEW:
+            s = pred.direction
+            far = float(self.system.C[0] @ plan1.end_state(x1, values1, s))
+            up, lo = (far, pred.y) if s > 0 else (pred.y, far)
+        else:
+            up = pred.y_stop if pred.direction > 0 else pred.y
+            lo = pred.y_stop if pred.direction < 0 else pred.y
+        return min(self.y_max - up, self.y_max + lo)
+
     def _after_hold(self, u: float, context):
         base, plan1, values1 = context
         pred = plan1.predict_python(base + self._gamma_u * u, values1)
@@ -312,38 +389,67 @@ class SampledPreviewCBF(BarrierBase):
         return (y_max - up, -g_up), (y_max + lo, g_lo)
 
     def _project_python(self, u0: float, targets: tuple[float, float], context, u_max: float):
-        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets (concave H):
-        ``(u, ((H_up, dH_up/du), (H_lo, dH_lo/du)) or None, feasible)``. The reference of the
-        compiled ``_project`` of ``prevlane._kernel`` (run by ``sampled_step``)."""
+        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets:
+        ``(u, ((H_up, dH_up/du), (H_lo, dH_lo/du)) or None, feasible, active)``, where
+        ``active`` is the condition whose boundary ``u`` lies on (0 upper, 1 lower, -1 when
+        ``u0`` itself meets both). The reference of the compiled ``_project`` of
+        :mod:`prevlane._kernel` (run by ``sampled_step``).
+
+        Newton steps from ``u0`` toward the boundary of the violated condition. ``H`` need not
+        be concave (see :meth:`_bracket`), so a step can land past the boundary, inside the
+        feasible set with slack: the boundary then lies between that point and the previous,
+        infeasible iterate, and :meth:`_bracket` bisects there. Every input returned as
+        feasible has been evaluated and meets both targets to :data:`BOUNDARY_TOL`."""
         values = self._after_hold(u0, context)
         if values is None:
-            return u0, None, False
-        u = u0
-        direction = 0
+            return u0, None, False, -1
+        u, direction, active, u_bad = u0, 0, -1, math.nan
         for _ in range(2 * MAX_NEWTON):
-            if values[0][0] - targets[0] < -BOUNDARY_TOL:
-                i = 0
-            elif values[1][0] - targets[1] < -BOUNDARY_TOL:
-                i = 1
-            else:
-                return u, values, True
+            i = _violated(values, targets)
+            if i < 0:
+                if active >= 0 and values[active][0] - targets[active] > BOUNDARY_TOL:
+                    return self._bracket(u_bad, u, values, active, targets, context)
+                return u, values, True, active
             H, g = values[i]
             if g == 0.0:
-                return u, values, False
+                return u, values, False, i
             step_dir = 1 if g > 0.0 else -1
             if direction and step_dir != direction:
-                return u, values, False  # the two conditions pull apart: empty set
-            direction = step_dir
+                return u, values, False, i  # the two conditions pull apart: empty set
+            direction, active = step_dir, i
             u_new = u + (targets[i] - H) / g
             if u_new > u_max or u_new < -u_max:
                 u_new = math.copysign(u_max, u_new)
                 if u_new == u:
-                    return u, values, False
-            u = u_new
+                    return u, values, False, i
+            u_bad, u = u, u_new
             values = self._after_hold(u, context)
             if values is None:
-                return u, None, False
-        return u, values, False
+                return u, None, False, i
+        return u, values, False, active
+
+    def _bracket(self, u_bad: float, u_good: float, good, active: int, targets, context):
+        """Bisect between ``u_bad`` (violates a target, or has no braked stop after the hold)
+        and ``u_good`` (meets both) until ``u_good`` lies on the boundary of condition
+        ``active`` to :data:`BOUNDARY_TOL`, or the bracket is narrower than
+        :data:`BRACKET_TOL` ``* u_max``; returns as :meth:`_project_python`.
+
+        Why Newton alone is not enough: ``H`` is concave in ``u`` only while the sign of
+        ``ydot`` after the hold and the braked stop's branch stay the same. Where ``ydot`` after
+        the hold changes sign with ``u``, ``H`` switches between the braked extreme and the
+        output after the hold, and the first zero of the braked ``ydot`` can jump (a dip of the
+        braked ``ydot`` that touches zero for one ``u`` and not for the next), so ``H`` can even
+        be discontinuous in ``u``. Bisection needs neither concavity nor continuity: the input
+        returned always meets both targets."""
+        width = BRACKET_TOL * self._u_max_scalar
+        while good[active][0] - targets[active] > BOUNDARY_TOL and abs(u_good - u_bad) > width:
+            mid = 0.5 * (u_bad + u_good)
+            values = self._after_hold(mid, context)
+            if values is not None and _violated(values, targets) < 0:
+                u_good, good = mid, values
+            else:
+                u_bad = mid
+        return u_good, good, True, active
 
     def __repr__(self) -> str:
         return (

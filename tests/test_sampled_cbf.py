@@ -118,7 +118,9 @@ def test_gradient_matches_central_differences(lane):
 
 
 def test_barrier_is_concave_in_the_input(lane):
-    """The braked extreme is a maximum of affine functions of u, so H is concave in u."""
+    """Away from turning points (random states, ydot after the hold keeps its sign over the
+    input range) the braked extreme is a maximum of affine functions of u, so H is concave in u.
+    Near a turning point at the bound it is not: tests/test_sampled_safeguards.py."""
     params, system, grid = lane
     rng = np.random.default_rng(8)
     cbf = SampledPreviewCBF(system, 0.6, 0.18, period=PERIOD)
