@@ -1,4 +1,9 @@
-"""What the ``prevlane bench`` commands share: one-thread BLAS, the target lines, the output."""
+"""What the ``prevlane bench`` commands share: checks of their counts, one-thread BLAS, the
+target lines, the output.
+
+Every benchmark result carries ``kernel`` (:data:`prevlane.prediction.KERNEL_DESCRIPTION`: the
+braking-prediction path that was timed) and its report prints it.
+"""
 
 from __future__ import annotations
 
@@ -8,10 +13,21 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 #: ``(description, passed, measured)`` of one target.
 TargetCheck = tuple[str, bool, str]
+
+
+def check_counts(**counts: Any) -> None:
+    """Raise :class:`prevlane.errors.ConfigurationError` naming the first of ``counts`` (name:
+    value) that is not an integer >= 1; benchmarks call it before any work starts."""
+    from prevlane.errors import ConfigurationError
+
+    for name, value in counts.items():
+        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+            raise ConfigurationError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 def single_threaded_blas() -> Any:

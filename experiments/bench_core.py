@@ -35,7 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
+from experiments.bench_common import (
+    add_output_arguments,
+    check_counts,
+    emit,
+    single_threaded_blas,
+    target_lines,
+)
 from experiments.straightforward import prevcbf_step
 
 #: Defaults of the benchmark setup.
@@ -132,7 +138,8 @@ def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
 def run_core_benchmark(
     steps: int = 2000, seed: int = 0, u_max: float = U_MAX, gamma: float = GAMMA
 ) -> dict[str, Any]:
-    """Time (a)-(d) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
+    """Time (a)-(e) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
+    check_counts(steps=steps)
     with single_threaded_blas():
         result = _run_core_benchmark(steps, seed, u_max, gamma)
     result["blas_threads"] = 1
@@ -146,10 +153,8 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
 
     from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
     from prevlane.plants import bicycle
-    from prevlane.prediction import KERNEL
+    from prevlane.prediction import KERNEL_DESCRIPTION
 
-    if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
     warmup = min(WARMUP, max(steps // 10, 1)) if steps > 1 else 0
     total = steps + warmup
     cases = make_cases(total, seed, u_max)
@@ -264,7 +269,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         "prevcbf_python_us_median": e_med,
         "prevcbf_python_us_p99": e_p99,
         "max_abs_du_compiled_vs_python": float(max(du_python)),
-        "prediction_kernel": KERNEL,
+        "kernel": KERNEL_DESCRIPTION,
         "speedup_vs_straightforward": b_med / a_med,
         "max_abs_du_vs_straightforward": float(max(du)),
         "feasibility_mismatches_vs_straightforward": int(feas_mismatch),
@@ -336,7 +341,7 @@ def format_report(result: dict[str, Any]) -> str:
         f"{result['steps']} steps, seed {result['seed']}",
         f"python {result['python']}, numpy {result['numpy']}, scipy {result['scipy']}, "
         f"osqp {result['osqp']}, BLAS threads: {result['blas_threads']}, "
-        f"prediction: {result['prediction_kernel']}",
+        f"kernel: {result['kernel']}",
         "",
         f"{'name':<34}{'median us':>12}{'p99 us':>12}",
     ]
@@ -382,8 +387,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    parser.add_argument("--steps", type=int, default=2000, help="timed steps (default 2000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the cases (default 0)")
+    parser.add_argument("--steps", type=int, default=2000, help="timed steps")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the cases")
     parser.add_argument("--u-max", type=float, default=U_MAX, help="input bound (rad)")
     add_output_arguments(parser)
     parser.set_defaults(func=_run)

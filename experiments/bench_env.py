@@ -29,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
+from experiments.bench_common import (
+    add_output_arguments,
+    check_counts,
+    emit,
+    single_threaded_blas,
+    target_lines,
+)
 
 #: Targets printed with PASS/FAIL.
 TARGET_STEP_MEDIAN_MS = 0.3
@@ -131,6 +137,7 @@ def _time_video(frames: int) -> dict[str, Any]:
 
 def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -> dict[str, Any]:
     """(a)-(c) of the module docstring; returns a JSON-ready dict."""
+    check_counts(steps=steps, frames=frames)
     with single_threaded_blas():
         env = _make()
         step_median, step_p99 = _stats_ms(_time_steps(env, steps, warmup))
@@ -148,6 +155,8 @@ def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -
     import highway_env
     import imageio_ffmpeg
     import pygame
+
+    from prevlane.prediction import KERNEL_DESCRIPTION
 
     base = env.unwrapped
     return {
@@ -173,6 +182,7 @@ def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -
         "gymnasium": gymnasium.__version__,
         "highway_env": getattr(highway_env, "__version__", "unknown"),
         "pygame": pygame.version.ver,
+        "kernel": KERNEL_DESCRIPTION,
         "ffmpeg": imageio_ffmpeg.get_ffmpeg_version(),
         "machine": platform.machine(),
     }
@@ -201,7 +211,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"video {result['size'][0]}x{result['size'][1]} at {result['fps']:g} fps, "
         f"{result['frames']} frames",
         f"python {result['python']}, gymnasium {result['gymnasium']}, highway-env "
-        f"{result['highway_env']}, pygame {result['pygame']}, ffmpeg {result['ffmpeg']}",
+        f"{result['highway_env']}, pygame {result['pygame']}, ffmpeg {result['ffmpeg']}, "
+        f"kernel: {result['kernel']}",
         "",
         f"{'name':<44}{'median':>10}{'p99':>10}{'target':>12}",
     ]
@@ -226,9 +237,6 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    if args.steps < 1 or args.frames < 1:
-        print("prevlane bench env: error: --steps and --frames must be >= 1", file=sys.stderr)
-        return 2
     result = run_env_benchmark(steps=args.steps, frames=args.frames,
                                warmup=min(200, args.steps))  # fmt: skip
     return emit(result, args, format_report, target_checks)
@@ -245,8 +253,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="time env.step and 1280x720 render + encode of prevlane/LaneKeeping-v0",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    parser.add_argument("--steps", type=int, default=5000, help="timed steps (default 5000)")
-    parser.add_argument("--frames", type=int, default=200, help="video frames (default 200)")
+    parser.add_argument("--steps", type=int, default=5000, help="timed steps")
+    parser.add_argument("--frames", type=int, default=200, help="video frames")
     add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser
@@ -254,11 +262,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m experiments.bench_env`` (the same as ``prevlane bench env``)."""
-    parser = argparse.ArgumentParser(prog="prevlane bench")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_parser(sub)
-    args = parser.parse_args(["env", *(sys.argv[1:] if argv is None else argv)])
-    return args.func(args)
+    from experiments.cli import main as cli_main
+
+    return cli_main(["bench", "env", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -28,7 +28,13 @@ import tempfile
 import time
 from typing import Any
 
-from experiments.bench_common import add_output_arguments, emit, single_threaded_blas, target_lines
+from experiments.bench_common import (
+    add_output_arguments,
+    check_counts,
+    emit,
+    single_threaded_blas,
+    target_lines,
+)
 
 #: Targets printed with PASS/FAIL.
 TARGET_RATIO = 1.7
@@ -163,11 +169,17 @@ def episode_benchmark(repeats: int = 7, u_max: float = 0.18) -> dict[str, Any]:
 
 def run_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2,
                   repeats: int = 7, rounds: int = 2) -> dict[str, Any]:  # fmt: skip
+    """(a) and (b) of the module docstring; returns a JSON-ready dict."""
     import numpy
 
+    from prevlane._validation import positive_float
+    from prevlane.prediction import KERNEL_DESCRIPTION
+
+    check_counts(roads=roads, dask_workers=dask_workers, repeats=repeats, rounds=rounds)
+    positive_float("duration", duration)
     result: dict[str, Any] = {
         "python": platform.python_version(), "numpy": numpy.__version__,
-        "cpu_count": os.cpu_count(),
+        "cpu_count": os.cpu_count(), "kernel": KERNEL_DESCRIPTION,
     }  # fmt: skip
     result.update(episode_benchmark(repeats))
     before = cpu_capacity(dask_workers)
@@ -192,7 +204,7 @@ def format_report(result: dict[str, Any]) -> str:
     r = result
     lines = [
         f"prevlane sweep benchmark: python {r['python']}, numpy {r['numpy']}, "
-        f"{r['cpu_count']} CPUs",
+        f"{r['cpu_count']} CPUs, kernel: {r['kernel']}",
         "",
         f"(a) {r['runs']} lane-keeping runs of {r['episode_duration_s']:g} s at 100 Hz "
         f"(random roads x u_max 0.1, 0.18 x standard, prev); best of {r['rounds']} rounds",
@@ -239,16 +251,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     parser.add_argument("--roads", type=int, default=16,
-                        help="random roads in the throughput sweep (4 runs each; default 16)")
+                        help="random roads in the throughput sweep (4 runs each)")
     parser.add_argument("--duration", type=float, default=10.0,
-                        help="simulated time per throughput run (s; default 10)")
+                        help="simulated time per throughput run (s)")
     parser.add_argument("--dask-workers", type=int, default=2,
-                        help="worker processes of the local Dask cluster (default 2)")
+                        help="worker processes of the local Dask cluster")
     parser.add_argument("--repeats", type=int, default=7,
-                        help="repeats of the 30 s episode (default 7)")
+                        help="repeats of the 30 s episode")
     parser.add_argument("--rounds", type=int, default=2,
-                        help="alternations in process / Dask; the best of each counts "
-                        "(default 2)")
+                        help="alternations in process / Dask; the best of each counts")
     add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from experiments.cli_args import output_directory
+
 TABLE_COLUMNS = [
     ("filter", "filter"),
     ("u_max", "u_max"),
@@ -24,8 +26,11 @@ TABLE_COLUMNS = [
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from experiments.exoskeleton import FILTERS, PAPER_U_MAX
+    from dataclasses import fields
 
+    from experiments.exoskeleton import FILTERS, ExoskeletonExperiment
+
+    default = {f.name: f.default for f in fields(ExoskeletonExperiment)}
     parser = subparsers.add_parser(
         "exoskeleton",
         help="paper IV-A: exoskeleton with torque preview, no filter vs standard CBF vs Prev-CBF",
@@ -35,24 +40,36 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--u-max",
         type=float,
         nargs="+",
-        default=list(PAPER_U_MAX),
-        help="input bounds (N m), default: the paper's set",
+        default=list(default["u_max_values"]),
+        help="input bounds (N m), one set of runs each; as in the paper's Section IV-A",
     )
-    parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(FILTERS))
+    parser.add_argument(
+        "--filters",
+        nargs="+",
+        choices=FILTERS,
+        default=list(default["filters"]),
+        metavar="NAME",
+        help="filters to run for each bound: none (no filter), standard (standard CBF), "
+        "prev (Prev-CBF)",
+    )
     parser.add_argument(
         "--alpha",
         type=float,
-        default=None,
-        help="gain gamma of alpha(h) = gamma h (1/s), default 10",
+        default=default["alpha"],
+        help="gain gamma of alpha(h) = gamma h (1/s)",
     )
-    parser.add_argument("--dt", type=float, default=1e-3, help="control period (s)")
-    parser.add_argument("--duration", type=float, default=20.0, help="simulated time (s)")
-    parser.add_argument("--preview-horizon", type=float, default=3.0, help="preview (s)")
+    parser.add_argument("--dt", type=float, default=default["dt"], help="control period (s)")
+    parser.add_argument(
+        "--duration", type=float, default=default["duration"], help="simulated time (s)"
+    )
+    parser.add_argument(
+        "--preview-horizon", type=float, default=default["preview_horizon"], help="preview (s)"
+    )
     parser.add_argument(
         "--out",
         type=Path,
         default=Path("results/exoskeleton"),
-        help="output directory for records and figures",
+        help="output directory for records and figures, created if missing",
     )
     parser.add_argument("--json", action="store_true", help="print the records as JSON")
     parser.set_defaults(func=run)
@@ -63,15 +80,12 @@ def run(args: argparse.Namespace) -> int:
     from experiments.exo_figures import figure_interventions, figure_trajectories
     from experiments.exoskeleton import ExoskeletonExperiment
     from experiments.tables import format_table
-    from prevlane.classk import DEFAULT_GAMMA
 
     experiment = ExoskeletonExperiment(
-        u_max_values=tuple(args.u_max), filters=tuple(args.filters),
-        alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
-        duration=args.duration, preview_horizon=args.preview_horizon,
+        u_max_values=tuple(args.u_max), filters=tuple(args.filters), alpha=args.alpha,
+        dt=args.dt, duration=args.duration, preview_horizon=args.preview_horizon,
     )  # fmt: skip
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_directory(args.out)
     partial = out / "records.jsonl"
     partial.write_text("")
 

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from experiments.cli_args import add_barrier_arguments, add_road_arguments
+from experiments.cli_args import add_barrier_arguments, add_road_arguments, output_directory
 
 TABLE_COLUMNS = [
     ("filter", "filter"),
@@ -33,8 +33,13 @@ TABLE_COLUMNS = [
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from experiments.lane_keeping import DEFAULT_FILTERS, FILTERS, PAPER_U_MAX
+    from dataclasses import fields
 
+    from controllers.lqr import LqrWeights
+    from experiments.lane_keeping import FILTERS, MAX_DURATION, LaneKeepingExperiment
+
+    default = {f.name: f.default for f in fields(LaneKeepingExperiment)}
+    lqr = LqrWeights()
     parser = subparsers.add_parser(
         "lane-keeping",
         help="paper IV-B: lane keeping with curvature preview, LQR alone vs standard CBF vs "
@@ -42,51 +47,58 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=__doc__,
     )
     add_road_arguments(parser)
-    parser.add_argument("--v0", type=float, default=20.0, help="speed (m/s), default 20")
+    parser.add_argument("--v0", type=float, default=default["v0"], help="speed (m/s)")
     parser.add_argument(
         "--u-max",
         type=float,
         nargs="+",
-        default=list(PAPER_U_MAX),
-        help="steering bounds (rad), default: the paper's 0.1 0.18 0.5",
+        default=list(default["u_max_values"]),
+        help="steering bounds (rad), one set of runs each; as in the paper's Fig. 3",
     )
-    parser.add_argument("--filters", nargs="+", choices=FILTERS, default=list(DEFAULT_FILTERS))
+    parser.add_argument(
+        "--filters",
+        nargs="+",
+        choices=FILTERS,
+        default=list(default["filters"]),
+        metavar="NAME",
+        help="compositions to run for each bound: none (the LQR alone), standard (standard "
+        "CBF), prev (sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
+    )
     add_barrier_arguments(parser)
-    parser.add_argument("--dt", type=float, default=0.01, help="control period (s)")
+    parser.add_argument("--dt", type=float, default=default["dt"], help="control period (s)")
     parser.add_argument(
         "--duration",
         type=float,
         default=None,
-        help="simulated time (s), default: road length / v0 (capped)",
+        help=f"simulated time (s) (default: the road's length / v0, at most {MAX_DURATION:g} s)",
     )
-    parser.add_argument("--preview-horizon", type=float, default=3.0, help="preview (s)")
-    parser.add_argument("--preview-step", type=float, default=0.01, help="preview step (s)")
+    parser.add_argument(
+        "--preview-horizon", type=float, default=default["preview_horizon"], help="preview (s)"
+    )
+    parser.add_argument(
+        "--preview-step", type=float, default=default["preview_step"], help="preview step (s)"
+    )
     parser.add_argument(
         "--lqr-q",
         type=float,
         nargs=4,
-        default=None,
+        default=list(lqr.q),
         metavar=("Q_Y", "Q_NU", "Q_PSI", "Q_R"),
-        help="diagonal of Q for [y, nu, psi, r], default 1 0 0.1 0",
+        help="diagonal of the LQR weight Q for [y, nu, psi, r]",
     )
-    parser.add_argument("--lqr-r", type=float, default=None, help="input weight R, default 200")
-    parser.add_argument(
-        "--nu-max",
-        type=float,
-        default=None,
-        help="|nu| bound (m/s) of state-bounds, default: from the LQR-alone run",
-    )
-    parser.add_argument(
-        "--r-max",
-        type=float,
-        default=None,
-        help="|r| bound (rad/s) of state-bounds, default: from the LQR-alone run",
-    )
+    parser.add_argument("--lqr-r", type=float, default=lqr.r, help="LQR input weight R")
+    for name, what in (("nu", "|nu| bound (m/s)"), ("r", "|r| bound (rad/s)")):
+        parser.add_argument(
+            f"--{name}-max",
+            type=float,
+            default=None,
+            help=f"{what} of --f0-bound state-bounds (default: the largest of the LQR-alone run)",
+        )
     parser.add_argument(
         "--out",
         type=Path,
         default=Path("results/lane-keeping"),
-        help="output directory for records and figures",
+        help="output directory for records and figures, created if missing",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     parser.add_argument("--json", action="store_true", help="print the records as JSON")
@@ -118,30 +130,21 @@ def header(experiment) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from controllers.lqr import DEFAULT_Q, DEFAULT_R, LqrWeights
+    from controllers.lqr import LqrWeights
     from experiments.lane_keeping import LaneKeepingExperiment
     from experiments.tables import format_table
-    from prevlane.classk import DEFAULT_GAMMA
-    from prevlane.errors import ConfigurationError
 
-    try:
-        experiment = LaneKeepingExperiment(
-            road=args.road, road_seed=args.seed,
-            road_params=dict(args.road_param) if args.road_param else None,
-            road_file=None if args.road_file is None else str(args.road_file),
-            v0=args.v0, u_max_values=tuple(args.u_max), filters=tuple(args.filters),
-            alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
-            duration=args.duration, preview_horizon=args.preview_horizon,
-            preview_step=args.preview_step,
-            lqr=LqrWeights(q=tuple(args.lqr_q) if args.lqr_q else DEFAULT_Q,
-                           r=DEFAULT_R if args.lqr_r is None else args.lqr_r),
-            f0_bound=args.f0_bound, nu_max=args.nu_max, r_max=args.r_max,
-        )  # fmt: skip
-    except (ConfigurationError, OSError) as exc:
-        print(f"prevlane lane-keeping: error: {exc}", file=sys.stderr)
-        return 2
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
+    experiment = LaneKeepingExperiment(
+        road=args.road, road_seed=args.seed,
+        road_params=dict(args.road_param) if args.road_param else None,
+        road_file=None if args.road_file is None else str(args.road_file),
+        v0=args.v0, u_max_values=tuple(args.u_max), filters=tuple(args.filters),
+        alpha=args.alpha, dt=args.dt, duration=args.duration,
+        preview_horizon=args.preview_horizon, preview_step=args.preview_step,
+        lqr=LqrWeights(q=tuple(args.lqr_q), r=args.lqr_r),
+        f0_bound=args.f0_bound, nu_max=args.nu_max, r_max=args.r_max,
+    )  # fmt: skip
+    out = output_directory(args.out)
     partial = out / "records.jsonl"
     partial.write_text("")
 

@@ -11,8 +11,9 @@ intervention and stopping-time distributions, filter compute time), ``DIR/summar
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
+
+from experiments.cli_args import output_file
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -24,12 +25,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("dir", type=Path, help="output directory of prevlane sweep")
     parser.add_argument("--pdf", action="store_true", help="also save the figures as PDF")
-    parser.add_argument("--title", default=None, help="title of report.md")
+    parser.add_argument("--title", default=None,
+                        help="title of report.md (default: Sweep report: NAME of the sweep)")
     parser.add_argument("--csv", type=Path, default=None, metavar="FILE",
-                        help="also write every stored row (one per run) to FILE as CSV")
+                        help="also write every stored row (one per run) to FILE as CSV "
+                        "(default: not written)")
     parser.add_argument("--video", action="append", default=None, metavar="RUN_ID",
                         help="render DIR/videos/RUN_ID.mp4 of a lane-keeping run with prevlane "
-                        "render first (repeatable; needs highway-env)")
+                        "render first (repeatable; needs highway-env) (default: no video)")
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second of --video")
     parser.set_defaults(func=run)
     return parser
@@ -38,23 +41,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     from experiments.sweep.report import build_report
     from experiments.sweep.store import read_results
+    from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 
     if not (args.dir / "runs").is_dir():
-        print(f"prevlane report: error: {str(args.dir)!r} holds no sweep results "
-              f"(no {str(args.dir / 'runs')!r}; run prevlane sweep SPEC --out {args.dir})",
-              file=sys.stderr)  # fmt: skip
-        return 2
+        raise ConfigurationError(
+            f"{str(args.dir)!r} holds no sweep results (no {str(args.dir / 'runs')!r}; run "
+            f"prevlane sweep SPEC --out {args.dir})"
+        )
+    if args.csv is not None:
+        output_file(args.csv, "--csv")
     if args.video:
         from experiments.sweep.report import render_run_videos
-        from prevlane.errors import ConfigurationError
 
         try:
             for path in render_run_videos(args.dir, args.video, fps=args.fps):
                 print(f"video:   {path}")
-        except (LookupError, RuntimeError, ConfigurationError, OSError) as exc:
-            message = exc.args[0] if isinstance(exc, LookupError) and exc.args else exc
-            print(f"prevlane report: error: {message}", file=sys.stderr)
-            return 2
+        # render_run_videos raises these plain types for a run id that is not stored, a run
+        # that cannot be rendered and a missing highway-env or ffmpeg
+        except LookupError as exc:
+            raise ConfigurationError(f"--video: {exc.args[0] if exc.args else exc}") from None
+        except RuntimeError as exc:
+            if isinstance(exc, PrevlaneRuntimeError):
+                raise
+            raise PrevlaneRuntimeError(f"--video: {exc}") from None
     report = build_report(args.dir, pdf=args.pdf, title=args.title)
     if args.csv is not None:
         read_results(args.dir).to_csv(args.csv, index=False)

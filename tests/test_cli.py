@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import argparse
+import importlib.metadata
 import importlib.util
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
-from experiments import cli
+from experiments import cli, cli_args
 
 
 def _core_available() -> bool:
@@ -67,6 +73,8 @@ def test_registered_modules_exist() -> None:
 
 @needs_core
 def test_bench_core_json(capsys: pytest.CaptureFixture[str]) -> None:
+    from prevlane import prediction
+
     assert cli.main(["bench", "core", "--steps", "50", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert not BENCH_KEYS - set(result), BENCH_KEYS - set(result)
@@ -76,12 +84,94 @@ def test_bench_core_json(capsys: pytest.CaptureFixture[str]) -> None:
             assert result[key] > 0.0, key
     # The core and the straightforward oracle compute the same filter.
     assert result["max_abs_du_vs_straightforward"] < 1e-6
+    assert result["kernel"] == prediction.KERNEL_DESCRIPTION
 
 
 @needs_core
 def test_bench_core_table(capsys: pytest.CaptureFixture[str]) -> None:
+    from prevlane import prediction
+
     assert cli.main(["bench", "core", "--steps", "20"]) == 0
     out = capsys.readouterr().out
     assert "median us" in out
     assert out.count("target: ") == 4
     assert "PASS" in out or "FAIL" in out
+    assert f"kernel: {prediction.KERNEL_DESCRIPTION}" in out
+
+
+def _parsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """``parser`` and every subparser below it."""
+    found = [parser]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                found += _parsers(sub)
+    return found
+
+
+def test_every_option_says_its_default() -> None:
+    """Every option that takes a value has help that gives its default: the value itself, added
+    by the help formatter, or (default None) what is used when it is not given."""
+    for parser in _parsers(cli.build_parser()):
+        formatter = parser._get_formatter()
+        for action in parser._actions:
+            if not action.option_strings or action.nargs == 0:
+                continue  # positionals, flags
+            where = f"{parser.prog} {'/'.join(action.option_strings)}"
+            assert action.help and action.help.strip(), f"{where}: no help"
+            text = formatter._expand_help(action)
+            assert "default" in text, f"{where}: help does not give the default: {text!r}"
+            if action.default is not None and "default" not in action.help:
+                assert text.endswith(f"(default: {cli_args.default_text(action.default)})"), (
+                    where, text,
+                )
+
+
+def test_help_has_no_rest_markup() -> None:
+    for parser in _parsers(cli.build_parser()):
+        text = parser.format_help()
+        assert "``" not in text, f"{parser.prog} --help shows reST literals:\n{text}"
+
+
+def test_defaults_are_shown_as_typed() -> None:
+    """Defaults read as they would be typed on the command line."""
+    assert cli_args.default_text(20.0) == "20"
+    assert cli_args.default_text(0.001) == "0.001"
+    assert cli_args.default_text([0.1, 0.18, 0.5]) == "0.1 0.18 0.5"
+    assert cli_args.default_text(Path("results/lane-keeping")) == "results/lane-keeping"
+    assert cli_args.default_text("state-bounds") == "state-bounds"
+
+
+def _cli(argv: list[str], pure_python: str | None) -> subprocess.CompletedProcess[str]:
+    """``prevlane ARGV`` in a fresh interpreter with ``PREVLANE_PURE_PYTHON`` (None: unset)."""
+    env = {k: v for k, v in os.environ.items() if k != "PREVLANE_PURE_PYTHON"}
+    if pure_python is not None:
+        env["PREVLANE_PURE_PYTHON"] = pure_python
+    return subprocess.run([sys.executable, "-m", "experiments.cli", *argv], capture_output=True,
+                          text=True, env=env, timeout=120)  # fmt: skip
+
+
+def test_version_names_the_kernel() -> None:
+    proc = _cli(["--version"], None)
+    assert proc.returncode == 0, proc.stderr
+    built = importlib.util.find_spec("prevlane._kernel") is not None
+    kernel = "compiled" if built else "pure-Python (prevlane._kernel is not built"
+    lines = proc.stdout.splitlines()
+    assert lines[0] == f"prevlane {importlib.metadata.version('prevlane')}", lines
+    assert lines[1].startswith(f"kernel: {kernel}"), lines
+    assert proc.stderr == ""
+
+
+def test_version_says_when_pure_python_is_forced() -> None:
+    proc = _cli(["--version"], "yes")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[1] == "kernel: pure-Python (PREVLANE_PURE_PYTHON=yes)"
+    assert proc.stderr == ""  # forced on purpose: no warning
+
+
+def test_bad_pure_python_value_is_a_one_line_error() -> None:
+    proc = _cli(["--version"], "maybe")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("prevlane: error: PREVLANE_PURE_PYTHON"), lines
+    assert "'maybe'" in lines[0]

@@ -9,8 +9,11 @@ relative. The ODE oracle tests (test_stopping_time_oracle.py) check whichever pa
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -42,13 +45,90 @@ def _report():
 def test_kernel_is_built() -> None:
     """The package is installed with the compiled kernel unless it was switched off: a build
     that silently fell back to pure Python (setup.py marks the extension optional) shows here."""
-    if os.environ.get("PREVLANE_PURE_PYTHON"):
+    if prediction.pure_python_requested():
         assert prediction.KERNEL == "python"
     else:
         assert prediction.KERNEL == "compiled", (
             "prevlane._kernel did not build or import (no C compiler at install time?): "
             "install gcc and reinstall, or set PREVLANE_PURE_PYTHON=1 to test the reference"
         )
+
+
+KERNEL_BUILT = importlib.util.find_spec("prevlane._kernel") is not None
+
+
+def _python(code: str, value: str | None) -> subprocess.CompletedProcess[str]:
+    """Run ``code`` in a fresh interpreter with ``PREVLANE_PURE_PYTHON=value`` (None: unset)."""
+    env = {k: v for k, v in os.environ.items() if k != "PREVLANE_PURE_PYTHON"}
+    if value is not None:
+        env["PREVLANE_PURE_PYTHON"] = value
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                          timeout=120)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("value", "kernel"),
+    [("1", "python"), ("TRUE", "python"), ("Yes", "python"),
+     ("0", "compiled"), ("false", "compiled"), ("NO", "compiled"), ("", "compiled"),
+     (None, "compiled")],
+)  # fmt: skip
+def test_pure_python_variable(value: str | None, kernel: str) -> None:
+    """Only 1/true/yes (any case) force the pure-Python path; 0/false/no/empty do not."""
+    if kernel == "compiled" and not KERNEL_BUILT:
+        pytest.skip("prevlane._kernel is not built")
+    proc = _python("from prevlane import prediction; print(prediction.KERNEL)", value)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == [kernel]
+
+
+def test_pure_python_variable_rejects_other_values() -> None:
+    proc = _python("import prevlane", "maybe")
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "PREVLANE_PURE_PYTHON" in last and "'maybe'" in last, proc.stderr
+
+
+#: Runs in a fresh interpreter where ``prevlane._kernel`` cannot be imported (as after a build
+#: without a C compiler): the CLI and the core import without a warning; the first braking plan
+#: warns once, later ones do not.
+WITHOUT_KERNEL = """
+import sys, warnings
+sys.modules["prevlane._kernel"] = None  # makes `from prevlane import _kernel` raise ImportError
+warnings.simplefilter("always")
+with warnings.catch_warnings(record=True) as at_import:
+    from experiments.cli import build_parser
+    build_parser()
+    import numpy as np
+    from prevlane import LinearSystem, PreviewGrid, prediction
+print("kernel:", prediction.KERNEL_DESCRIPTION)
+print("at import:", len(at_import))
+system = LinearSystem(np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+                      np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]))
+with warnings.catch_warnings(record=True) as at_use:
+    for step in (0.1, 0.05):
+        prediction.BrakingPlan(system, PreviewGrid.uniform(1.0, step), np.array([1.0]))
+slow = [w for w in at_use if issubclass(w.category, RuntimeWarning)]
+print("at use:", len(slow))
+for w in slow:
+    print("warning:", w.message)
+"""
+
+
+def test_missing_kernel_is_said_and_warned_once() -> None:
+    proc = _python(WITHOUT_KERNEL, None)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith("kernel: pure-Python (") and "not built" in lines[0], lines
+    assert lines[1:3] == ["at import: 0", "at use: 1"], lines
+    assert "pure-Python" in lines[3] and "prevlane._kernel" in lines[3], lines
+
+
+def test_forced_pure_python_does_not_warn() -> None:
+    proc = _python(WITHOUT_KERNEL.replace('sys.modules["prevlane._kernel"] = None', ""), "1")
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[:3] == ["kernel: pure-Python (PREVLANE_PURE_PYTHON=1)", "at import: 0",
+                         "at use: 0"], lines  # fmt: skip
 
 
 def test_kernel_codes_match() -> None:
