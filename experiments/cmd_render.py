@@ -6,21 +6,26 @@ safety-filter wrapper, on the same road with the same parameters as ``prevlane l
 the preview window on the road ahead, the ego's trail and a HUD (time, y, steering, u - k, h,
 stopping time, "FILTER ACTIVE"). ``--side-by-side`` puts one panel per filter in one video (default
 ``none prev``: LQR alone | LQR + Prev-CBF, same road, same time). Without it, one video per
-filter (``FILE-<filter>.mp4`` when there are several). H.264 (yuv420p), streamed to ffmpeg; no
-display needed.
+filter (``FILE-<filter>.mp4`` when there are several). H.264 (yuv420p) in an .mp4, streamed to
+ffmpeg; no display needed. ``--duration D`` simulates D s (D / dt steps) and writes D * fps
+frames, frame j showing t = j / fps.
 
-Example (about 15 s of the default road, side by side)::
+Example (15 s of the default road, side by side, next to the lane-keeping records)::
 
-    prevlane render --side-by-side --duration 15 --out results/lane-keeping.mp4
+    prevlane render --side-by-side --duration 15 --out results/lane-keeping/lane-keeping.mp4
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from experiments.cli_args import add_barrier_arguments, add_road_arguments
+
+#: Default ``--out``: next to the records of ``prevlane lane-keeping`` (its default ``--out``).
+DEFAULT_OUT = Path("results/lane-keeping/lane-keeping.mp4")
 
 #: Panel titles of the compositions.
 LABELS = {
@@ -73,7 +78,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--duration",
         type=float,
         default=None,
-        help="video length (s), default: the road's length / v0",
+        help="simulated time and video length (s), default: the road's length / v0",
     )
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
     parser.add_argument(
@@ -91,8 +96,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument(
         "--out",
         type=Path,
-        default=Path("results/lane-keeping.mp4"),
-        help="output file (.mp4), default results/lane-keeping.mp4",
+        default=DEFAULT_OUT,
+        help="output file (.mp4), default %(default)s",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
@@ -100,28 +105,29 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
+    """Check the arguments, render, print one line per video and per panel. Bad arguments raise
+    :class:`prevlane.errors.ConfigurationError` before anything is simulated (the ``prevlane``
+    entry point prints them as one line, exit status 2)."""
     import numpy as np
 
     from experiments.lane_keeping import LaneKeepingExperiment
     from prevlane.classk import DEFAULT_GAMMA
+    from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
 
     filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
-    try:
-        experiment = LaneKeepingExperiment(
-            road=args.road, road_seed=args.seed,
-            road_params=dict(args.road_param) if args.road_param else None,
-            road_file=None if args.road_file is None else str(args.road_file),
-            v0=args.v0, u_max_values=(args.u_max,), filters=tuple(filters),
-            alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
-            duration=args.duration, f0_bound=args.f0_bound,
-        )  # fmt: skip
-        if args.fps <= 0:
-            raise ConfigurationError(f"--fps must be > 0, got {args.fps}")
-        results = render_videos(experiment, filters, args)
-    except (ConfigurationError, OSError) as exc:
-        print(f"prevlane render: error: {exc}", file=sys.stderr)
-        return 2
+    check_mp4_path(args.out, "--out")
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
+    experiment = LaneKeepingExperiment(
+        road=args.road, road_seed=args.seed,
+        road_params=dict(args.road_param) if args.road_param else None,
+        road_file=None if args.road_file is None else str(args.road_file),
+        v0=args.v0, u_max_values=(args.u_max,), filters=tuple(filters),
+        alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
+        duration=args.duration, f0_bound=args.f0_bound,
+    )  # fmt: skip
+    results = render_videos(experiment, filters, args)
     y_max = experiment.params.y_max
     for result in results:
         w, h = result["size"]
@@ -179,8 +185,7 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
     if args.side_by_side or len(filters) == 1:
         jobs.append((out, list(filters)))
     else:
-        jobs += [(out.with_name(f"{out.stem}-{name}{out.suffix or '.mp4'}"), [name])
-                 for name in filters]  # fmt: skip
+        jobs += [(out.with_name(f"{out.stem}-{name}{out.suffix}"), [name]) for name in filters]
     results = []
     for path, names in jobs:
         panel_width = (width // len(names)) // 2 * 2

@@ -2,14 +2,19 @@
 and offscreen rendering.
 
 This is the only part of prevlane that imports gymnasium, highway-env and pygame (DESIGN.md
-section 2). Importing it registers the environment id :data:`ENV_ID` with gymnasium (gymnasium
-1.x does not load plugins by itself)::
+section 2). Importing it registers the environment id :data:`ENV_ID` with gymnasium::
 
     import gymnasium as gym
     import prevlane.envs  # registers prevlane/LaneKeeping-v0
 
-    env = gym.make("prevlane/LaneKeeping-v0", render_mode="rgb_array", config={"u_max": 0.18})
+    env = gym.make("prevlane/LaneKeeping-v0", render_mode="rgb_array", u_max=0.18)
     env = prevlane.envs.SafetyFilterWrapper(env, "prev")   # Prev-CBF between policy and env
+
+gymnasium 1.x has no plugin system (the ``gymnasium.envs`` entry points of gym 0.26 and
+gymnasium 0.26-0.29 are no longer read), so nothing registers the id before this module is
+imported. Without the import, gymnasium's ``"module:id"`` form imports it::
+
+    env = gym.make("prevlane.envs:prevlane/LaneKeeping-v0", u_max=0.18)
 """
 
 from __future__ import annotations

@@ -1,8 +1,12 @@
 """Configuration of :class:`prevlane.envs.LaneKeepingEnv` (validated, frozen).
 
-``gym.make("prevlane/LaneKeeping-v0", config={...})`` takes a mapping of the keys below; unknown
-keys are rejected with the list of valid ones (and a "did you mean"), bad values with a message
-naming the key. All quantities are SI.
+``gym.make("prevlane/LaneKeeping-v0", config={...})`` takes a mapping of the keys below, and
+``gym.make("prevlane/LaneKeeping-v0", u_max=0.1, ...)`` the same keys as keyword arguments; given
+both ways, the two are merged and a keyword wins over the same key in ``config``. Unknown keys are
+rejected with the list of valid ones (and a "did you mean"), bad values with a message naming the
+key. Numbers may be Python or numpy numbers (a numpy float narrower than float64 is taken at the
+decimal value it prints as: ``np.float32(0.01)`` is 0.01, not 0.009999999776); bool is not a
+number here. All quantities are SI.
 
 Scenario
 --------
@@ -71,16 +75,33 @@ def _key(name: str) -> str:
     return f"config[{name!r}]"
 
 
-def _number(name: str, value: Any, *, minimum: float | None = None, strict: bool = True) -> float:
+def real_number(
+    label: str, value: Any, *, minimum: float | None = None, strict: bool = True
+) -> float:
+    """``value`` (a Python or numpy real number, not bool) as a finite float, ``> minimum`` (or
+    ``>= minimum`` if not ``strict``); ``label`` names it in the error.
+
+    A numpy float narrower than float64 is taken at the shortest decimal that it prints as, the
+    value its author wrote: widened bit for bit, ``np.float32(0.01)`` would be 0.009999999776,
+    which no longer divides a 3 s preview horizon, and ``np.float32(0.18)`` would exceed a
+    0.18 rad bound.
+    """
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigurationError(f"{_key(name)} must be a number, got {value!r}")
-    number = float(value)
+        raise ConfigurationError(f"{label} must be a number, got {value!r}")
+    if isinstance(value, np.floating) and value.dtype.itemsize < 8:
+        number = float(str(value))
+    else:
+        number = float(value)
     if not math.isfinite(number):
-        raise ConfigurationError(f"{_key(name)} must be finite, got {number}")
+        raise ConfigurationError(f"{label} must be finite, got {number}")
     if minimum is not None and (number <= minimum if strict else number < minimum):
         relation = ">" if strict else ">="
-        raise ConfigurationError(f"{_key(name)} must be {relation} {minimum:g}, got {number:g}")
+        raise ConfigurationError(f"{label} must be {relation} {minimum:g}, got {number:g}")
     return number
+
+
+def _number(name: str, value: Any, *, minimum: float | None = None, strict: bool = True) -> float:
+    return real_number(_key(name), value, minimum=minimum, strict=strict)
 
 
 def _integer(name: str, value: Any, minimum: int) -> int:
@@ -271,19 +292,25 @@ class LaneKeepingConfig:
 
     @classmethod
     def from_mapping(
-        cls, config: Mapping[str, Any] | LaneKeepingConfig | None
+        cls, config: Mapping[str, Any] | LaneKeepingConfig | None = None, **overrides: Any
     ) -> LaneKeepingConfig:
-        """Build from a mapping (None: the defaults); unknown keys are rejected."""
-        if config is None:
-            return cls()
+        """Build from a mapping or a configuration (None: the defaults) with the keys given as
+        keyword arguments replacing its entries; unknown keys are rejected."""
         if isinstance(config, LaneKeepingConfig):
-            return config
-        if not isinstance(config, Mapping):
+            if not overrides:
+                return config
+            entries = config.to_dict()
+        elif config is None:
+            entries = {}
+        elif isinstance(config, Mapping):
+            entries = dict(config)
+        else:
             raise ConfigurationError(
                 f"config must be a mapping of keys {list(cls.keys())}, got {config!r}"
             )
-        reject_unknown_keys("LaneKeepingEnv config", config, set(cls.keys()))
-        return cls(**dict(config))
+        entries.update(overrides)
+        reject_unknown_keys("LaneKeepingEnv config", entries, set(cls.keys()))
+        return cls(**entries)
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as a plain dict (a Road stays a Road)."""

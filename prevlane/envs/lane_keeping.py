@@ -41,6 +41,16 @@ left edge (``|y| > lane_width / 2`` on a one-lane road). ``truncated`` after
 ``round(duration / dt)`` steps (default duration: the time to drive the road,
 ``min(length / v0, 120 s)``; past the road's end it continues straight).
 
+Rendering
+---------
+``render_mode="rgb_array"``: :meth:`LaneKeepingEnv.render` returns the frame (offscreen, no
+display needed). ``render_mode="human"``: every ``reset`` and ``step`` shows the frame in a
+pygame window, paced to ``metadata["render_fps"] = 1 / dt`` frames per second (real time);
+``render`` returns None. Where no window can open (no ``DISPLAY`` / ``WAYLAND_DISPLAY``, or
+``SDL_VIDEODRIVER`` set to ``dummy`` or ``offscreen``) creating the environment fails with a
+:class:`~prevlane.errors.ConfigurationError` that points to ``"rgb_array"``. Closing the window
+stops the display; the episode goes on.
+
 Info
 ----
 ``t`` (s), ``s`` (m), ``y`` (m) of the new state; ``u`` (rad) the applied steering; ``r_d``
@@ -68,9 +78,11 @@ from highway_env.vehicle.kinematics import Vehicle
 from prevlane._validation import reject_unknown_keys
 from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig
 from prevlane.envs.lanes import END, START, highway_lane_id, road_network
-from prevlane.errors import ConfigurationError, ShapeError
+from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
+from prevlane.filter import SafetyFilter
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
+from prevlane.sampled import SampledPreviewCBF
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
 from roads import Road, RoadCurvatureSignal, load_road, make_road
@@ -141,21 +153,32 @@ class SceneState:
 class LaneKeepingEnv(gym.Env):
     """Lane keeping with curvature preview on a :class:`roads.Road` (see the module docstring).
 
-    ``config``: mapping of :class:`~prevlane.envs.config.LaneKeepingConfig` keys (unknown keys
-    are rejected). ``render_mode``: None or ``"rgb_array"`` (offscreen; no display needed).
+    ``config``: mapping of :class:`~prevlane.envs.config.LaneKeepingConfig` keys, or a
+    ``LaneKeepingConfig``; ``**keys``: the same keys as keyword arguments, merged into ``config``
+    (a keyword wins); unknown keys are rejected. ``render_mode``: None, ``"rgb_array"``
+    (offscreen; no display needed) or ``"human"`` (a window; see the module docstring).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 100}
 
-    def __init__(self, config: Any = None, render_mode: str | None = None) -> None:
+    def __init__(self, config: Any = None, render_mode: str | None = None, **keys: Any) -> None:
         super().__init__()
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigurationError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, got "
                 f"{render_mode!r}"
             )
+        self.config = LaneKeepingConfig.from_mapping(config, **keys)
+        if render_mode == "human":
+            from prevlane.envs.rendering import no_display_reason
+
+            reason = no_display_reason()
+            if reason is not None:
+                raise ConfigurationError(
+                    f"render_mode='human' opens a window, but there is no display here "
+                    f"({reason}); use render_mode='rgb_array' for offscreen frames"
+                )
         self.render_mode = render_mode
-        self.config = LaneKeepingConfig.from_mapping(config)
         cfg = self.config
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / cfg.dt))}
         self.params = cfg.params()
@@ -176,6 +199,7 @@ class LaneKeepingEnv(gym.Env):
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64)
         self.action_space = spaces.Box(low=-cfg.u_max, high=cfg.u_max, shape=(1,), dtype=np.float64)
         self._renderer = None
+        self._window = None
         self._pending: dict[str, Any] | None = None
         self._x = np.zeros(len(LateralState))
         self._u = math.nan
@@ -391,7 +415,47 @@ class LaneKeepingEnv(gym.Env):
         self._done = False
         if self._renderer is not None:
             self._renderer.set_road(self.road_geometry)
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), self._info()
+
+    def check_filter(self, safety_filter: SafetyFilter) -> None:
+        """Raise :class:`~prevlane.errors.ConfigurationError` unless ``safety_filter`` (a
+        :class:`prevlane.SafetyFilter`) can filter this environment's actions: its barrier is
+        built on this environment's model (equal ``A``, ``B``, ``Bd``, ``C``), its ``u_max`` is
+        at most the action bound, and a sampled-data barrier
+        (:class:`~prevlane.sampled.SampledPreviewCBF`) has ``period`` equal to the control period
+        ``dt``: it predicts one input held for ``period``, so at another period its guarantee
+        does not hold at this environment's sampling instants."""
+        if not isinstance(safety_filter, SafetyFilter):
+            raise ConfigurationError(
+                f"the safety filter must be a prevlane.SafetyFilter, got "
+                f"{type(safety_filter).__name__}"
+            )
+        barrier = safety_filter.barrier
+        system = barrier.system
+        if system is not self.system and not all(
+            np.array_equal(getattr(system, name), getattr(self.system, name))
+            for name in ("A", "B", "Bd", "C")
+        ):
+            raise ConfigurationError(
+                "the safety filter's barrier is built on another model than this environment's "
+                "(build it on env.unwrapped.system, or lateral_system(env.unwrapped.params))"
+            )
+        u_max = float(np.max(barrier.u_max))
+        if u_max > self.u_max * (1.0 + 1e-12):
+            raise ConfigurationError(
+                f"the safety filter's u_max = {u_max:g} rad exceeds the environment's action "
+                f"bound u_max = {self.u_max:g} rad (config['u_max'])"
+            )
+        if isinstance(barrier, SampledPreviewCBF) and not math.isclose(
+            barrier.period, self.dt, rel_tol=1e-12, abs_tol=0.0
+        ):
+            raise ConfigurationError(
+                f"the safety filter's sampled-data barrier has period = {barrier.period:g} s but "
+                f"the environment's control period dt = {self.dt:g} s (config['dt']); build the "
+                f"SampledPreviewCBF with period = dt"
+            )
 
     def set_filter_result(self, info: dict[str, Any]) -> None:
         """Filter fields for the next :meth:`step` (called by a safety-filter wrapper)."""
@@ -399,7 +463,7 @@ class LaneKeepingEnv(gym.Env):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done:
-            raise RuntimeError("step() called on a finished episode: call reset() first")
+            raise PrevlaneRuntimeError("step() called on a finished episode: call reset() first")
         try:
             a = np.asarray(action, dtype=float).reshape(-1)
         except (TypeError, ValueError) as exc:
@@ -433,6 +497,8 @@ class LaneKeepingEnv(gym.Env):
         if terminated:
             reward -= self.config.off_road_penalty
         self._done = terminated or truncated
+        if self.render_mode == "human":
+            self.render()
         return self._observation(), float(reward), bool(terminated), bool(truncated), self._info()
 
     def _info(self) -> dict[str, Any]:
@@ -477,15 +543,29 @@ class LaneKeepingEnv(gym.Env):
         return self._renderer
 
     def render(self) -> np.ndarray | None:
-        """An RGB frame (H, W, 3) uint8 in ``rgb_array`` mode (None otherwise)."""
+        """An RGB frame (H, W, 3) uint8 in ``rgb_array`` mode; in ``human`` mode the frame goes
+        to the window (opened on first use) and the result is None; None without a mode."""
         if self.render_mode is None:
             gym.logger.warn(
                 'render() called without a render mode; create the env with render_mode="rgb_array"'
             )
             return None
+        if self.render_mode == "human":
+            if self._window is None:
+                from prevlane.envs.rendering import SceneWindow
+
+                cfg = self.config
+                self._window = SceneWindow((cfg.screen_width, cfg.screen_height),
+                                           self.metadata["render_fps"], cfg.label)  # fmt: skip
+            self._window.show(self.renderer.draw(self.scene()))
+            return None
         return self.renderer.render(self.scene())
 
     def close(self) -> None:
-        """Release the renderer's surfaces. Does not call ``pygame.quit()`` (which would break
-        the fonts of other live environments; DESIGN.md section 7)."""
+        """Close the window (``human``) and release the renderer's surfaces. Does not call
+        ``pygame.quit()`` (which would break the fonts of other live environments; DESIGN.md
+        section 7)."""
+        if self._window is not None:
+            self._window.close()
+            self._window = None
         self._renderer = None

@@ -19,12 +19,14 @@ with highway-env's ``VehicleGraphics``.
 
 No display is opened (plain ``pygame.Surface``; only ``pygame.font`` is initialised), so the
 frames are the same whatever ``SDL_VIDEODRIVER`` is, including ``dummy`` (with which highway-env's
-own viewer gives black frames).
+own viewer gives black frames). :class:`SceneWindow` shows these frames in a pygame window
+(``render_mode="human"``); :func:`no_display_reason` tells beforehand why none could open.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import sys
 from typing import TYPE_CHECKING, Any
 
@@ -33,12 +35,15 @@ import pygame
 from highway_env.road.graphics import WorldSurface
 from highway_env.vehicle.graphics import VehicleGraphics
 
+from prevlane.errors import ConfigurationError
 from roads import Road
 
 if TYPE_CHECKING:
     from prevlane.envs.lane_keeping import SceneState
 
-__all__ = ["SAMPLE_STEP", "VIEW_SPAN", "SceneRenderer", "raw_frame"]
+__all__ = [
+    "SAMPLE_STEP", "VIEW_SPAN", "SceneRenderer", "SceneWindow", "no_display_reason", "raw_frame",
+]  # fmt: skip
 
 #: Spacing (m) of the road polylines.
 SAMPLE_STEP = 1.0
@@ -379,6 +384,78 @@ class SceneRenderer:
         """The frame as raw bytes and their ffmpeg pixel format (see :func:`raw_frame`)."""
         self.draw(scene)
         return raw_frame(self.surface)
+
+
+#: SDL video drivers that draw into memory, not into a window.
+WINDOWLESS_DRIVERS = ("dummy", "offscreen")
+
+
+def no_display_reason() -> str | None:
+    """Why no window can open in this process (None: there seems to be a display).
+
+    ``SDL_VIDEODRIVER`` set to one of :data:`WINDOWLESS_DRIVERS` draws without a window; left
+    unset on an X11/Wayland platform (not Windows or macOS), a window needs ``DISPLAY`` or
+    ``WAYLAND_DISPLAY``. Any other ``SDL_VIDEODRIVER`` is trusted (SDL reports its failures when
+    the window opens: :class:`SceneWindow`).
+    """
+    driver = os.environ.get("SDL_VIDEODRIVER", "").strip().lower()
+    if driver in WINDOWLESS_DRIVERS:
+        return f"SDL_VIDEODRIVER={driver} draws without a window"
+    if driver or sys.platform in ("win32", "darwin"):
+        return None
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return "neither DISPLAY nor WAYLAND_DISPLAY is set"
+    return None
+
+
+class SceneWindow:
+    """A pygame window of ``size = (width, height)`` px showing frames at most ``fps`` per second.
+
+    Raises :class:`~prevlane.errors.ConfigurationError` if SDL cannot open a real window.
+    Closing the window (its close button) stops the display: later frames are dropped. pygame
+    has one display per process, so environments in ``human`` mode share it, and closing one
+    closes it for all.
+    """
+
+    def __init__(self, size: tuple[int, int], fps: float, title: str | None = None) -> None:
+        hint = "use render_mode='rgb_array' for offscreen frames"
+        try:
+            pygame.display.init()
+            driver = pygame.display.get_driver()
+            if driver in WINDOWLESS_DRIVERS:
+                pygame.display.quit()
+                raise ConfigurationError(
+                    f"render_mode='human' opens a window, but SDL found no display (it chose its "
+                    f"{driver!r} video driver); {hint}"
+                )
+            pygame.display.set_caption(title or "prevlane/LaneKeeping-v0")
+            self.screen = pygame.display.set_mode(size)
+        except pygame.error as exc:
+            raise ConfigurationError(
+                f"render_mode='human' could not open a window ({exc}); {hint}"
+            ) from None
+        self.fps = fps
+        self.open = True
+        self._clock = pygame.time.Clock()
+
+    def show(self, frame: pygame.Surface) -> None:
+        """Show ``frame``, handle the window's events, then wait for the next frame's time."""
+        if self.open and not pygame.display.get_init():  # closed by another window's owner
+            self.open = False
+        if not self.open:
+            return
+        if any(event.type == pygame.QUIT for event in pygame.event.get()):
+            self.close()
+            return
+        self.screen.blit(frame, (0, 0))
+        pygame.display.flip()
+        self._clock.tick(self.fps)
+
+    def close(self) -> None:
+        """Close the window (``pygame.display.quit``; fonts stay usable)."""
+        if self.open:
+            self.open = False
+            pygame.display.quit()
 
 
 def raw_frame(surface: pygame.Surface) -> tuple[bytes, str]:

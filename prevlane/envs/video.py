@@ -23,9 +23,9 @@ import numpy as np
 import pygame
 
 from prevlane.envs.rendering import raw_frame
-from prevlane.errors import ConfigurationError
+from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 
-__all__ = ["Panel", "VideoWriter", "record"]
+__all__ = ["Panel", "VideoWriter", "check_mp4_path", "record"]
 
 #: ffmpeg output options: libx264 at constant quality (crf 20) with the fastest preset (no
 #: B-frames, no CABAC: constrained baseline, which every browser plays), a fast RGB -> YUV
@@ -39,10 +39,26 @@ DIVIDER = (20, 20, 20)
 QUEUE = 4
 
 
+def check_mp4_path(path: str | Path, name: str = "path") -> Path:
+    """``path`` as a :class:`~pathlib.Path` if it ends in ``.mp4`` (any case), else raise
+    :class:`~prevlane.errors.ConfigurationError` naming ``name``: the stream is H.264 with an mp4
+    index, which ffmpeg would otherwise put in whatever container the extension names."""
+    out = Path(path)
+    if out.suffix.lower() != ".mp4":
+        raise ConfigurationError(
+            f"{name} must be an .mp4 file (H.264 video), got {str(out)!r} (extension "
+            f"{out.suffix or 'none'!r}); use a name ending in '.mp4'"
+        )
+    if out.is_dir():
+        raise ConfigurationError(f"{name} must be a file, got the directory {str(out)!r}")
+    return out
+
+
 class VideoWriter:
     """Stream RGB frames (``width x height``) to an H.264 mp4 at ``fps``.
 
-    Use as a context manager; :meth:`write` takes an (H, W, 3) uint8 RGB array, or raw bytes in
+    ``path`` must end in ``.mp4`` (:func:`check_mp4_path`). Use as a context manager;
+    :meth:`write` takes an (H, W, 3) uint8 RGB array, or raw bytes in
     the ffmpeg pixel format ``pix_fmt`` (for example ``"rgb24"``, or ``"bgr0"`` for the 32-bit
     pygame surfaces of :func:`~prevlane.envs.rendering.raw_frame`).
     """
@@ -57,6 +73,7 @@ class VideoWriter:
     ) -> None:
         import imageio_ffmpeg
 
+        path = check_mp4_path(path)
         width, height = (int(v) for v in size)
         if width < 16 or height < 16 or width % 2 or height % 2:
             raise ConfigurationError(
@@ -65,8 +82,11 @@ class VideoWriter:
             )
         if not (math.isfinite(fps) and fps > 0):
             raise ConfigurationError(f"fps must be > 0, got {fps!r}")
-        self.path = Path(path)
+        self.path = path
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # ffmpeg's exit status is not reported by imageio-ffmpeg: a file present after close()
+        # is how a run that failed to open its output shows (close() checks).
+        self.path.unlink(missing_ok=True)
         self.size = (width, height)
         self.fps = float(fps)
         self.pix_fmt = pix_fmt
@@ -111,7 +131,7 @@ class VideoWriter:
         if self._gen is None:
             raise ConfigurationError(f"the video {self.path} is closed")
         if self._error is not None:
-            raise RuntimeError(f"ffmpeg failed writing {self.path}: {self._error}")
+            raise PrevlaneRuntimeError(f"ffmpeg failed writing {self.path}: {self._error}")
         self._queue.put(bytes(frame))
         self.frames += 1
 
@@ -124,7 +144,11 @@ class VideoWriter:
         gen, self._gen = self._gen, None
         gen.close()
         if self._error is not None:
-            raise RuntimeError(f"ffmpeg failed writing {self.path}: {self._error}")
+            raise PrevlaneRuntimeError(f"ffmpeg failed writing {self.path}: {self._error}")
+        if not (self.path.is_file() and self.path.stat().st_size > 0):
+            raise PrevlaneRuntimeError(
+                f"ffmpeg wrote no video to {self.path} (its messages are on stderr above)"
+            )
 
     def __enter__(self) -> VideoWriter:
         return self
@@ -170,11 +194,15 @@ def record(
 ) -> dict[str, Any]:
     """Write an mp4 of the panels side by side (left to right) over ``duration`` seconds.
 
-    Frame ``j`` shows every panel at ``t = j / fps``; ``round(duration * fps)`` frames. Each
+    Frame ``j`` shows every panel at ``t = j / fps``; ``round(duration * fps)`` frames, so the
+    video lasts ``duration`` (to a frame). Each frame stands for the interval up to the next one:
+    after the last frame (``t = duration - 1 / fps``) every panel is run on to ``t = duration``,
+    so the episodes (and ``infos``) cover the whole duration, ``duration / dt`` steps. Each
     panel's environment renders at its configured size; the heights must agree and the widths
     add up to the video's width. A progress bar (tqdm) goes to stderr if ``progress``. Returns
     ``{"path", "frames", "size", "fps", "infos"}`` (``infos``: each panel's step infos).
     """
+    path = check_mp4_path(path)
     if not panels:
         raise ConfigurationError("record needs at least one panel")
     renderers = [p.env.unwrapped.renderer for p in panels]
@@ -214,6 +242,8 @@ def record(
                 writer.write(data)
                 if bar is not None:
                     bar.update(1)
+            for panel in panels:
+                panel.advance_to(duration)
     finally:
         if bar is not None:
             bar.close()

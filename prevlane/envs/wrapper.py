@@ -13,6 +13,11 @@ way as :func:`controllers.compositions.make_composition`). Filters:
               (N, giving ``a_max = (Cf u_max - F0_max) / M``)
 ============  ======================================================================================
 
+``filter`` may also be a :class:`prevlane.SafetyFilter` built elsewhere (for example the
+``safety_filter`` of :func:`controllers.compositions.make_composition`); the environment checks
+that it fits (:meth:`~prevlane.envs.LaneKeepingEnv.check_filter`: the same model, ``u_max`` within
+the action bound, and a sampled-data barrier built for the control period ``dt``).
+
 What the filter did is reported in ``info`` (keys :data:`prevlane.envs.FILTER_INFO_KEYS`):
 ``u_legacy`` (the policy's action), ``u`` (applied), ``intervened``, ``feasible``, ``status``
 (:class:`prevlane.FilterStatus` value), ``h_up``, ``h_lo``, ``h`` (their minimum, m),
@@ -21,13 +26,13 @@ What the filter did is reported in ``info`` (keys :data:`prevlane.envs.FILTER_IN
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from prevlane.classk import DEFAULT_GAMMA
+from prevlane.envs.config import real_number
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.filter import FilterResult, SafetyFilter
 from prevlane.prevcbf import PreviewCBF
@@ -46,15 +51,21 @@ _LABELS = {
 }
 
 
+#: Barrier class of each filter name (a SafetyFilter given as such is reported by this name).
+_KINDS = {"prev": SampledPreviewCBF, "prev-ct": PreviewCBF, "standard": StandardCBF}
+
+
 class SafetyFilterWrapper(gym.Wrapper):
     """Filter every action through a Prev-CBF or standard CBF safety filter.
 
     Parameters
     ----------
     env : a :class:`~prevlane.envs.LaneKeepingEnv`, possibly wrapped (``gym.make``).
-    filter : one of :data:`WRAPPER_FILTERS`.
+    filter : one of :data:`WRAPPER_FILTERS`, or a :class:`prevlane.SafetyFilter` (then the
+        arguments below stay unset: the filter has its own).
     u_max : the filter's steering bound (rad), at most the environment's (default: the env's).
-    alpha : gain of ``alpha(h) = gamma h`` (1/s) or a class-K function.
+    alpha : gain of ``alpha(h) = gamma h`` (1/s) or a class-K function (default
+        :data:`prevlane.classk.DEFAULT_GAMMA`).
     a_max, f0_max : for ``standard``, exactly one (m/s^2 or N).
     solver : :class:`prevlane.SafetyFilter` solver (``"auto"``: exact closed form).
     """
@@ -62,10 +73,10 @@ class SafetyFilterWrapper(gym.Wrapper):
     def __init__(
         self,
         env: gym.Env,
-        filter: str = "prev",  # noqa: A002 - the natural name here
+        filter: str | SafetyFilter = "prev",  # noqa: A002 - the natural name here
         *,
         u_max: float | None = None,
-        alpha: Any = DEFAULT_GAMMA,
+        alpha: Any = None,
         a_max: float | None = None,
         f0_max: float | None = None,
         solver: str = "auto",
@@ -79,20 +90,35 @@ class SafetyFilterWrapper(gym.Wrapper):
                 f"SafetyFilterWrapper needs a LaneKeepingEnv (prevlane/LaneKeeping-v0), got "
                 f"{type(base).__name__}"
             )
-        if filter not in WRAPPER_FILTERS:
+        if isinstance(filter, SafetyFilter):
+            options = {"u_max": u_max, "alpha": alpha, "a_max": a_max, "f0_max": f0_max}
+            given = [name for name, value in options.items() if value is not None]
+            given += ["solver"] if solver != "auto" else []
+            if given:
+                raise ConfigurationError(
+                    f"{', '.join(given)} configure a filter given by name; a SafetyFilter "
+                    f"instance comes with its own (got filter={filter!r})"
+                )
+            base.check_filter(filter)
+            self._use(filter)
+            return
+        if not isinstance(filter, str) or filter not in WRAPPER_FILTERS:
             from difflib import get_close_matches
 
             close = get_close_matches(str(filter), WRAPPER_FILTERS, n=1, cutoff=0.5)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigurationError(
-                f"unknown filter {filter!r}{hint}; valid filters are {list(WRAPPER_FILTERS)}"
+                f"unknown filter {filter!r}{hint}; valid filters are {list(WRAPPER_FILTERS)} "
+                f"or a prevlane.SafetyFilter"
             )
-        bound = base.u_max if u_max is None else float(u_max)
-        if not (math.isfinite(bound) and 0.0 < bound <= base.u_max * (1.0 + 1e-12)):
+        bound = base.u_max if u_max is None else real_number("u_max", u_max)
+        if not 0.0 < bound <= base.u_max * (1.0 + 1e-12):
             raise ConfigurationError(
                 f"u_max must be in (0, {base.u_max:g}] (rad; at most the environment's bound), "
                 f"got {u_max!r}"
             )
+        if alpha is None:
+            alpha = DEFAULT_GAMMA
         if filter != "standard" and (a_max is not None or f0_max is not None):
             raise ConfigurationError(f"a_max and f0_max apply to 'standard' only, not {filter!r}")
         system, params = base.system, base.params
@@ -107,13 +133,19 @@ class SafetyFilterWrapper(gym.Wrapper):
                     f"a_max={a_max!r}, f0_max={f0_max!r}"
                 )
             if a_max is None:
-                a_max = (params.Cf * bound - float(f0_max)) / params.M
-            barrier = StandardCBF(system, params.y_max, bound, float(a_max), alpha)
-        self.filter_name = filter
-        self.label = _LABELS[filter]
-        self.a_max = None if filter != "standard" else float(a_max)
-        self.u_max = bound
-        self.safety_filter = SafetyFilter(barrier, solver=solver)
+                a_max = (params.Cf * bound - real_number("f0_max", f0_max)) / params.M
+            barrier = StandardCBF(system, params.y_max, bound, real_number("a_max", a_max), alpha)
+        self._use(SafetyFilter(barrier, solver=solver))
+
+    def _use(self, safety_filter: SafetyFilter) -> None:
+        barrier = safety_filter.barrier
+        name = next((n for n, kind in _KINDS.items() if type(barrier) is kind),
+                    type(barrier).__name__)  # fmt: skip
+        self.filter_name = name
+        self.label = _LABELS.get(name, name)
+        self.a_max = float(barrier.a_max) if isinstance(barrier, StandardCBF) else None
+        self.u_max = float(np.max(barrier.u_max))
+        self.safety_filter = safety_filter
         self.last_result: FilterResult | None = None
 
     def filter_action(self, action: Any) -> FilterResult:

@@ -4,6 +4,8 @@ determinism and configuration errors."""
 from __future__ import annotations
 
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -11,18 +13,20 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
 import prevlane.envs as penvs
 from controllers.compositions import COMPOSITIONS
 from experiments.lane_keeping import ROAD_DEFAULTS as EXPERIMENT_ROAD_DEFAULTS
 from prevlane.envs.config import ROAD_DEFAULTS, LaneKeepingConfig
-from prevlane.errors import ConfigurationError, UnknownKeyError
+from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, UnknownKeyError
 from prevlane.plants.bicycle import LateralState
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from envs_helpers import run_episode  # noqa: E402
 
 ENV_ID = penvs.ENV_ID
+REPO = Path(__file__).resolve().parents[2]
 CHECKER_NOISE = pytest.mark.filterwarnings(
     "ignore:.*Box observation space (minimum|maximum) value is.*:UserWarning",
     "ignore:.*symmetric and normalized.*:UserWarning",
@@ -39,6 +43,83 @@ def test_registered_on_import() -> None:
     env.close()
 
 
+def test_make_in_a_fresh_interpreter() -> None:
+    """gymnasium 1.x loads no plugins: in an interpreter that has not imported prevlane, the
+    documented id ``"prevlane.envs:prevlane/LaneKeeping-v0"`` imports the module that registers
+    the environment, and the plain id works from then on."""
+    code = (
+        "import sys, gymnasium as gym\n"
+        "assert not any(m.split('.')[0] == 'prevlane' for m in sys.modules)\n"
+        "env = gym.make('prevlane.envs:prevlane/LaneKeeping-v0', config={'u_max': 0.1})\n"
+        "again = gym.make('prevlane/LaneKeeping-v0')\n"
+        "print(type(env.unwrapped).__name__, env.unwrapped.u_max, env.spec.id, again.spec.id)\n"
+    )
+    environ = dict(os.environ)
+    environ["PYTHONPATH"] = os.pathsep.join([str(REPO), environ.get("PYTHONPATH", "")])
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=environ, cwd=REPO, timeout=120)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["LaneKeepingEnv", "0.1", ENV_ID, ENV_ID]
+
+
+def test_config_keys_as_keyword_arguments() -> None:
+    """``gym.make(id, u_max=0.1)``: every config key is also a keyword argument; with a
+    ``config`` mapping the two are merged, the keyword winning."""
+    env = gym.make(ENV_ID, u_max=0.1, dt=0.02)
+    base = env.unwrapped
+    assert base.u_max == 0.1 and base.dt == 0.02 and base.config.u_max == 0.1
+    np.testing.assert_array_equal(env.action_space.high, [0.1])
+    env = gym.make(ENV_ID, config={"u_max": 0.1, "v0": 15.0}, u_max=0.2)
+    assert env.unwrapped.u_max == 0.2 and env.unwrapped.v0 == 15.0
+    env = penvs.LaneKeepingEnv(config=LaneKeepingConfig(v0=15.0), duration=2.0)
+    assert env.v0 == 15.0 and env.n_steps == 200
+    with pytest.raises(UnknownKeyError, match=r"'u_maxx' \(did you mean 'u_max'\?\)"):
+        gym.make(ENV_ID, u_maxx=0.1)
+    with pytest.raises(ConfigurationError, match=r"config\['u_max'\] must be > 0"):
+        gym.make(ENV_ID, config={"u_max": 0.1}, u_max=-1.0)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "expected"),
+    [
+        ("v0", np.float32(20.0), 20.0),
+        ("u_max", np.float32(0.18), 0.18),
+        ("y_max", np.float16(0.6), 0.6),
+        ("dt", np.float32(0.01), 0.01),
+        ("preview_step", np.float32(0.01), 0.01),
+        ("preview_horizon", np.int64(3), 3.0),
+        ("duration", np.int32(2), 2.0),
+        ("initial_offset", np.float32(0.1), 0.1),
+        ("off_road_penalty", np.int16(10), 10.0),
+        ("trail", np.float32(2.5), 2.5),
+        ("scaling", np.float64(8.0), 8.0),
+        ("camera_lead", np.int8(5), 5.0),
+        ("road_seed", np.uint32(3), 3),
+        ("lanes", np.int64(2), 2),
+        ("screen_width", np.int16(320), 320),
+        ("screen_height", np.uint16(240), 240),
+        ("initial_state", np.array([0.1, 0.0, 0.0, 0.0], np.float32), (0.1, 0.0, 0.0, 0.0)),
+        ("traffic_speed", np.array([0.7, 0.9], np.float32), (0.7, 0.9)),
+        ("vehicle", {"M": np.int64(1500), "Cf": np.float32(80000.0)}, {"M": 1500.0, "Cf": 80000.0}),
+    ],
+)
+def test_numpy_scalars_in_the_config(key, value, expected) -> None:
+    """numpy numbers are taken at the value they print as (a float32 0.01 is 0.01 s, which
+    divides the preview horizon, not 0.009999999776 s)."""
+    env = penvs.LaneKeepingEnv(config={key: value}, render_mode="rgb_array")
+    got = getattr(env.config, key)
+    assert (dict(got) if key == "vehicle" else got) == expected
+    assert type(got) is type(expected) or key == "vehicle"
+    env.reset(seed=0)
+    env.step(np.array([0.0]))
+
+
+@pytest.mark.parametrize("value", [True, np.bool_(True), "0.1", None])
+def test_non_numbers_in_the_config_are_rejected(value) -> None:
+    with pytest.raises(ConfigurationError, match=r"config\['u_max'\] must be a number"):
+        penvs.LaneKeepingEnv(config={"u_max": value})
+
+
 @CHECKER_NOISE
 @pytest.mark.parametrize(
     "config",
@@ -46,8 +127,12 @@ def test_registered_on_import() -> None:
     ids=["default", "traffic", "random-road"],
 )
 def test_check_env(config) -> None:
+    """gymnasium's checker; its render part makes the env in every declared mode, and ``human``
+    needs a display: that part runs here for ``rgb_array`` and, with every mode, under Xvfb in
+    ``test_human_rendering.py``."""
     env = gym.make(ENV_ID, render_mode="rgb_array", config=config)
-    check_env(env.unwrapped)
+    check_env(env.unwrapped, skip_render_check=True)
+    env_render_passive_checker(env.unwrapped)
     env.close()
 
 
@@ -182,7 +267,7 @@ def test_reward_termination_and_truncation() -> None:
         assert truncated == (k == 49)
         rewards.append(reward)
     assert info["t"] == pytest.approx(0.5) and info["s"] == pytest.approx(10.0)
-    with pytest.raises(RuntimeError, match="reset"):
+    with pytest.raises(PrevlaneRuntimeError, match="reset"):
         env.step(np.array([0.0]))
     # leaving the road: terminated, with the penalty
     env = penvs.LaneKeepingEnv(config={"initial_state": [1.5, 1.0, 0.0, 0.0], "u_max": 0.5})
@@ -266,7 +351,7 @@ def test_bad_road_parameters_are_reported() -> None:
     with pytest.raises(ConfigurationError, match="radius"):
         penvs.LaneKeepingEnv(config={"road_params": {"radius": -3.0}})
     with pytest.raises(ConfigurationError, match="render_mode"):
-        penvs.LaneKeepingEnv(render_mode="human")
+        penvs.LaneKeepingEnv(render_mode="ansi")
 
 
 def test_road_file(tmp_path) -> None:

@@ -14,7 +14,7 @@ import pytest
 import prevlane.envs as penvs
 from experiments import bench_env, cli
 from prevlane.envs.video import Panel, VideoWriter, record
-from prevlane.errors import ConfigurationError
+from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 
 
 def probe(path) -> tuple[dict, list[np.ndarray]]:
@@ -47,8 +47,10 @@ def test_record_one_panel(tmp_path, lqr_policy) -> None:
     assert np.mean(np.abs(frames[-1].astype(int) - frames[0].astype(int))) > 1.0  # it moves
     v3 = iio.imread(path, index=None)  # imageio's own reader agrees
     assert v3.shape == (25, 240, 320, 3)
-    # panel infos: one reset + 4 steps per frame (dt = 10 ms, 25 fps) up to t = 0.96 s
-    assert len(result["infos"][0]) == 97
+    # panel infos: one reset + the whole second simulated (100 steps of 10 ms), although the
+    # last frame shows t = 0.96 s
+    assert len(result["infos"][0]) == 101
+    assert result["infos"][0][-1]["t"] == pytest.approx(1.0)
 
 
 def test_record_side_by_side_progress_bar(tmp_path, lqr_policy, capsys) -> None:
@@ -79,6 +81,18 @@ def test_video_writer_checks(tmp_path) -> None:
         writer.write(np.zeros((16, 32, 3), dtype=np.uint8))
 
 
+def test_video_writer_reports_ffmpeg_failures(tmp_path) -> None:
+    """ffmpeg failing to open its output (bad option, or a directory) is an error, not a
+    silent success without a file."""
+    with pytest.raises(PrevlaneRuntimeError, match="wrote no video"), \
+            VideoWriter(tmp_path / "bad.mp4", (32, 16), 5, params=("-crf", "bogus")) as writer:
+        for _ in range(3):
+            writer.write(np.zeros((16, 32, 3), dtype=np.uint8))
+    (tmp_path / "dir.mp4").mkdir()
+    with pytest.raises(ConfigurationError, match="directory"):
+        VideoWriter(tmp_path / "dir.mp4", (32, 16), 5)
+
+
 def test_render_command_side_by_side(tmp_path, capsys) -> None:
     out = tmp_path / "video.mp4"
     status = cli.main(["render", "--side-by-side", "--duration", "1", "--fps", "10", "--size",
@@ -101,6 +115,42 @@ def test_render_command_one_video_per_filter(tmp_path, capsys) -> None:
         assert len(frames) == 10 and meta["size"] == (160, 96)
     assert cli.main(["render", "--road", "nope", "--out", str(out)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_render_command_simulates_the_whole_duration(tmp_path, capsys) -> None:
+    """``--duration D``: D s of simulation (D / dt steps) and D * fps frames (D s of video)."""
+    out = tmp_path / "d.mp4"
+    status = cli.main(["render", "--side-by-side", "--duration", "0.4", "--fps", "25", "--size",
+                       "128x96", "--out", str(out), "--no-progress"])  # fmt: skip
+    assert status == 0
+    meta, frames = probe(out)
+    assert len(frames) == 10 and meta["fps"] == pytest.approx(25.0)
+    assert len(frames) / meta["fps"] == pytest.approx(0.4)
+    text = capsys.readouterr().out
+    assert "(10 frames," in text
+    assert text.count("of 40 steps") == 2  # both panels: 0.4 s at 10 ms
+
+
+@pytest.mark.parametrize("name", ["r.avi", "r.mkv", "r", "r.mp4.gif"])
+def test_render_command_rejects_other_containers(tmp_path, capsys, name) -> None:
+    out = tmp_path / name
+    assert cli.main(["render", "--duration", "0.1", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "--out" in err and repr(str(out)) in err and "'.mp4'" in err
+    assert not out.exists() and not list(tmp_path.iterdir())  # rejected before any work
+    with pytest.raises(ConfigurationError, match=r"\.mp4"):
+        VideoWriter(out, (32, 16), 5)
+
+
+def test_render_help_shows_the_default_output(capsys, monkeypatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")  # argparse would wrap the path at its hyphens
+    with pytest.raises(SystemExit):
+        cli.main(["render", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "default results/lane-keeping/lane-keeping.mp4" in text
+    args = cli.build_parser().parse_args(["render"])
+    assert str(args.out) == "results/lane-keeping/lane-keeping.mp4"
 
 
 def test_bench_env_small(capsys) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -10,8 +11,10 @@ import numpy as np
 import pytest
 
 import prevlane.envs as penvs
-from prevlane import INTERVENTION_TOL
+from controllers.compositions import make_composition
+from prevlane import INTERVENTION_TOL, PreviewCBF, SafetyFilter
 from prevlane.errors import ConfigurationError
+from prevlane.plants.bicycle import lateral_system
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from envs_helpers import run_episode  # noqa: E402
@@ -108,3 +111,49 @@ def test_bad_wrapper_arguments() -> None:
     wrapped.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         wrapped.step(np.zeros(3))
+
+
+def test_filter_instance_must_match_the_control_period() -> None:
+    """A sampled-data Prev-CBF built for another period than the env's ``dt`` is rejected by the
+    env and by the wrapper, naming both periods; one built for ``dt`` filters like ``"prev"``."""
+    env = gym.make(penvs.ENV_ID)  # dt = 10 ms
+    base = env.unwrapped
+    wrong = make_composition("prev", base.system, base.params, 0.18, period=0.02).safety_filter
+    message = r"period = 0\.02 s .* control period dt = 0\.01 s"
+    with pytest.raises(ConfigurationError, match=message):
+        base.check_filter(wrong)
+    with pytest.raises(ConfigurationError, match=message):
+        penvs.SafetyFilterWrapper(env, wrong)
+    slow = gym.make(penvs.ENV_ID, dt=0.02).unwrapped
+    right = make_composition("prev", None, base.params, 0.18, period=0.01).safety_filter
+    with pytest.raises(ConfigurationError, match=r"period = 0\.01 s .* dt = 0\.02 s"):
+        slow.check_filter(right)
+    base.check_filter(right)  # its own LinearSystem instance, the same model
+    by_instance = run_episode(penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), right),
+                              random_policy(0, 0.18), seed=0)  # fmt: skip
+    by_name = run_episode(penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), "prev"),
+                          random_policy(0, 0.18), seed=0)  # fmt: skip
+    np.testing.assert_array_equal(by_instance["obs"], by_name["obs"])
+
+
+def test_filter_instance_must_fit_the_env() -> None:
+    base = gym.make(penvs.ENV_ID).unwrapped
+    other = lateral_system(replace(base.params, v0=25.0))
+    with pytest.raises(ConfigurationError, match="model"):
+        base.check_filter(SafetyFilter(PreviewCBF(other, 0.6, 0.18)))
+    with pytest.raises(ConfigurationError, match=r"u_max = 0\.3 .* 0\.18"):
+        base.check_filter(SafetyFilter(PreviewCBF(base.system, 0.6, 0.3)))
+    with pytest.raises(ConfigurationError, match="SafetyFilter"):
+        base.check_filter(PreviewCBF(base.system, 0.6, 0.18))
+
+
+def test_wrapper_numbers() -> None:
+    """numpy numbers are accepted at the value they print as; bool and strings are not."""
+    env = gym.make(penvs.ENV_ID)
+    assert penvs.SafetyFilterWrapper(env, "prev", u_max=np.float32(0.18)).u_max == 0.18
+    assert penvs.SafetyFilterWrapper(env, "standard", a_max=np.int64(2)).a_max == 2.0
+    for bad in (True, "0.1"):
+        with pytest.raises(ConfigurationError, match="u_max must be a number"):
+            penvs.SafetyFilterWrapper(env, "prev", u_max=bad)
+    with pytest.raises(ConfigurationError, match="f0_max must be a number"):
+        penvs.SafetyFilterWrapper(env, "standard", f0_max="1000")
