@@ -23,17 +23,15 @@ name          composition
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from difflib import get_close_matches
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
-
 from controllers.f0_bound import a_max_from_f0
 from controllers.lqr import LaneKeepingLQR, LqrWeights
+from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.filter import SafetyFilter
@@ -144,11 +142,7 @@ def make_composition(
         a composition with :attr:`Composition.feasible` False (its filter flags every step).
     """
     name = check_composition_name(name)
-    if isinstance(u_max, bool) or not isinstance(u_max, int | float | np.floating):
-        raise ConfigurationError(f"u_max must be a number > 0 (rad), got {u_max!r}")
-    u_max = float(u_max)
-    if not (math.isfinite(u_max) and u_max > 0.0):
-        raise ConfigurationError(f"u_max must be finite and > 0 (rad), got {u_max}")
+    u_max = positive_float("u_max", u_max)
     if system is None:
         system = lateral_system(params)
     if legacy is None:

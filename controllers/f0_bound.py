@@ -33,6 +33,7 @@ import math
 from difflib import get_close_matches
 from typing import Any
 
+from prevlane._validation import finite_float, is_real
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import BicycleParams
 
@@ -65,9 +66,10 @@ def parse_f0_bound(value: Any) -> str | float:
                 f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), "
                 f"got {value!r}{hint}"
             ) from None
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    if not is_real(value):
         raise ConfigurationError(
-            f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), got {value!r}"
+            f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), got "
+            f"{value!r} ({type(value).__name__})"
         )
     number = float(value)
     if not math.isfinite(number) or number < 0.0:
@@ -77,9 +79,12 @@ def parse_f0_bound(value: Any) -> str | float:
 
 def f0_state_bound(params: BicycleParams, nu_max: float, r_max: float, r_d_max: float) -> float:
     """``(Cf + Cr)/v0 nu_max + |a Cf - b Cr|/v0 r_max + M v0 r_d_max`` (N); bounds >= 0."""
+    bounds = []
     for name, value in (("nu_max", nu_max), ("r_max", r_max), ("r_d_max", r_d_max)):
-        if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+        if not (is_real(value) and math.isfinite(value) and value >= 0.0):
             raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
+        bounds.append(float(value))  # python floats: numpy scalars would set the precision
+    nu_max, r_max, r_d_max = bounds
     p = params
     return float(
         (p.Cf + p.Cr) / p.v0 * nu_max
@@ -89,5 +94,8 @@ def f0_state_bound(params: BicycleParams, nu_max: float, r_max: float, r_d_max: 
 
 
 def a_max_from_f0(u_max: float, f0_max: float, params: BicycleParams) -> float:
-    """``a_max = (Cf u_max - F0_max) / M`` (m/s^2); ``<= 0``: the standard CBF is infeasible."""
-    return float((params.Cf * float(u_max) - float(f0_max)) / params.M)
+    """``a_max = (Cf u_max - F0_max) / M`` (m/s^2) for ``u_max`` (rad) and ``F0_max`` (N);
+    ``<= 0``: the standard CBF is infeasible."""
+    u_max = finite_float("u_max", u_max)
+    f0_max = finite_float("f0_max", f0_max)
+    return float((params.Cf * u_max - f0_max) / params.M)

@@ -19,13 +19,13 @@ that the safety filters have something to do.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import control
 import numpy as np
 
+from prevlane._validation import finite_float
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.plants.bicycle import BicycleParams, LateralState, statespace
 from prevlane.preview import Preview
@@ -38,18 +38,6 @@ DEFAULT_Q = (1.0, 0.0, 0.1, 0.0)
 DEFAULT_R = 200.0
 #: The closed loop must have every eigenvalue's real part below ``-STABILITY_MARGIN`` (1/s).
 STABILITY_MARGIN = 1e-6
-
-
-def _finite(name: str, value: Any) -> float:
-    if isinstance(value, bool):
-        raise ConfigurationError(f"{name} must be a number, got {value!r}")
-    try:
-        number = float(value)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be a number, got {value!r}") from exc
-    if not math.isfinite(number):
-        raise ConfigurationError(f"{name} must be finite, got {number}")
-    return number
 
 
 @dataclass(frozen=True)
@@ -75,7 +63,7 @@ class LqrWeights:
                 f"LqrWeights.q must have {len(LateralState)} entries (diagonal of Q for "
                 f"[y, nu, psi, r]), got {len(self.q)}: {list(self.q)!r}"
             )
-        q = tuple(_finite(f"LqrWeights.q[{i}]", v) for i, v in enumerate(self.q))
+        q = tuple(finite_float(f"LqrWeights.q[{i}]", v) for i, v in enumerate(self.q))
         negative = [i for i, v in enumerate(q) if v < 0.0]
         if negative:
             raise ConfigurationError(
@@ -84,7 +72,7 @@ class LqrWeights:
             )
         if not any(q):
             raise ConfigurationError(f"LqrWeights.q must not be all zero, got {list(q)}")
-        r = _finite("LqrWeights.r", self.r)
+        r = finite_float("LqrWeights.r", self.r)
         if r <= 0.0:
             raise ConfigurationError(f"LqrWeights.r must be > 0 (R positive definite), got {r}")
         object.__setattr__(self, "q", q)

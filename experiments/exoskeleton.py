@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.metrics import trajectory_metrics
+from experiments.metrics import empty_metrics, trajectory_metrics
+from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.filter import SafetyFilter
@@ -29,6 +30,10 @@ from prevlane.system import LinearSystem
 FILTERS = ("none", "standard", "prev")
 #: The input bounds of the paper's Section IV-A claims.
 PAPER_U_MAX = (1.0, 1.05, 1.1, 1.115, 1.2, 1.5, 1.8, 2.0, 3.0)
+#: Control period (s) of this experiment, finer than :data:`prevlane.sim.DEFAULT_DT`: the paper's
+#: exoskeleton filter is the continuous-time Prev-CBF, whose overshoot in a sampled loop grows
+#: with the period; 1 ms keeps it within the tolerance the paper's claims are checked at.
+EXOSKELETON_DT = 1e-3
 
 
 @dataclass(frozen=True)
@@ -43,7 +48,7 @@ class ExoskeletonExperiment:
     u_max_values: tuple[float, ...] = PAPER_U_MAX
     filters: tuple[str, ...] = FILTERS
     alpha: float = DEFAULT_GAMMA
-    dt: float = 1e-3
+    dt: float = EXOSKELETON_DT
     duration: float = 20.0
     preview_horizon: float = 3.0
     preview_step: float = 0.01
@@ -58,10 +63,11 @@ class ExoskeletonExperiment:
         unknown = [f for f in self.filters if f not in FILTERS]
         if unknown:
             raise ConfigurationError(f"filters must be among {FILTERS}, got {unknown}")
-        if not self.u_max_values or any(not u > 0 for u in self.u_max_values):
-            raise ConfigurationError(f"u_max values must be > 0, got {self.u_max_values}")
+        if not self.u_max_values:
+            raise ConfigurationError("u_max_values must hold at least one bound (N m)")
+        values = tuple(positive_float("u_max", u) for u in self.u_max_values)
+        object.__setattr__(self, "u_max_values", values)
         # validates dt, duration and the preview grid
-        object.__setattr__(self, "u_max_values", tuple(float(u) for u in self.u_max_values))
         self.config()
 
     def config(self) -> SimulationConfig:
@@ -139,7 +145,12 @@ class ExoskeletonExperiment:
         )  # fmt: skip
 
     def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
-        """One record (metrics and parameters) and its trajectory (None if infeasible)."""
+        """One record (metrics and parameters) and its trajectory (None if infeasible).
+
+        Every record has the same keys; ``feasible`` is None for ``none`` (no filter), and a
+        standard CBF without authority (``reason = "a_max <= 0"``) is not simulated: its metrics
+        are None.
+        """
         record: dict[str, Any] = {
             "plant": "exoskeleton",
             "filter": name,
@@ -154,11 +165,12 @@ class ExoskeletonExperiment:
             "edot_max": self.derived_edot_max if name == "standard" else None,
         }
         if name == "standard" and record["a_max"] <= 0.0:
-            record.update(feasible=False, reason="a_max <= 0: no authority at this u_max")
+            record.update(feasible=False, reason="a_max <= 0", **empty_metrics())
             return record, None
         traj = self.run_trajectory(name, u_max)
         metrics = trajectory_metrics(traj, self.params.y_max)
-        record.update(feasible=metrics["infeasible_steps"] == 0, reason=None, **metrics)
+        feasible = None if name == "none" else metrics["infeasible_steps"] == 0
+        record.update(feasible=feasible, reason=None, **metrics)
         return record, traj
 
     def run(

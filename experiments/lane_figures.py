@@ -67,7 +67,7 @@ def _infeasible_note(ax, records, u_max: float) -> None:
         f"(a_max = {r['a_max']:.3g} m/s$^2$)"
         for r in records
         if abs(float(r["u_max"]) - u_max) < 1e-12 and r.get("feasible") is False
-        and "max_abs_y" not in r
+        and r.get("max_abs_y") is None
     ]  # fmt: skip
     if notes:
         ax.text(0.02, 0.03, "\n".join(notes), transform=ax.transAxes, fontsize=8,

@@ -9,8 +9,9 @@ covers ``[t, t + T_p]``, i.e. the road from ``s_ego`` to ``s_ego + v0 T_p``. For
 
 Defaults (ours; the paper gives no road, speed or weights)
 ----------------------------------------------------------
-- ``v0 = 20 m/s`` (72 km/h), ``y_max = 0.6 m``, control period ``dt = 10 ms``, preview
-  ``T_p = 3 s`` sampled every 10 ms (60 m of road ahead), ``alpha(h) = 10 h``.
+- ``v0 = 20 m/s`` (72 km/h), ``y_max = 0.6 m``, control period ``dt = 10 ms``
+  (:data:`prevlane.sim.DEFAULT_DT`), preview ``T_p = 3 s`` sampled every 10 ms (60 m of road
+  ahead), ``alpha(h) = 10 h``.
 - Road: an S-curve (``make_road('s-curve', radius=80, angle=1.0, transition_length=40,
   lead_in=40, lead_out=100)``): 40 m straight, clothoid to 1/80 1/m over 40 m, left arc,
   reversal clothoid over 80 m, right arc, clothoid out, 100 m straight; 380 m, 19 s at 20 m/s;
@@ -27,11 +28,25 @@ Defaults (ours; the paper gives no road, speed or weights)
 
 Other generators get the parameters of :data:`ROAD_DEFAULTS` unless ``road_params`` is given
 (then exactly those are passed to :func:`roads.make_road`).
+
+Allowed speeds: ``v0 >= V0_MIN`` (1 m/s). The linear bicycle model divides by ``v0``: its tyre
+slip angles are ``(nu + a r) / v0`` and ``(nu - b r) / v0``, linearised for slip angles of a few
+degrees, so it needs lateral velocities small against ``v0``; at walking pace a lateral velocity
+of a few cm/s already leaves that range (the slow, slipless regime is the kinematic model's), and
+as ``v0 -> 0`` the model is singular.
+
+Input bound: a curve of curvature ``kappa`` needs the steady-state steering angle of
+:func:`steady_state_on_curve` to be driven on the centre line. When the road's sharpest curve needs
+more than ``u_max``, no controller can follow it within the bound: the experiment warns
+(:class:`BeyondInputBoundWarning`) and marks the records (``steering_demand``,
+``beyond_input_bound``).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from difflib import get_close_matches
@@ -45,14 +60,15 @@ import numpy as np
 from controllers.compositions import Composition, check_composition_name, make_composition
 from controllers.f0_bound import a_max_from_f0, f0_state_bound, parse_f0_bound
 from controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
-from experiments.metrics import first_time, trajectory_metrics
+from experiments.metrics import empty_metrics, first_time, trajectory_metrics
+from prevlane._validation import finite_float, is_real, positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError, UnknownKeyError
 from prevlane.plants import bicycle
 from prevlane.plants.bicycle import BicycleParams, LateralState
-from prevlane.sim import SimulationConfig, Trajectory, simulate
+from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
-from roads import Road, load_road, make_road
+from roads import ROAD_GENERATORS, Road, load_road, make_road
 from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
 from roads.preview import RoadCurvatureSignal
 
@@ -64,8 +80,11 @@ __all__ = [
     "MAX_DURATION",
     "PAPER_U_MAX",
     "ROAD_DEFAULTS",
+    "V0_MIN",
+    "BeyondInputBoundWarning",
     "LaneKeepingExperiment",
     "RoadCurvatureSignal",
+    "steady_state_on_curve",
 ]
 
 #: Every composition name (:data:`controllers.compositions.COMPOSITIONS`).
@@ -81,15 +100,43 @@ MAX_DURATION = 120.0
 #: ``first_violation_time`` (``|y| > y_max``) it ignores rounding at the edge (a filter holding
 #: the car at ``y_max`` may read ``y_max + 1e-16``).
 DEPARTURE_TOL = 1e-6
+#: Lowest speed (m/s) of the linear bicycle model (see the module docstring).
+V0_MIN = 1.0
 
 
-def _positive(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise ConfigurationError(f"{name} must be a number > 0, got {value!r}")
-    number = float(value)
-    if not (math.isfinite(number) and number > 0.0):
-        raise ConfigurationError(f"{name} must be finite and > 0, got {number}")
-    return number
+class BeyondInputBoundWarning(UserWarning):
+    """The road has a curve that needs more steady-state steering than ``u_max`` allows."""
+
+
+def steady_state_on_curve(params: BicycleParams, kappa: float) -> tuple[np.ndarray, float]:
+    """The state ``x`` (4,) and steering angle ``u`` (rad) that hold the linear bicycle on a curve
+    of constant curvature ``kappa`` (1/m, > 0 to the left) at ``params.v0`` with ``y = 0``.
+
+    Solves ``A x + B u + Bd d = 0`` with ``d = r_d = v0 kappa`` and ``C x = 0`` (n + 1 equations
+    in ``x`` and ``u``) from the model's matrices.
+    """
+    kappa = finite_float("kappa", kappa)
+    n = len(LateralState)
+    lhs = np.zeros((n + 1, n + 1))
+    lhs[:n, :n] = params.A
+    lhs[:n, n:] = params.B
+    lhs[n, :n] = params.C[0]
+    rhs = np.zeros(n + 1)
+    rhs[:n] = -params.Bd[:, 0] * params.v0 * kappa
+    solution = np.linalg.solve(lhs, rhs)
+    return solution[:n], float(solution[n])
+
+
+def _road_key(road: str) -> str:
+    """The canonical generator name (as :func:`roads.make_road` matches it)."""
+    return road.strip().lower().replace("_", "-")
+
+
+def _takes_seed(road: str) -> bool:
+    """Whether the road generator ``road`` is random (takes a seed); unknown names: True (the
+    generator lookup reports them)."""
+    generator = ROAD_GENERATORS.get(_road_key(road))
+    return generator is None or "seed" in inspect.signature(generator).parameters
 
 
 @dataclass(frozen=True)
@@ -106,6 +153,13 @@ class LaneKeepingExperiment:
     ``"state-bounds"``, ``"trajectory"`` or ``F0_max`` in N (:mod:`controllers.f0_bound`);
     ``nu_max`` (m/s), ``r_max`` (rad/s): the state bounds of ``"state-bounds"`` (None: the
     largest ``|nu|``, ``|r|`` of the LQR-alone run on the road).
+
+    Every parameter is checked at construction (before any run); a bad one raises
+    :class:`~prevlane.errors.ConfigurationError` naming it: ``v0 >= V0_MIN``; ``dt``,
+    ``duration``, ``preview_horizon``, ``preview_step`` as :class:`prevlane.sim.SimulationConfig`
+    (finite and > 0, the step dividing the horizon, the horizon exceeding ``dt``, the duration at
+    least ``dt``); ``road_seed`` only for a random road. A road whose sharpest curve needs more
+    steering than some ``u_max`` gives a :class:`BeyondInputBoundWarning`.
     """
 
     road: str | None = None
@@ -116,7 +170,7 @@ class LaneKeepingExperiment:
     u_max_values: tuple[float, ...] = PAPER_U_MAX
     filters: tuple[str, ...] = DEFAULT_FILTERS
     alpha: float = DEFAULT_GAMMA
-    dt: float = 0.01
+    dt: float = DEFAULT_DT
     duration: float | None = None
     preview_horizon: float = 3.0
     preview_step: float = 0.01
@@ -127,15 +181,31 @@ class LaneKeepingExperiment:
 
     def __post_init__(self) -> None:
         if self.road_file is not None:
-            if self.road is not None or self.road_seed is not None or self.road_params:
+            if self.road_seed is not None:
                 raise ConfigurationError(
-                    f"give either road_file or road/road_seed/road_params, not both (got "
+                    f"road_seed ({self.road_seed!r}) does not apply to a road file "
+                    f"(road_file={self.road_file!r}): a road file is not random"
+                )
+            if self.road is not None or self.road_params:
+                raise ConfigurationError(
+                    f"give either road_file or road/road_params, not both (got "
                     f"road_file={self.road_file!r}, road={self.road!r}, "
-                    f"road_seed={self.road_seed!r}, road_params={self.road_params!r})"
+                    f"road_params={self.road_params!r})"
                 )
             object.__setattr__(self, "road_file", str(self.road_file))
         elif self.road is None:
             object.__setattr__(self, "road", DEFAULT_ROAD)
+        if (
+            self.road_file is None
+            and self.road_seed is not None
+            and isinstance(self.road, str)
+            and not _takes_seed(self.road)
+        ):
+            raise ConfigurationError(
+                f"road_seed ({self.road_seed!r}) does not apply to road {self.road!r}, which is "
+                f"not random; leave road_seed unset (random roads: "
+                f"{[n for n in ROAD_GENERATORS if _takes_seed(n)]})"
+            )
         if self.road_params is not None:
             if not isinstance(self.road_params, Mapping):
                 raise ConfigurationError(
@@ -143,29 +213,40 @@ class LaneKeepingExperiment:
                     f"{self.road_params!r}"
                 )
             object.__setattr__(self, "road_params", MappingProxyType(dict(self.road_params)))
-        object.__setattr__(self, "v0", _positive("v0", self.v0))
+        v0 = positive_float("v0", self.v0)
+        if v0 < V0_MIN:
+            raise ConfigurationError(
+                f"v0 must be >= {V0_MIN:g} m/s for the linear bicycle model (its slip angles "
+                f"divide by v0), got {v0:g} m/s"
+            )
+        object.__setattr__(self, "v0", v0)
         values = self.u_max_values
-        if isinstance(values, int | float):
+        if is_real(values):
             values = (values,)
+        if isinstance(values, str) or not hasattr(values, "__iter__"):
+            raise ConfigurationError(
+                f"u_max_values must be a sequence of steering bounds > 0 (rad), got {values!r}"
+            )
+        values = tuple(values)
         if not values:
             raise ConfigurationError("u_max_values must hold at least one bound (rad)")
-        object.__setattr__(self, "u_max_values", tuple(_positive("u_max", u) for u in values))
+        object.__setattr__(self, "u_max_values", tuple(positive_float("u_max", u) for u in values))
         if isinstance(self.filters, str) or not self.filters:
             raise ConfigurationError(
                 f"filters must be a non-empty sequence of names among {FILTERS}, "
                 f"got {self.filters!r}"
             )
         object.__setattr__(self, "filters", tuple(check_composition_name(f) for f in self.filters))
-        object.__setattr__(self, "alpha", _positive("alpha", self.alpha))
+        object.__setattr__(self, "alpha", positive_float("alpha", self.alpha))
         if self.duration is not None:
-            object.__setattr__(self, "duration", _positive("duration", self.duration))
+            object.__setattr__(self, "duration", positive_float("duration", self.duration))
         if not isinstance(self.lqr, LqrWeights):
             raise ConfigurationError(f"lqr must be an LqrWeights, got {self.lqr!r}")
         object.__setattr__(self, "f0_bound", parse_f0_bound(self.f0_bound))
         for name in ("nu_max", "r_max"):
             value = getattr(self, name)
             if value is not None:
-                if isinstance(value, bool) or not isinstance(value, int | float):
+                if not is_real(value):
                     raise ConfigurationError(f"{name} must be a number >= 0 or None, got {value!r}")
                 if not (math.isfinite(value) and value >= 0.0):
                     raise ConfigurationError(f"{name} must be finite and >= 0, got {value}")
@@ -174,6 +255,17 @@ class LaneKeepingExperiment:
         _ = self.road_geometry
         _ = self.params
         self.config()
+        beyond = [u for u in self.u_max_values if u < self.steering_demand]
+        if beyond:
+            warnings.warn(
+                f"road {self.road_label} needs a steady-state steering angle of "
+                f"{self.steering_demand:.3g} rad (max |kappa| = "
+                f"{self.road_geometry.profile.max_abs_curvature:.3g} 1/m at v0 = {self.v0:g} m/s), "
+                f"more than u_max = {', '.join(f'{u:g}' for u in beyond)} rad: no controller can "
+                f"follow it within the input bound",
+                BeyondInputBoundWarning,
+                stacklevel=3,
+            )
 
     # -- construction from a mapping ------------------------------------------------------------
 
@@ -219,8 +311,7 @@ class LaneKeepingExperiment:
             return {}
         if self.road_params is not None:
             return dict(self.road_params)
-        key = self.road.strip().lower().replace("_", "-")
-        return dict(ROAD_DEFAULTS.get(key, {}))
+        return dict(ROAD_DEFAULTS.get(_road_key(self.road), {}))
 
     @property
     def road_label(self) -> str:
@@ -271,6 +362,14 @@ class LaneKeepingExperiment:
     def r_d_max(self) -> float:
         """``v0 max |kappa|`` of the road (rad/s)."""
         return self.v0 * self.road_geometry.profile.max_abs_curvature
+
+    @cached_property
+    def steering_demand(self) -> float:
+        """The steady-state steering angle (rad) of the road's sharpest curve at ``v0``
+        (:func:`steady_state_on_curve` at ``max |kappa|``): the least ``u_max`` that can hold
+        the car on the centre line there."""
+        kappa = self.road_geometry.profile.max_abs_curvature
+        return abs(steady_state_on_curve(self.params, kappa)[1])
 
     # -- the LQR-alone reference run and the F0 bound ---------------------------------------------
 
@@ -355,6 +454,8 @@ class LaneKeepingExperiment:
             "f0_nu_max": nu if self.f0_bound == "state-bounds" else None,
             "f0_r_max": r if self.f0_bound == "state-bounds" else None,
             "r_d_max": self.r_d_max,
+            "steering_demand": self.steering_demand,
+            "beyond_input_bound": self.steering_demand > u_max,
             "a_max": self.a_max(u_max) if name == "standard" else None,
             "lqr_q": list(self.lqr.q),
             "lqr_r": self.lqr.r,
@@ -362,21 +463,25 @@ class LaneKeepingExperiment:
         }
 
     def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
-        """One record (metrics and parameters) and its trajectory (None if infeasible)."""
+        """One record (metrics and parameters) and its trajectory (None if infeasible).
+
+        Every record has the same keys. ``feasible``: the filter met its condition at every step
+        (None for ``none``, which has no filter); ``reason``: why not, when the run was not
+        simulated (``"a_max <= 0"``: the standard CBF has no authority at this ``u_max``; then
+        the metrics are None).
+        """
         name = check_composition_name(name)
-        u_max = _positive("u_max", u_max)
+        u_max = positive_float("u_max", u_max)
         record = self.base_record(name, u_max)
         if name == "standard" and record["a_max"] <= 0.0:
-            record.update(
-                feasible=False,
-                reason=f"a_max = {record['a_max']:.4g} m/s^2 <= 0: F0_max = "
-                f"{self.f0_max:.0f} N exceeds Cf u_max = {self.params.Cf * u_max:.0f} N",
-            )
+            record.update(feasible=False, reason="a_max <= 0", **empty_metrics(),
+                          departure_time=None)  # fmt: skip
             return record, None
         traj = self.run_trajectory(name, u_max)
         y_max = self.params.y_max
         metrics = trajectory_metrics(traj, y_max)
-        record.update(feasible=metrics["infeasible_steps"] == 0, reason=None, **metrics)
+        feasible = None if name == "none" else metrics["infeasible_steps"] == 0
+        record.update(feasible=feasible, reason=None, **metrics)
         record["departure_time"] = first_time(traj.t, np.abs(traj.y) > y_max + DEPARTURE_TOL)
         return record, traj
 

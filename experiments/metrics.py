@@ -38,6 +38,12 @@ SAFE_TOL = 1e-3
 VIOLATION_TOL = 1e-9
 
 
+def empty_metrics() -> dict[str, None]:
+    """Every metric of :data:`METRIC_NAMES` as None: the record of a run that was not simulated
+    has the same keys as the others."""
+    return dict.fromkeys(METRIC_NAMES)
+
+
 def first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
     """First ``t`` where ``mask`` holds, or None."""
     hits = np.flatnonzero(mask)

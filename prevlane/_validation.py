@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Mapping
 from difflib import get_close_matches
 
@@ -13,6 +15,35 @@ from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError, Unkn
 def _describe(value: object) -> str:
     text = repr(value)
     return text if len(text) <= 80 else text[:77] + "..."
+
+
+def is_real(value: object) -> bool:
+    """True for a real number: a python ``int`` or ``float``, a numpy integer or floating scalar
+    (``np.int64(10)``, ``np.float32(0.5)``) or a 0-d array of one. False for ``bool`` (a flag,
+    not a quantity), complex numbers, strings and everything else."""
+    if isinstance(value, bool | np.bool_):
+        return False
+    if isinstance(value, numbers.Real):
+        return True
+    return isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf"
+
+
+def real_float(name: str, value: object, allowed: str) -> float:
+    """``value`` as a float if :func:`is_real`, else :class:`ConfigurationError` saying ``name``
+    must be ``allowed`` (the float may still be NaN or infinite)."""
+    if not is_real(value):
+        raise ConfigurationError(
+            f"{name} must be {allowed}, got {_describe(value)} ({type(value).__name__})"
+        )
+    return float(value)  # type: ignore[arg-type]
+
+
+def finite_float(name: str, value: object) -> float:
+    """Return ``value`` (a real number, see :func:`is_real`) as a finite float."""
+    number = real_float(name, value, "a finite number")
+    if not math.isfinite(number):
+        raise NonFiniteError(f"{name} must be finite, got {number}")
+    return number
 
 
 def as_float_array(name: str, value: object, ndim: int) -> np.ndarray:
@@ -41,12 +72,9 @@ def expect_shape(name: str, array: np.ndarray, shape: tuple[int, ...], meaning: 
 
 
 def positive_float(name: str, value: object) -> float:
-    """Return ``value`` as a finite float > 0."""
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name} must be a number > 0, got {_describe(value)}") from exc
-    if not np.isfinite(number):
+    """Return ``value`` (a real number, see :func:`is_real`) as a finite float > 0."""
+    number = real_float(name, value, "a number > 0")
+    if not math.isfinite(number):
         raise NonFiniteError(f"{name} must be finite and > 0, got {number}")
     if number <= 0.0:
         raise ConfigurationError(f"{name} must be > 0, got {number}")
@@ -56,14 +84,17 @@ def positive_float(name: str, value: object) -> float:
 def positive_vector(name: str, value: object, size: int) -> np.ndarray:
     """Return ``value`` as a read-only float vector of ``size`` entries, each finite and > 0.
 
-    A scalar is broadcast to all entries.
+    A scalar is broadcast to all entries. Entries must be real numbers (no bools, no strings).
     """
     try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
+        given = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting
+        given = None
+    if given is None or given.dtype.kind not in "iuf":
         raise ConfigurationError(
             f"{name} must be a number or {size} numbers > 0, got {_describe(value)}"
-        ) from exc
+        )
+    array = np.array(given, dtype=float)
     if array.ndim == 0:
         array = np.full(size, float(array))
     if array.shape != (size,):

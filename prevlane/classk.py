@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from prevlane._validation import _describe
+from prevlane._validation import _describe, is_real
 from prevlane.errors import ClassKError
 
 #: Default gain of ``alpha(h) = gamma * h`` (1/s). Larger values let the filter act later and
@@ -25,13 +25,17 @@ class LinearClassK:
 
     def __post_init__(self) -> None:
         gamma = self.gamma
-        if isinstance(gamma, bool) or not isinstance(gamma, int | float):
-            raise ClassKError(f"alpha gain gamma must be a number > 0, got {_describe(gamma)}")
+        if not is_real(gamma):
+            raise ClassKError(
+                f"alpha gain gamma must be a number > 0 (int or float), got {_describe(gamma)} "
+                f"({type(gamma).__name__})"
+            )
+        gamma = float(gamma)
         if not math.isfinite(gamma) or gamma <= 0.0:
             raise ClassKError(
                 f"alpha gain gamma must be finite and > 0 for a class-K function, got {gamma}"
             )
-        object.__setattr__(self, "gamma", float(gamma))
+        object.__setattr__(self, "gamma", gamma)
 
     def __call__(self, h: float) -> float:
         return self.gamma * h
@@ -40,19 +44,21 @@ class LinearClassK:
 def as_class_k(alpha: float | Callable[[float], float] | None) -> Callable[[float], float]:
     """Return ``alpha`` as a validated extended class-K function.
 
-    A number is the gain of :class:`LinearClassK`; ``None`` gives :data:`DEFAULT_GAMMA`. A
-    callable must map floats to finite floats, vanish at 0 and be strictly increasing on probe
-    points spanning both signs (extended class-K: the filter evaluates it at ``h < 0`` too).
+    A real number (python or numpy, not bool) is the gain of :class:`LinearClassK`; ``None``
+    gives :data:`DEFAULT_GAMMA`. A callable must map floats to finite floats, vanish at 0 and be
+    strictly increasing on probe points spanning both signs (extended class-K: the filter
+    evaluates it at ``h < 0`` too).
     """
     if alpha is None:
         return LinearClassK()
     if isinstance(alpha, LinearClassK):
         return alpha
-    if isinstance(alpha, int | float) and not isinstance(alpha, bool):
-        return LinearClassK(float(alpha))
+    if is_real(alpha):
+        return LinearClassK(float(alpha))  # type: ignore[arg-type]
     if not callable(alpha):
         raise ClassKError(
-            f"alpha must be a gain > 0 or a class-K callable alpha(h), got {_describe(alpha)}"
+            f"alpha must be a gain > 0 (int or float) or a class-K callable alpha(h), got "
+            f"{_describe(alpha)} ({type(alpha).__name__})"
         )
     try:
         values = [float(alpha(h)) for h in _PROBES]

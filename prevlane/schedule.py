@@ -16,10 +16,11 @@ identical samples.
 from __future__ import annotations
 
 import math
+import numbers
 
 import numpy as np
 
-from prevlane._validation import positive_float
+from prevlane._validation import finite_float, positive_float
 from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.signals import Signal
@@ -60,14 +61,12 @@ class PreviewSchedule:
         if not isinstance(grid, PreviewGrid):
             raise ShapeError(f"grid must be a prevlane.PreviewGrid, got {type(grid).__name__}")
         self.dt = positive_float("dt", dt)
-        if not (isinstance(t0, int | float) and math.isfinite(t0)):
-            raise ConfigurationError(f"t0 must be a finite number (s), got {t0!r}")
-        if isinstance(n_steps, bool) or not isinstance(n_steps, int) or n_steps < 1:
+        self.t0 = finite_float("t0", t0)
+        if isinstance(n_steps, bool) or not isinstance(n_steps, numbers.Integral) or n_steps < 1:
             raise ConfigurationError(f"n_steps must be an integer >= 1, got {n_steps!r}")
         self.signal = signal
         self.grid = grid
-        self.t0 = float(t0)
-        self.n_steps = n_steps
+        self.n_steps = int(n_steps)
         self.ratio = uniform_ratio(grid, self.dt)
         cells = grid.n_samples - 1
         if self.ratio is not None:

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 from scipy.linalg import expm
 
-from prevlane._validation import positive_float
-from prevlane.errors import ConfigurationError, ShapeError
+from prevlane._validation import finite_float, positive_float, positive_vector
+from prevlane.errors import ConfigurationError, NonFiniteError, PreviewError, ShapeError
 from prevlane.filter import SafetyFilter
 from prevlane.prediction import augmented_matrix
 from prevlane.preview import Preview, PreviewGrid
@@ -31,6 +31,12 @@ from prevlane.system import LinearSystem
 
 #: ``legacy(t, x, preview) -> u``: the controller whose input the filter modifies.
 LegacyController = Callable[[float, np.ndarray, Preview], Any]
+
+#: Default control period (s) of the library, the lane-keeping experiment, the environment and
+#: the command line (100 Hz). Import it rather than restating the value.
+DEFAULT_DT = 0.01
+#: A barrier's ``period`` matches the loop's ``dt`` when they differ by at most this, relative.
+PERIOD_RTOL = 1e-12
 
 
 class ExactStepper:
@@ -66,11 +72,15 @@ class ExactStepper:
 class SimulationConfig:
     """Timing of a closed-loop run (all in s).
 
-    ``dt``: control period; ``duration``: simulated time (``round(duration / dt)`` steps);
-    ``preview_horizon`` and ``preview_step``: the preview grid ``0, step, ..., horizon``.
+    ``dt``: control period (default :data:`DEFAULT_DT`); ``duration``: simulated time
+    (``round(duration / dt)`` steps), at least one period; ``preview_horizon`` and
+    ``preview_step``: the preview grid ``0, step, ..., horizon``. The horizon must be a whole
+    multiple of the step and exceed ``dt`` (the preview reaches past the next control instant).
+    Each value must be a finite real number > 0; a bad one raises
+    :class:`~prevlane.errors.ConfigurationError` naming it.
     """
 
-    dt: float = 1e-3
+    dt: float = DEFAULT_DT
     duration: float = 20.0
     preview_horizon: float = 2.0
     preview_step: float = 0.01
@@ -78,10 +88,25 @@ class SimulationConfig:
     def __post_init__(self) -> None:
         for name in ("dt", "duration", "preview_horizon", "preview_step"):
             object.__setattr__(self, name, positive_float(name, getattr(self, name)))
-        if self.preview_step > self.preview_horizon:
+        dt, horizon, step = self.dt, self.preview_horizon, self.preview_step
+        if step > horizon:
             raise ConfigurationError(
-                f"preview_step ({self.preview_step} s) must not exceed preview_horizon "
-                f"({self.preview_horizon} s)"
+                f"preview_step ({step} s) must not exceed preview_horizon ({horizon} s)"
+            )
+        try:
+            PreviewGrid.uniform(horizon, step)
+        except PreviewError as exc:
+            raise ConfigurationError(
+                f"preview_step ({step} s) must divide preview_horizon ({horizon} s) into whole "
+                f"steps, got {horizon / step:.6g} steps"
+            ) from exc
+        if horizon <= dt:
+            raise ConfigurationError(
+                f"preview_horizon ({horizon} s) must exceed the control period dt ({dt} s)"
+            )
+        if self.duration < dt:
+            raise ConfigurationError(
+                f"duration ({self.duration} s) must be at least one control period dt ({dt} s)"
             )
 
     @property
@@ -126,6 +151,29 @@ class Trajectory:
         return self.t.size
 
 
+def _check_filter(safety_filter: Any, system: LinearSystem, dt: float) -> None:
+    """Raise unless ``safety_filter`` is a filter on ``system`` built for the period ``dt``."""
+    if not (hasattr(safety_filter, "step") and hasattr(safety_filter, "barrier")):
+        raise ConfigurationError(
+            f"safety_filter must be a SafetyFilter (wrap a barrier as SafetyFilter(barrier)), "
+            f"got {type(safety_filter).__name__}"
+        )
+    barrier = safety_filter.barrier
+    if barrier.system is not system:
+        raise ConfigurationError("safety_filter must be built on the same LinearSystem instance")
+    for owner in (safety_filter, barrier):
+        period = getattr(owner, "period", None)
+        if period is None:
+            continue
+        name = f"{type(owner).__name__}.period"
+        period = positive_float(name, period)
+        if abs(period - dt) > PERIOD_RTOL * dt:
+            raise ConfigurationError(
+                f"{name} ({period} s) must equal the loop's control period dt ({dt} s): "
+                f"it predicts the state one period ahead; build it with period = dt"
+            )
+
+
 def simulate(
     system: LinearSystem,
     x0: Any,
@@ -138,28 +186,41 @@ def simulate(
 ) -> Trajectory:
     """Run the sampled-data closed loop for ``config.n_steps`` control periods.
 
-    ``x0`` (n,): initial state; ``disturbance``: a :class:`prevlane.signals.Signal` or callable
-    ``d(t)``; ``legacy(t, x, preview)`` gives the legacy input; ``safety_filter`` modifies it
-    (None: the legacy input is applied, saturated to ``u_max`` if given). ``u_max`` defaults to
-    the filter's bound.
+    ``x0`` (n,): initial state, finite; ``disturbance``: a :class:`prevlane.signals.Signal` or
+    callable ``d(t)``; ``legacy(t, x, preview)`` gives the legacy input (m,), which must be
+    finite; ``safety_filter`` (a :class:`~prevlane.filter.SafetyFilter`) modifies it (None: the
+    legacy input is applied, saturated to ``u_max`` if given). A barrier with a ``period`` (s),
+    such as :class:`prevlane.sampled.SampledPreviewCBF`, must have been built for this loop:
+    ``period == config.dt``. ``u_max`` (scalar or (m,), > 0) defaults to the filter's bound.
+    ``t0``: time of the first step (s).
+
+    Bad inputs raise :class:`~prevlane.errors.ConfigurationError` before the run; a legacy
+    controller returning NaN or infinity raises :class:`~prevlane.errors.NonFiniteError` naming
+    the step.
     """
+    t0 = finite_float("t0", t0)
     signal = as_signal(disturbance)
     if signal.n_disturbances != system.n_disturbances:
         raise ShapeError(
             f"disturbance gives {signal.n_disturbances} value(s) per time but Bd has "
             f"{system.n_disturbances} column(s)"
         )
-    x = np.array(x0, dtype=float)
+    try:
+        x = np.array(x0, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"x0 must be a numeric array of shape ({system.n_states},)") from exc
     if x.shape != (system.n_states,):
         raise ShapeError(f"x0 must have shape ({system.n_states},), got {x.shape}")
-    if safety_filter is not None and safety_filter.barrier.system is not system:
-        raise ConfigurationError("safety_filter must be built on the same LinearSystem instance")
+    if not np.all(np.isfinite(x)):
+        raise NonFiniteError(f"x0 must be finite (the initial state), got {x.tolist()}")
+    if safety_filter is not None:
+        _check_filter(safety_filter, system, config.dt)
     if u_max is None and safety_filter is not None:
         bound = safety_filter.barrier.u_max
     elif u_max is None:
         bound = np.full(system.n_inputs, np.inf)
     else:
-        bound = np.broadcast_to(np.asarray(u_max, dtype=float), (system.n_inputs,))
+        bound = positive_vector("u_max", u_max, system.n_inputs)
     stepper = ExactStepper(system, config.dt)
     grid = config.grid
     K, n, m = config.n_steps, system.n_states, system.n_inputs
@@ -180,11 +241,18 @@ def simulate(
         raw = np.asarray(legacy(tk, x, preview), dtype=float).reshape(-1)
         if raw.shape != (m,):
             raise ShapeError(f"legacy controller must return {m} input(s), got shape {raw.shape}")
+        # one float per step for the usual single input; the filter takes it as is
+        legacy_input = float(raw[0]) if m == 1 else raw
+        if not (math.isfinite(legacy_input) if m == 1 else np.isfinite(raw).all()):
+            raise NonFiniteError(
+                f"the legacy controller returned a non-finite input at t = {tk:.6g} s "
+                f"(step {k}): {raw.tolist()}"
+            )
         legacy_u[k] = raw
         if filter_step is None:
             u = np.clip(raw, -bound, bound)
         else:
-            res = filter_step(x, preview, float(raw[0]) if m == 1 else raw)
+            res = filter_step(x, preview, legacy_input)
             results.append((res.h_up, res.h_lo, res.stopping_time, res.intervened, res.feasible,
                             res.status, res.solve_time))  # fmt: skip
             u = res.u

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
+from prevlane._validation import is_real
 from roads.errors import RoadParameterError
 
 
@@ -19,13 +20,13 @@ def _fail(name: str, message: str) -> RoadParameterError:
 
 
 def finite_float(name: str, value: object) -> float:
-    """Return ``value`` as a finite float (booleans are rejected)."""
-    if isinstance(value, bool):
-        raise _fail(name, f"must be a finite number, got {value!r}")
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise _fail(name, f"must be a finite number, got {describe(value)}") from exc
+    """Return ``value`` as a finite float: a python or numpy real number (``np.float32(80)``);
+    booleans, strings and complex numbers are rejected."""
+    if not is_real(value):
+        raise _fail(
+            name, f"must be a finite number, got {describe(value)} ({type(value).__name__})"
+        )
+    number = float(value)  # type: ignore[arg-type]
     if not math.isfinite(number):
         raise _fail(name, f"must be a finite number, got {number}")
     return number
@@ -48,13 +49,13 @@ def nonnegative_float(name: str, value: object) -> float:
 
 
 def positive_int(name: str, value: object) -> int:
-    """Return ``value`` as an int >= 1 (integral floats such as ``2.0`` are accepted)."""
-    if isinstance(value, bool):
-        raise _fail(name, f"must be an integer >= 1, got {value!r}")
-    try:
-        number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError) as exc:
-        raise _fail(name, f"must be an integer >= 1, got {describe(value)}") from exc
+    """Return ``value`` as an int >= 1 (integral floats such as ``2.0`` and numpy integers are
+    accepted; booleans and strings are not)."""
+    if not is_real(value):
+        raise _fail(
+            name, f"must be an integer >= 1, got {describe(value)} ({type(value).__name__})"
+        )
+    number = float(value)  # type: ignore[arg-type]
     if not math.isfinite(number) or number != int(number) or number < 1:
         raise _fail(name, f"must be an integer >= 1, got {describe(value)}")
     return int(number)

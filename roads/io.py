@@ -20,12 +20,16 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
 from collections.abc import Mapping
 from difflib import get_close_matches
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from prevlane._validation import is_real
 from roads._checks import describe
 from roads.errors import RoadError, RoadFileError
 from roads.geometry import Road
@@ -72,8 +76,11 @@ def _unknown(where: str, given: Mapping[str, Any], valid: tuple[str, ...], prefi
 
 
 def _number(field: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise RoadFileError(f"{field} must be a number, got {describe(value)}", field=field)
+    if not is_real(value):
+        raise RoadFileError(
+            f"{field} must be a number, got {describe(value)} ({type(value).__name__})",
+            field=field,
+        )
     number = float(value)
     if not math.isfinite(number):
         raise RoadFileError(f"{field} must be finite, got {number}", field=field)
@@ -81,7 +88,9 @@ def _number(field: str, value: Any) -> float:
 
 
 def _numbers(field: str, value: Any) -> list[float]:
-    if not isinstance(value, list | tuple):
+    if not isinstance(value, list | tuple) and not (
+        isinstance(value, np.ndarray) and value.ndim == 1
+    ):
         raise RoadFileError(
             f"{field} must be a list of numbers, got {describe(value)}", field=field
         )
@@ -127,11 +136,11 @@ def road_from_dict(data: Mapping[str, Any]) -> Road:
         options["lane_width"] = _number("lane_width", data["lane_width"])
     if "n_lanes" in data:
         n_lanes = data["n_lanes"]
-        if isinstance(n_lanes, bool) or not isinstance(n_lanes, int):
+        if isinstance(n_lanes, bool) or not isinstance(n_lanes, numbers.Integral):
             raise RoadFileError(
                 f"n_lanes must be an integer >= 1, got {describe(n_lanes)}", field="n_lanes"
             )
-        options["n_lanes"] = n_lanes
+        options["n_lanes"] = int(n_lanes)
     if "name" in data:
         if not isinstance(data["name"], str):
             raise RoadFileError(

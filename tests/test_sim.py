@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from prevlane import ConfigurationError, PreviewCBF, SafetyFilter, ShapeError
+from prevlane import ConfigurationError, NonFiniteError, PreviewCBF, SafetyFilter, ShapeError
 from prevlane.plants import exoskeleton as exo
+from prevlane.sampled import SampledPreviewCBF
 from prevlane.signals import SampledSignal, as_signal
-from prevlane.sim import ExactStepper, SimulationConfig, simulate
+from prevlane.sim import DEFAULT_DT, ExactStepper, SimulationConfig, simulate
 from prevlane.system import LinearSystem
 
 
@@ -92,3 +95,115 @@ def test_bad_simulation_inputs_name_the_parameter():
     with pytest.raises(ShapeError, match="disturbance"):
         simulate(system, np.zeros(2), lambda t: np.zeros((np.size(t), 2)),
                  lambda t, x, p: [0.0], SimulationConfig(duration=0.01))  # fmt: skip
+
+
+# -- the loop's period, non-finite inputs -----------------------------------------------------
+
+
+class _HeldPreviewCBF(PreviewCBF):
+    """A barrier of another class that declares the control period it was built for."""
+
+    def __init__(self, system, y_max, u_max, period):
+        super().__init__(system, y_max, u_max)
+        self.period = period
+
+
+@pytest.mark.parametrize(
+    ("make_barrier", "period", "dt"),
+    [
+        (SampledPreviewCBF, 0.01, 0.05),
+        (SampledPreviewCBF, 0.05, 0.01),
+        (_HeldPreviewCBF, 0.02, 0.01),
+    ],
+    ids=["sampled-10ms-in-50ms", "sampled-50ms-in-10ms", "any-barrier-with-period"],
+)
+def test_barrier_period_must_equal_the_loop_dt(make_barrier, period, dt):
+    """A barrier built for one control period in a loop of another would be unsafe unflagged:
+    rejected before the run, naming both values."""
+    system = exo.joint_system()
+    flt = SafetyFilter(make_barrier(system, 0.2, 1.2, period=period))
+    config = SimulationConfig(dt=dt, duration=0.5, preview_horizon=3.0, preview_step=0.05)
+    with pytest.raises(ConfigurationError, match=rf"period \({period} s\).*dt \({dt} s\)"):
+        simulate(system, np.zeros(2), exo.interaction_torque, lambda t, x, p: [0.0], config, flt)
+
+
+def test_barrier_period_equal_to_dt_up_to_rounding_runs():
+    system = exo.joint_system()
+    flt = SafetyFilter(SampledPreviewCBF(system, 0.2, 1.2, period=0.1 + 0.2 - 0.3 + 0.01))
+    config = SimulationConfig(dt=0.01, duration=0.05)
+    traj = simulate(system, np.zeros(2), exo.interaction_torque, lambda t, x, p: [0.0], config, flt)
+    assert traj.n_steps == 5 and np.all(traj.feasible)
+
+
+def test_a_barrier_passed_as_the_filter_is_named():
+    system = exo.joint_system()
+    with pytest.raises(ConfigurationError, match=r"^safety_filter must be a SafetyFilter"):
+        simulate(system, np.zeros(2), exo.interaction_torque, lambda t, x, p: [0.0],
+                 SimulationConfig(duration=0.05), PreviewCBF(system, 0.2, 1.2))  # fmt: skip
+
+
+def test_default_control_period_is_the_experiments():
+    """One default dt, 10 ms, for the library and the lane-keeping experiment."""
+    from experiments.lane_keeping import LaneKeepingExperiment
+
+    assert DEFAULT_DT == 0.01
+    assert SimulationConfig().dt == DEFAULT_DT
+    assert LaneKeepingExperiment.__dataclass_fields__["dt"].default == DEFAULT_DT
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_x0_is_rejected_before_the_run(bad):
+    system = exo.joint_system()
+    calls = []
+
+    def legacy(t, x, p):
+        calls.append(t)
+        return [0.0]
+
+    with pytest.raises(NonFiniteError, match=r"^x0 must be finite"):
+        simulate(system, [bad, 0.0], exo.interaction_torque, legacy,
+                 SimulationConfig(duration=0.05))  # fmt: skip
+    assert calls == []  # before any step
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+@pytest.mark.parametrize("filtered", [False, True], ids=["no-filter", "filter"])
+def test_non_finite_legacy_input_names_the_controller_and_the_step(bad, filtered):
+    system = exo.joint_system()
+    flt = SafetyFilter(SampledPreviewCBF(system, 0.2, 1.2, period=0.01)) if filtered else None
+
+    def legacy(t, x, p):
+        return [bad if t > 0.015 else 0.0]
+
+    pattern = r"^the legacy controller returned a non-finite input at t = 0\.02 s \(step 2\)"
+    with pytest.raises(NonFiniteError, match=pattern):
+        simulate(system, np.zeros(2), exo.interaction_torque, legacy,
+                 SimulationConfig(dt=0.01, duration=0.1), flt)  # fmt: skip
+
+
+def test_non_finite_legacy_input_with_two_inputs():
+    system = LinearSystem([[0.0, 1.0], [-2.0, -2.0]], [[0.0, 0.0], [1.0, 0.5]], [[0.0], [1.0]],
+                          [[1.0, 0.0]])  # fmt: skip
+    with pytest.raises(NonFiniteError, match=r"at t = 0 s \(step 0\): \[0\.0, nan\]"):
+        simulate(system, np.zeros(2), np.sin, lambda t, x, p: [0.0, math.nan],
+                 SimulationConfig(duration=0.05))  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"preview_horizon": 3.0, "preview_step": 0.07}, r"^preview_step \(0\.07 s\) must divide "
+                                                         r"preview_horizon \(3\.0 s\)"),
+        ({"dt": 5.0, "preview_horizon": 3.0}, r"^preview_horizon \(3\.0 s\) must exceed the "
+                                              r"control period dt \(5\.0 s\)"),
+        ({"dt": 0.5, "preview_horizon": 0.5, "preview_step": 0.5}, r"must exceed the control "
+                                                                   r"period dt \(0\.5 s\)"),
+        ({"dt": 0.5, "duration": 0.2, "preview_horizon": 3.0}, r"^duration \(0\.2 s\) must be "
+                                                               r"at least one control period"),
+    ],
+    ids=["step-not-dividing-horizon", "dt-beyond-horizon", "dt-equal-horizon",
+         "dt-beyond-duration"],  # fmt: skip
+)
+def test_inconsistent_timing_is_rejected(kwargs, pattern):
+    with pytest.raises(ConfigurationError, match=pattern):
+        SimulationConfig(**kwargs)

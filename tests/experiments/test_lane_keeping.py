@@ -7,6 +7,9 @@ brief allows; measured margins are about 1e-14 m at 10 ms and 2e-9 m at 1 ms).
 from __future__ import annotations
 
 import json
+import math
+import re
+import warnings
 
 import matplotlib.image as mpimg
 import numpy as np
@@ -19,11 +22,16 @@ from experiments.lane_keeping import (
     FILTERS,
     PAPER_U_MAX,
     ROAD_DEFAULTS,
+    V0_MIN,
+    BeyondInputBoundWarning,
     LaneKeepingExperiment,
+    steady_state_on_curve,
 )
 from experiments.metrics import METRIC_NAMES
+from experiments.tables import LANE_KEEPING_COLUMNS, lane_keeping_table
 from prevlane.errors import ConfigurationError
-from prevlane.plants.bicycle import LateralState
+from prevlane.plants.bicycle import BicycleParams, LateralState, lateral_system
+from prevlane.sim import SimulationConfig, simulate
 from roads import RoadError, RoadFileError, arc, save_road
 
 Y_MAX = 0.6
@@ -135,8 +143,8 @@ def test_standard_cbf_feasibility_under_both_f0_bounds(default_runs, trajectory_
             assert r["a_max"] == pytest.approx((98800.0 * u_max - f0) / 1650.0)
             feasible[(bound, u_max)] = r["feasible"]
             if r["a_max"] <= 0:  # no authority: reported, not simulated
-                assert r["feasible"] is False and "max_abs_y" not in r
-                assert "a_max" in r["reason"]
+                assert r["feasible"] is False and r["max_abs_y"] is None
+                assert r["reason"] == "a_max <= 0"
             else:
                 assert r["feasible"] and r["max_abs_y"] <= Y_MAX + TOL
     assert feasible == {
@@ -261,11 +269,30 @@ def test_prev_cbf_safe_on_200_random_roads():
         ({"nu_max": -1.0}, "nu_max"),
         ({"lqr": (1, 0, 0, 0)}, "lqr"),
         ({"road_params": [1, 2]}, "road_params"),
+        ({"preview_step": 0.07}, r"^preview_step \(0\.07 s\) must divide preview_horizon"),
+        ({"dt": 5.0}, r"^preview_horizon \(3\.0 s\) must exceed the control period dt \(5\.0"),
+        ({"dt": 3.0}, r"must exceed the control period dt \(3\.0 s\)"),
+        ({"dt": 0.5, "preview_horizon": 3.0, "duration": 0.2}, r"^duration \(0\.2 s\).*dt"),
+        ({"dt": math.nan}, r"^dt must be finite"),
+        ({"dt": math.inf}, r"^dt must be finite"),
+        ({"dt": "0.01"}, r"^dt must be a number"),
+        ({"v0": 1e-6}, r"^v0 must be >= 1 m/s.*got 1e-06 m/s"),
+        ({"v0": 0.5}, r"^v0 must be >= 1 m/s"),
+        ({"road_seed": 3}, r"^road_seed \(3\) does not apply to road 's-curve'"),
+        ({"road": "arc", "road_seed": 0}, r"^road_seed \(0\) does not apply to road 'arc'"),
     ],
 )
 def test_bad_parameters_name_the_field(kwargs, pattern):
+    """Every bad parameter is reported at construction, before the first run."""
     with pytest.raises(ConfigurationError, match=pattern):
         LaneKeepingExperiment(**kwargs)
+
+
+def test_lowest_allowed_speed_runs():
+    experiment = LaneKeepingExperiment(v0=V0_MIN, duration=1.0, filters=("none", "prev"),
+                                       u_max_values=(0.18,))  # fmt: skip
+    records, _ = experiment.run()
+    assert all(r["max_abs_y"] < Y_MAX for r in records)
 
 
 def test_bad_road_parameters_name_the_field():
@@ -304,6 +331,8 @@ def test_road_files(tmp_path):
     assert exc.value.field == "lane_widht" and "did you mean 'lane_width'" in str(exc.value)
     with pytest.raises(ConfigurationError, match="either road_file or road"):
         LaneKeepingExperiment(road_file=str(good), road="arc")
+    with pytest.raises(ConfigurationError, match=r"^road_seed \(4\) does not apply to a road file"):
+        LaneKeepingExperiment(road_file=str(good), road_seed=4)
 
 
 def test_from_dict_rejects_unknown_keys():
@@ -324,6 +353,90 @@ def test_records_carry_metrics_and_parameters(default_runs):
     assert r["preview_horizon"] == 3.0 and r["f0_bound"] == "state-bounds"
     assert r["lqr_q"] == [1.0, 0.0, 0.1, 0.0] and r["lqr_r"] == 200.0
     json.dumps(list(records.values()))  # JSON-ready
+
+
+def test_every_record_has_the_same_keys(default_runs):
+    """Simulated or not (the standard CBF at 0.1 has no authority), with or without a filter:
+    one key set, None where a value does not apply."""
+    _, records, _ = default_runs
+    assert ("standard", 0.1) in records and {f for f, _ in records} == set(FILTERS)
+    keys = {frozenset(r) for r in records.values()}
+    assert len(keys) == 1
+    assert {"steering_demand", "beyond_input_bound", "departure_time"} <= set(next(iter(keys)))
+    assert set(METRIC_NAMES) <= set(next(iter(keys)))
+    for (name, _), r in records.items():
+        assert (r["feasible"] is None) == (name == "none")
+        assert (r["a_max"] is None) == (name != "standard")
+
+
+def _table_rows(text: str) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the table part of ``text`` (cells are separated by 2+ spaces)."""
+    lines = text.split("\n\n")[0].splitlines()
+    split = [re.split(r"\s{2,}", line.strip()) for line in lines]
+    return split[0], split[2:]
+
+
+def test_table_has_units_a_legend_and_the_reasons(default_runs):
+    _, records, _ = default_runs
+    text = lane_keeping_table(list(records.values()))
+    header, rows = _table_rows(text)
+    for label in ("u_max (rad)", "a_max (m/s^2)", "|u-k| L1 (rad s)", "filter (us)",
+                  "toggles (count)", "infeasible (steps)", "max|y| (m)"):  # fmt: skip
+        assert label in header, label
+    legend = text.split("legend:")[1]
+    for column in LANE_KEEPING_COLUMNS:
+        if len(column) > 2:
+            assert f"{column[1]}: {column[2]}" in legend
+    feasible = {(row[0], float(row[1])): row[header.index("feasible")] for row in rows}
+    assert len(feasible) == len(records)
+    assert {feasible[("none", u)] for u in PAPER_U_MAX} == {"-"}
+    assert feasible[("standard", 0.1)] == "no (a_max <= 0)"
+    assert feasible[("prev", 0.18)] == "yes"
+
+
+# -- the input bound against the road's curvature -----------------------------------------------
+
+
+@pytest.mark.parametrize("v0", [V0_MIN, 20.0, 35.0])
+def test_steady_state_on_a_curve_is_an_equilibrium_of_the_model(v0):
+    """The steady state holds the car on the centre line of a constant curve (the loop from it
+    stays there), and the steering angle is the textbook ``L kappa + K_us v0^2 kappa``."""
+    p = BicycleParams(v0=v0)
+    kappa = 1.0 / 80.0
+    x_ss, u_ss = steady_state_on_curve(p, kappa)
+    traj = simulate(lateral_system(p), x_ss, lambda t: v0 * kappa + 0.0 * np.asarray(t),
+                    lambda t, x, preview: [u_ss], SimulationConfig(duration=5.0))  # fmt: skip
+    np.testing.assert_allclose(traj.x, np.tile(x_ss, (traj.x.shape[0], 1)), atol=1e-12)
+    assert x_ss[LateralState.Y] == 0.0 and x_ss[LateralState.R] == pytest.approx(v0 * kappa)
+    wheelbase = p.a + p.b
+    understeer = p.M / wheelbase * (p.b / p.Cf - p.a / p.Cr)  # rad s^2/m
+    assert u_ss == pytest.approx(wheelbase * kappa + understeer * v0**2 * kappa, rel=1e-12)
+
+
+def test_a_road_beyond_the_input_bound_warns_and_is_marked():
+    """kappa = 0.5 1/m at 20 m/s needs about 2.3 rad of steering: beyond every u_max."""
+    road = {"radius": 2.0, "angle": 1.0, "transition_length": 1.0, "lead_in": 5.0}
+    with pytest.warns(BeyondInputBoundWarning) as caught:
+        experiment = LaneKeepingExperiment(road="arc", road_params=road, duration=1.0,
+                                           u_max_values=(0.5, 3.0), filters=("none",))  # fmt: skip
+    (message,) = [str(w.message) for w in caught]
+    assert "\n" not in message and "more than u_max = 0.5 rad:" in message  # not 3
+    assert "2.3 rad" in message and "arc" in message and "0.5 1/m" in message
+    demand = experiment.steering_demand
+    assert demand == pytest.approx(abs(steady_state_on_curve(experiment.params, 0.5)[1]))
+    records, _ = experiment.run()
+    marked = {r["u_max"]: r["beyond_input_bound"] for r in records}
+    assert marked == {0.5: True, 3.0: False}
+    assert all(r["steering_demand"] == demand for r in records)
+
+
+def test_the_default_road_is_within_the_paper_bounds(default_runs):
+    experiment, records, _ = default_runs
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BeyondInputBoundWarning)
+        LaneKeepingExperiment()
+    assert 0.0 < experiment.steering_demand < min(PAPER_U_MAX)
+    assert not any(r["beyond_input_bound"] for r in records.values())
 
 
 def test_state_bounds_come_from_the_lqr_run_unless_given(default_runs):
