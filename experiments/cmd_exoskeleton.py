@@ -9,21 +9,6 @@ from pathlib import Path
 
 from experiments.cli_args import output_directory
 
-TABLE_COLUMNS = [
-    ("filter", "filter"),
-    ("u_max", "u_max"),
-    ("a_max", "a_max"),
-    ("feasible", "feasible"),
-    ("safe", "safe"),
-    ("max_abs_y", "max|e|"),
-    ("first_intervention_time", "first interv. (s)"),
-    ("intervention_l1", "|u-k| L1"),
-    ("stopping_time_median", "T_s median (s)"),
-    ("infeasible_steps", "infeasible"),
-    ("intervention_toggles", "toggles"),
-    ("filter_us_median", "filter us"),
-]
-
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from dataclasses import fields
@@ -79,7 +64,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 def run(args: argparse.Namespace) -> int:
     from experiments.exo_figures import figure_interventions, figure_trajectories
     from experiments.exoskeleton import ExoskeletonExperiment
-    from experiments.tables import format_table
+    from experiments.tables import exoskeleton_table
 
     experiment = ExoskeletonExperiment(
         u_max_values=tuple(args.u_max), filters=tuple(args.filters), alpha=args.alpha,
@@ -117,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         f"dt = {experiment.dt:g} s, {experiment.duration:g} s, alpha(h) = "
         f"{experiment.alpha:g} h, edot_max = {experiment.derived_edot_max:g} rad/s"
     )
-    print(format_table(records, TABLE_COLUMNS))
+    print(exoskeleton_table(records))
     print(f"records: {out / 'records.json'}")
     for path in figures:
         print(f"figure:  {path}")

@@ -14,23 +14,6 @@ from pathlib import Path
 
 from experiments.cli_args import add_barrier_arguments, add_road_arguments, output_directory
 
-TABLE_COLUMNS = [
-    ("filter", "filter"),
-    ("u_max", "u_max"),
-    ("a_max", "a_max"),
-    ("feasible", "feasible"),
-    ("safe", "safe"),
-    ("max_abs_y", "max|y| (m)"),
-    ("departure_time", "leaves (s)"),
-    ("first_intervention_time", "first interv. (s)"),
-    ("intervention_l1", "|u-k| L1"),
-    ("stopping_time_median", "T_s median (s)"),
-    ("infeasible_steps", "infeasible"),
-    ("intervention_toggles", "toggles"),
-    ("input_tv", "input_tv (rad)"),
-    ("filter_us_median", "filter us"),
-]
-
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from dataclasses import fields
@@ -132,7 +115,7 @@ def header(experiment) -> str:
 def run(args: argparse.Namespace) -> int:
     from controllers.lqr import LqrWeights
     from experiments.lane_keeping import LaneKeepingExperiment
-    from experiments.tables import format_table
+    from experiments.tables import lane_keeping_table
 
     experiment = LaneKeepingExperiment(
         road=args.road, road_seed=args.seed,
@@ -167,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(records))
         return 0
     print(header(experiment))
-    print(format_table(records, TABLE_COLUMNS))
+    print(lane_keeping_table(records))
     print(f"records: {out / 'records.json'}")
     for path in figures:
         print(f"figure:  {path}")

@@ -95,7 +95,7 @@ def figure_interventions(
             u, t = zip(*pts, strict=True)
             ax_t.plot(u, t, marker="o", **_style(name))
         infeasible = [
-            r["u_max"] for r in rows if r.get("feasible") is False and "max_abs_y" not in r
+            r["u_max"] for r in rows if r.get("feasible") is False and r.get("max_abs_y") is None
         ]
         if infeasible:
             ax_t.plot(

@@ -51,7 +51,7 @@ def test_standard_a_max_range_and_infeasibility(paper_runs):
     infeasible = records[("standard", 1.0)]
     assert infeasible["feasible"] is False and infeasible["a_max"] < 0
     assert ("standard", 1.0) not in trajectories
-    assert "max_abs_y" not in infeasible  # no trajectory, no metrics
+    assert infeasible["max_abs_y"] is None  # no trajectory, no metrics (the keys stay)
 
 
 @pytest.mark.parametrize("u_max", PAPER_U_MAX)
