@@ -2,7 +2,7 @@
 
 For each input bound ``u_max`` and each filter (``none``, ``standard``, ``prev``) the joint is
 simulated from rest with ``tau_e = 0.43 sin(0.2 pi t)`` and the legacy input ``k = 0``; the
-records carry DESIGN.md's metrics plus the run's parameters. The standard CBF's ``a_max`` comes
+records carry the metrics of docs/metrics.md plus the run's parameters. The standard CBF's ``a_max`` comes
 from eq. (18); where it is not positive the standard CBF is infeasible for that ``u_max`` and
 appears as such, without a trajectory (as in the paper).
 """

@@ -5,7 +5,7 @@ of :mod:`prevlane.plants.bicycle`, starting on the centre line (``x0 = 0``). The
 disturbance is the desired yaw rate ``d(t) = r_d(t) = v0 * kappa(v0 t)`` (rad/s); the preview
 covers ``[t, t + T_p]``, i.e. the road from ``s_ego`` to ``s_ego + v0 T_p``. For each input bound
 ``u_max`` and each composition (:mod:`controllers.compositions`: ``none``, ``standard``,
-``prev``, ``prev-ct``) one run gives one record: DESIGN.md's metrics plus the parameters.
+``prev``, ``prev-ct``) one run gives one record: the metrics of docs/metrics.md plus the parameters.
 
 Defaults (ours; the paper gives no road, speed or weights)
 ----------------------------------------------------------

@@ -1,4 +1,4 @@
-"""Metrics of a closed-loop run (DESIGN.md section 5), pure functions of a Trajectory."""
+"""Metrics of a closed-loop run (docs/metrics.md), pure functions of a Trajectory."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ def first_time(t: np.ndarray, mask: np.ndarray) -> float | None:
 def trajectory_metrics(
     traj: Trajectory, y_max: float, safe_tol: float = SAFE_TOL
 ) -> dict[str, Any]:
-    """All metrics of DESIGN.md section 5 (plus ``first_violation_time``) for one run.
+    """All metrics of docs/metrics.md (plus ``first_violation_time``) for one run.
 
     Intervention is measured against the saturated legacy input (``u_nominal``): saturation at
     the actuator bound is not counted as a filter intervention.

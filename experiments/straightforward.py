@@ -13,7 +13,7 @@ This is the benchmark baseline and a test oracle for the prevlane core. It share
    crossing with ``scipy.optimize.brentq`` on the exact cell solution
    ``f(sigma) = s [C A, 0, C Bd, 0] expm(M sigma) z_k`` (one ``expm`` per evaluation).
    ``T_s = t_k + sigma*`` and ``y_stop = C x(T_s)`` from the same exact solution.
-4. ``c_T = C expm(A T_s) B``. Barriers (DESIGN.md section 3): the braking side has
+4. ``c_T = C expm(A T_s) B``. Barriers (docs/mathematics.md, section 3): the braking side has
    ``h = y_max - s y_stop``, the other side ``h = y_max + s y``. Constraints of the verified
    envelope form ``hdot = -s c_T (u - u_b) >= -gamma h``:
 

@@ -24,7 +24,7 @@ from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError
 from prevlane.preview import Preview
 from prevlane.qp import OsqpProjection, solve_interval
 
-#: ``|u - sat(k)|`` above this counts as an intervention (DESIGN.md section 5).
+#: ``|u - sat(k)|`` above this counts as an intervention (docs/metrics.md).
 INTERVENTION_TOL = 1e-6
 
 SOLVERS = ("auto", "exact", "osqp")

@@ -2,7 +2,7 @@
 
 At constant speed ``v0`` (m/s) the car is at arc length ``s_ego + v0 t`` after ``t`` seconds, so
 the desired yaw rate ahead is ``r_d(t) = v0 * kappa(s_ego + v0 t)`` (rad/s), the previewed
-disturbance of the lane-keeping model (DESIGN.md section 4, paper section IV-B). The samples are
+disturbance of the lane-keeping model (docs/plants.md, paper section IV-B). The samples are
 taken on a :class:`prevlane.preview.PreviewGrid` (times relative to now, s); the
 :class:`prevlane.preview.Preview` interpolates them linearly.
 """

@@ -1,4 +1,4 @@
-"""Fixtures of the core tests: the two plants, defined here from DESIGN.md section 4 so that the
+"""Fixtures of the core tests: the two plants, defined here from docs/plants.md so that the
 core tests do not depend on ``prevlane.plants``."""
 
 from __future__ import annotations

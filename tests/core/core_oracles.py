@@ -1,7 +1,7 @@
 """Independent oracles and self-contained plant definitions for the core tests.
 
-Nothing here uses prevlane's prediction code: the plants are written out from DESIGN.md
-section 4, trajectories come from ``scipy.integrate.solve_ivp`` (DOP853) or from the matrix
+Nothing here uses prevlane's prediction code: the plants are written out from
+docs/plants.md, trajectories come from ``scipy.integrate.solve_ivp`` (DOP853) or from the matrix
 exponential of a first-order-hold augmented matrix built here, and the QP oracle is an
 exhaustive active-set enumeration.
 """

@@ -22,8 +22,8 @@
    central difference keeps its O(delta^2) accuracy there (``PHI_KNOT`` puts a knot inside the
    stencil on purpose).
 3. The paper's printed Proposition 1 (eq. 15) is implemented literally (with ``dT_s/dt`` from a
-   central difference of ``T_s``, since Lemma 2's eq. 14 is itself correct per DESIGN.md
-   section 3) and shown to deviate from the finite difference by more than 10 %, while the same
+   central difference of ``T_s``, since Lemma 2's eq. 14 is itself correct (docs/mathematics.md,
+   section 4)) and shown to deviate from the finite difference by more than 10 %, while the same
    formula with the missing factor ``(1 + dT_s/dt)`` restored matches it.
 """
 

@@ -1,4 +1,4 @@
-"""The Prev-CBF core imports neither gymnasium, highway-env nor pygame (DESIGN.md section 2).
+"""The Prev-CBF core imports neither gymnasium, highway-env nor pygame (docs/architecture.md).
 
 Each check runs in a fresh interpreter (``python -c``) so that modules imported by other tests
 cannot mask or fake the result.

@@ -9,8 +9,7 @@ prevlane), with ``|y|`` also checked at 1 ms sub-steps inside longer periods. At
 preview is the true ``d`` sampled on a 3 s grid (10 ms).
 
 Tolerance: the theory is continuous-time; a sampled-data filter can creep past ``y_max`` while it
-holds the output at the edge (DESIGN.md section 3, "Sampled data": ~1.3 mm at 1 ms for a
-straightforward filter). Measured here with the random legacy input (seeds 1-5; max |y| - y_max):
+holds the output at the edge (docs/mathematics.md, section 6). Measured here with the random legacy input (seeds 1-5; max |y| - y_max):
 exoskeleton 1 ms: -1.6e-3 .. -3.6e-4 rad; lane keeping 10 ms: -1.8e-3 .. -7.2e-4 m for seeds
 1, 2, 3, 5 and +3.2e-3 m (21 infeasible steps) for seed 4; lane keeping 1 ms: -2.3e-3 ..
 -6.9e-4 m. The random legacy input reverses every 50 ms on average, so it rarely holds the output
@@ -47,8 +46,8 @@ LEGACY_PERIOD = 0.05
 
 #: Allowed ``max |y| - y_max`` for the random-legacy runs (see the module docstring).
 CREEP_BOUND = 0.0
-#: Allowed creep while a legacy input holds the output at the edge, 1 ms: DESIGN.md's figure for
-#: a straightforward filter (1.3 mm) rounded down; a filter whose fallback brakes the violated
+#: Allowed creep while a legacy input holds the output at the edge, 1 ms, for a straightforward
+#: filter (1 mm); a filter whose fallback brakes the violated
 #: side measured 0.3 mm here (test-local experiment), prevlane as is 32 mm.
 HOLD_CREEP_BOUND_1MS = 1e-3
 
@@ -180,7 +179,7 @@ def test_lane_keeping_closed_loop_stays_safe_1ms(seed, record_property) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason="sampled-data loss of authority at T_s -> 0 of the continuous-time formulation "
-    "(DESIGN.md section 3; treated by prevlane.sampled, see the test at the end): lane keeping, "
+    "(docs/mathematics.md, section 6; treated by prevlane.sampled, see the test at the end): lane keeping, "
     "10 ms, seed 4: 5 infeasible steps, max|y| - y_max = +1.1e-3 m (3.2e-3 m with 21 infeasible "
     "steps before the recovery input was fixed)",
 )

@@ -1,7 +1,7 @@
 """Malformed constructions raise the specific typed error whose message names the parameter.
 
 Every case uses ``pytest.raises(ErrorType, match=...)`` with a pattern anchored on the parameter
-name (and, where DESIGN.md section 6 asks for it, the value received). All these errors are
+name (and, where docs/metrics.md (conventions) asks for it, the value received). All these errors are
 :class:`prevlane.errors.ConfigurationError`, hence ``ValueError``.
 """
 
@@ -413,7 +413,7 @@ def test_case_count() -> None:
 
 
 def test_standard_cbf_with_nonpositive_a_max_is_not_an_error() -> None:
-    """DESIGN.md: a_max <= 0 is a result (the baseline is infeasible), not an exception."""
+    """docs/mathematics.md, section 7: a_max <= 0 is a result (the baseline is infeasible), not an exception."""
     std = StandardCBF(_system(), 0.2, 1.0, -0.5)
     assert std.feasible is False
 

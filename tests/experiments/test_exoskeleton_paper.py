@@ -38,7 +38,7 @@ def test_uncontrolled_first_violation_matches_ode_oracle(paper_runs):
     leaves.terminal = True
     sol = solve_ivp(rhs, (0.0, 10.0), [0.0, 0.0], events=leaves, rtol=1e-11, atol=1e-13)
     t_oracle = float(sol.t_events[0][0])
-    assert t_oracle == pytest.approx(3.1916, abs=5e-4)  # DESIGN.md: "about 3.19 s"
+    assert t_oracle == pytest.approx(3.1916, abs=5e-4)  # docs/plants.md: "about 3.19 s"
     t_sim = records[("none", PAPER_U_MAX[0])]["first_violation_time"]
     # first 1 ms sample past the bound
     assert t_oracle <= t_sim + 1e-12 <= t_oracle + 1e-3 + 1e-12
