@@ -17,19 +17,20 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 FORBIDDEN = ("gymnasium", "highway_env", "pygame")
 
-CORE_MODULES = [
-    "prevlane",
-    "prevlane.errors",
-    "prevlane.system",
-    "prevlane.preview",
-    "prevlane.classk",
-    "prevlane.prediction",
-    "prevlane.barrier",
-    "prevlane.prevcbf",
-    "prevlane.standard",
-    "prevlane.qp",
-    "prevlane.filter",
-]
+def _core_modules() -> list[str]:
+    """Every module of the ``prevlane`` package outside ``prevlane.envs`` (found, not listed,
+    so that a new core module is checked too)."""
+    import pkgutil
+
+    import prevlane
+
+    names = ["prevlane"] + [
+        info.name for info in pkgutil.walk_packages(prevlane.__path__, "prevlane.")
+    ]
+    return sorted(n for n in names if n != "prevlane.envs" and not n.startswith("prevlane.envs."))
+
+
+CORE_MODULES = _core_modules()
 
 
 def _imported_after(modules: list[str]) -> dict[str, list[str]]:
@@ -63,3 +64,33 @@ def test_core_does_not_import_gui_or_gym_packages() -> None:
 def test_plants_do_not_import_gui_or_gym_packages(module: str) -> None:
     result = _imported_after(["prevlane", module])
     assert [name for name in FORBIDDEN if name in result["tops"]] == []
+
+
+#: The layers (docs/architecture.md), lowest first; a module may import only from its own layer
+#: and the layers before it.
+LAYERS = ("prevlane core", "roads", "controllers", "prevlane.envs", "experiments")
+
+
+def _layer_modules(layer: str) -> list[str]:
+    import importlib
+    import pkgutil
+
+    if layer == "prevlane core":
+        return CORE_MODULES
+    package = importlib.import_module(layer)
+    return [layer] + [info.name for info in pkgutil.walk_packages(package.__path__, layer + ".")]
+
+
+@pytest.mark.parametrize("index", range(len(LAYERS) - 1))
+def test_layers_import_only_downwards(index: int) -> None:
+    """Importing a layer loads none of the layers above it."""
+    layer = LAYERS[index]
+    result = _imported_after(_layer_modules(layer))
+    above = set(LAYERS[index + 1 :])
+    loaded = {m for m in result["prevlane"] if m == "prevlane.envs" or m.startswith("prevlane.envs.")}
+    leaked = sorted(
+        ({"prevlane.envs"} & above if loaded else set())
+        | {top for top in ("roads", "controllers", "experiments") if top in above}
+        & set(result["tops"])
+    )
+    assert leaked == [], f"{layer} imports the layer(s) above it: {leaked}"

@@ -161,14 +161,28 @@ def test_lane_keeping_stopping_time_matches_ode(
 # ------------------------------------------------------------- (c) random RD-2 systems
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
-@given(
+RANDOM_CASES = dict(
     seed=st.integers(0, 2**32 - 1),
     n=st.integers(2, 5),
     n_dist=st.integers(1, 2),
     uniform=st.booleans(),
 )
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(**RANDOM_CASES)
 def test_random_systems_match_ode(seed: int, n: int, n_dist: int, uniform: bool) -> None:
+    _check_random_system(seed, n, n_dist, uniform)
+
+
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.filter_too_much])
+@given(**RANDOM_CASES)
+def test_many_random_systems_match_ode(seed: int, n: int, n_dist: int, uniform: bool) -> None:
+    _check_random_system(seed, n, n_dist, uniform)
+
+
+def _check_random_system(seed: int, n: int, n_dist: int, uniform: bool) -> None:
     # braking deceleration |CAB| u_max log-uniform in [0.1, 20]: small values often cannot stop
     # the output inside the preview (NOT_IN_PREVIEW), large ones stop it quickly
     system, u_max, pv, states = random_stopping_case(seed, n, n_dist, uniform)
