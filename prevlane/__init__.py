@@ -8,10 +8,11 @@ The core (this package without :mod:`prevlane.envs`) depends on numpy, scipy and
 - :class:`SampledPreviewCBF` — the same for a loop that holds each input for a control period:
   no chattering at the bound (see :mod:`prevlane.sampled`);
 - :class:`StandardCBF` — the Ames et al. baseline (paper eq. 18-21);
-- :class:`SafetyFilter` — Prop. 2's QP, exact for one input, OSQP otherwise.
+- :class:`SafetyFilter` — Prop. 2's QP, exact for one input, OSQP otherwise, around any
+  barrier that follows the :class:`Barrier` protocol.
 """
 
-from prevlane.barrier import BarrierEvaluation, BarrierStatus
+from prevlane.barrier import Barrier, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
 from prevlane.errors import (
     ClassKError,
@@ -38,6 +39,7 @@ __version__ = "0.1.0"
 __all__ = [
     "DEFAULT_GAMMA",
     "INTERVENTION_TOL",
+    "Barrier",
     "BarrierEvaluation",
     "BarrierStatus",
     "BrakingPlan",

@@ -36,7 +36,8 @@ class BarrierEvaluation(NamedTuple):
     ``bounds`` (k numbers), which the one-input filter reads without building arrays.
     ``hdot_offset[i]`` is ``hdot_i`` at ``u = 0``, so ``hdot_i(u) = hdot_offset[i] - G[i] u``
     for the two barrier rows. ``u_brake`` (m,) is the braking input of ``sgn(ydot)``.
-    ``stopping_time`` (s) is NaN when none exists.
+    ``stopping_time`` (s) is NaN when none exists; it, ``stop_status`` and ``y_stop`` (the braked
+    extreme) describe the Prev-CBF's braking prediction and may be left out by other barriers.
     """
 
     status: BarrierStatus
@@ -48,9 +49,9 @@ class BarrierEvaluation(NamedTuple):
     u_brake: np.ndarray
     y: float
     ydot: float
-    stopping_time: float
-    stop_status: StopStatus
-    y_stop: float
+    stopping_time: float = math.nan
+    stop_status: StopStatus | None = None
+    y_stop: float = math.nan
 
     @property
     def G(self) -> np.ndarray:
@@ -78,7 +79,31 @@ class BarrierEvaluation(NamedTuple):
 
 
 class Barrier(Protocol):
-    """What :class:`prevlane.filter.SafetyFilter` needs from a barrier."""
+    """What :class:`prevlane.filter.SafetyFilter` needs from a barrier: implement this to plug
+    in a barrier of your own (the README has a worked example, tested with the README).
+
+    Attributes
+    ----------
+    system : the :class:`LinearSystem` the barrier is built on (the filter reads its
+        ``n_inputs`` and ``braking_direction``).
+    u_max : (m,) float array, > 0: the input box ``|u| <= u_max``.
+    y_max : the output bound (units of y).
+    n_constraints : the number of rows ``evaluate`` returns when certified (OSQP's constraint
+        pattern is set up once for this many rows).
+    uses_nominal_input : optional, default False. If True, ``evaluate`` takes the legacy input
+        saturated to the box as a third argument (a float for one input with the exact solver,
+        an (m,) array otherwise), for barriers whose rows are linearised near it.
+
+    Methods
+    -------
+    evaluate(x, preview[, u_nominal]) -> BarrierEvaluation : at state ``x`` (n,) with the
+        preview. ``status`` CERTIFIED with ``rows``/``bounds`` giving ``G u <= b``, or
+        NO_STOPPING_TIME / NO_AUTHORITY (no rows; the filter then applies its recovery input).
+    recovery_input(x, preview) -> (m,) array : optional. The input to apply when the condition
+        cannot be met; without it the filter applies full input toward the inside of the bound
+        with the smaller barrier value (or, when one is undefined, the side ``sgn(ydot)`` moves
+        to).
+    """
 
     system: LinearSystem
     u_max: np.ndarray

@@ -28,6 +28,8 @@ from prevlane.qp import OsqpProjection, solve_interval
 INTERVENTION_TOL = 1e-6
 
 SOLVERS = ("auto", "exact", "osqp")
+#: The attributes of :class:`prevlane.barrier.Barrier` every barrier must have.
+_BARRIER_NEEDS = ("system", "u_max", "y_max", "n_constraints", "evaluate")
 
 
 class FilterStatus(Enum):
@@ -87,10 +89,11 @@ class SafetyFilter:
     def __init__(
         self, barrier: Barrier, solver: str = "auto", intervention_tol: float = INTERVENTION_TOL
     ) -> None:
-        if not hasattr(barrier, "evaluate") or not hasattr(barrier, "u_max"):
+        missing = [name for name in _BARRIER_NEEDS if not hasattr(barrier, name)]
+        if missing:
             raise ConfigurationError(
-                f"barrier must be a PreviewCBF, StandardCBF or provide evaluate(x, preview) and "
-                f"u_max, got {type(barrier).__name__}"
+                f"barrier must provide {', '.join(_BARRIER_NEEDS)} (the prevlane.Barrier "
+                f"protocol); {type(barrier).__name__} has no {', '.join(missing)}"
             )
         if solver not in SOLVERS:
             raise ConfigurationError(f"solver must be one of {SOLVERS}, got {solver!r}")
