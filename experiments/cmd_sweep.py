@@ -6,6 +6,10 @@ Finished runs are stored in ``DIR/runs/*.parquet`` as they come back (one row pe
 run id, all parameters and metrics, and ``status``/``error`` for failed runs). Re-running the
 same command skips the runs already stored, so a killed sweep resumes where it stopped.
 ``prevlane report DIR`` makes figures and tables of the results.
+
+The spec is checked whole before any run starts (every parameter of every run, by the experiment
+that will execute it; ``--dry-run`` checks it too): a bad value stops the command with a one-line
+error naming its TOML key and exit status 2.
 """
 
 from __future__ import annotations
@@ -48,6 +52,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
+def _error(exc: Exception) -> int:
+    """Print ``exc`` as one line on stderr; the exit status of a usage error (2)."""
+    message = " ".join(str(exc).splitlines())
+    print(f"prevlane sweep: error: {message}", file=sys.stderr)
+    return 2
+
+
 def run(args: argparse.Namespace) -> int:
     from experiments.sweep.runner import DEFAULT_BATCH_SIZE, plan, run_sweep
     from experiments.sweep.spec import load_spec
@@ -62,8 +73,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         spec = load_spec(args.spec)
     except ConfigurationError as exc:
-        print(f"prevlane sweep: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(exc)
     out: Path = args.out if args.out is not None else Path("results") / f"sweep-{spec.name}"
     runs, todo = plan(spec, out, args.retry_failed)
     print(f"sweep {spec.name!r} ({spec.plant}): {len(runs)} runs, {len(runs) - len(todo)} "
@@ -79,8 +89,7 @@ def run(args: argparse.Namespace) -> int:
             compact=not args.no_compact,
         )  # fmt: skip
     except (ConfigurationError, SweepLockedError) as exc:
-        print(f"prevlane sweep: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(exc)
     rate = (f", {result.episodes_per_s:.2f} runs/s" if result.executed else "")
     startup = (f" (+ {result.startup_s:.1f} s to start the workers)"
                if result.startup_s > 0.05 else "")  # fmt: skip

@@ -10,7 +10,9 @@ the worker builds the road and the LQR-alone reference run once for them.
 Executors:
 
 - in process (default): runs one by one; each run is stored as it finishes;
-- ``workers=N``: a :class:`concurrent.futures.ProcessPoolExecutor` of N processes;
+- ``workers=N``: a :class:`concurrent.futures.ProcessPoolExecutor` of N processes (see
+  :class:`_Pool`: they never hold the lock of the output directory and end with their driver
+  however it ends, so a killed sweep can be resumed at once);
 - ``scheduler=ADDRESS``: an existing Dask cluster (``distributed.Client(ADDRESS)``); the
   workers must be able to import ``experiments`` (the same prevlane installed) and read road
   files at the paths the driver sees;
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing
 import sys
 import time
 from collections.abc import Iterator, Sequence
@@ -41,6 +44,7 @@ from experiments.sweep.store import ResultStore, read_status
 from experiments.sweep.worker import (
     execute_batch,
     execute_run,
+    exit_with_parent,
     one_blas_thread,
     parameter_columns,
 )
@@ -62,6 +66,8 @@ LOCAL_CLUSTER_CONFIG = {
     "distributed.admin.system-monitor.interval": "2s",
     "distributed.worker.memory.monitor-interval": "1s",
 }
+#: Modules imported by the fork server of the process pool (see :class:`_Pool`).
+POOL_PRELOAD = ("experiments.sweep.worker", "experiments.lane_keeping", "experiments.exoskeleton")
 #: Part files written before they are merged into one during a sweep.
 COMPACT_EVERY = 256
 
@@ -156,12 +162,30 @@ class _Inline(AbstractContextManager):
 
 
 class _Pool(AbstractContextManager):
+    """A process pool of ``workers`` processes started by *forkserver* (*spawn* where there is
+    none), each running :func:`~.worker.exit_with_parent`.
+
+    Not by *fork*: a forked worker would hold every descriptor of the driver, the flock of
+    ``DIR/.lock`` among them (so an orphan keeps the output directory locked), and the pipes of
+    its siblings. The fork server is a fresh interpreter that imports
+    :data:`POOL_PRELOAD` once, so that the workers forked from it start without importing them
+    (the preload applies when this process starts its fork server, i.e. to its first pool). As
+    with every start method but *fork*, a script that runs a pool needs the
+    ``if __name__ == "__main__":`` guard (the workers import the main module).
+    """
+
     def __init__(self, workers: int) -> None:
         from concurrent.futures import ProcessPoolExecutor
 
         self.mode = f"process pool of {workers}"
         self.workers = self.n_workers = workers
-        self.pool = ProcessPoolExecutor(max_workers=workers)
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            context = multiprocessing.get_context("forkserver")
+            context.set_forkserver_preload(list(POOL_PRELOAD))
+        else:
+            context = multiprocessing.get_context("spawn")
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
+                                        initializer=exit_with_parent)  # fmt: skip
 
     def start(self) -> None:
         from experiments.sweep.worker import warm_up

@@ -34,10 +34,16 @@ default explicitly gives the same run) identifies it: :attr:`Run.run_id` is the 
 digits of the SHA-256 of its canonical JSON (sorted keys, no spaces). A road file enters the id by
 its name as written in the spec and the SHA-256 of its content, not by its absolute path.
 
-Structure, key names and parameter values of the grid are checked when the spec is loaded; keys
-that are not recognised raise :class:`UnknownSpecKeyError` naming the key path, the closest valid
-key and the valid ones. Road generator parameter *values* are checked when a run is executed
-(by :func:`roads.make_road`): a bad one makes the runs of that road fail, recorded as failed runs.
+Everything is checked when the spec is loaded, before any run starts. Keys that are not
+recognised raise :class:`UnknownSpecKeyError` naming the key path, the closest valid key and the
+valid ones; the structure and the types of the values are checked here. Then the experiment of
+every group of runs (one road, speed, period, horizon, alpha and options table with all its
+``u_max`` and filters) is built, not run, by :func:`~.worker.build_experiment`, the function the
+workers execute the runs with: every parameter of every run (road generator parameters, the
+preview grid, ...) is checked by the experiment itself, and a rejected one raises
+:class:`SpecError` naming its TOML key(s) and value(s), with the experiment's message saying what
+is allowed. Numbers may be any real number type (numpy integer and floating scalars too, through
+:func:`parse_spec`), not ``bool``.
 """
 
 from __future__ import annotations
@@ -47,6 +53,8 @@ import hashlib
 import inspect
 import json
 import math
+import numbers
+import re
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -56,6 +64,7 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
+from prevlane._validation import is_real
 from prevlane.errors import ConfigurationError, UnknownKeyError
 
 __all__ = [
@@ -121,7 +130,8 @@ def _path(where: str, key: str) -> str:
 
 
 def _number(where: str, value: Any, *, positive: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
+    """``value`` (any real number, see :func:`prevlane._validation.is_real`) as a float."""
+    if not is_real(value):
         raise SpecError(f"{where} must be a number{' > 0' if positive else ''}, got {value!r}")
     number = float(value)
     if not math.isfinite(number) or (positive and number <= 0.0) or number < 0.0:
@@ -137,7 +147,7 @@ def _values(where: str, value: Any) -> list[Any]:
         raise SpecError(f"{where} must be a value or a non-empty list, got []")
     seen = set()
     for v in values:
-        key = json.dumps(v, sort_keys=True)
+        key = json.dumps(_plain(v), sort_keys=True, default=repr)
         if key in seen:
             raise SpecError(f"{where} lists {v!r} twice (each value gives distinct runs)")
         seen.add(key)
@@ -161,12 +171,26 @@ def _tables(where: str, value: Any) -> list[Mapping[str, Any]]:
 
 
 def _plain(value: Any) -> Any:
-    """TOML value -> plain JSON-able dicts and lists."""
+    """TOML value -> plain JSON-able dicts, lists and Python scalars (numpy scalars too)."""
     if isinstance(value, Mapping):
         return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_plain(v) for v in value]
+    if not isinstance(value, str) and getattr(value, "ndim", None) == 0:
+        return value.item()  # a numpy scalar or 0-d array
     return value
+
+
+def _check_finite(where: str, value: Any) -> None:
+    """No NaN or infinity in ``value`` (run ids hash its JSON text, which has neither)."""
+    if isinstance(value, Mapping):
+        for key, v in value.items():
+            _check_finite(_path(where, key), v)
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _check_finite(f"{where}[{i}]", v)
+    elif isinstance(value, float) and not math.isfinite(value):
+        raise SpecError(f"{where} must be finite, got {value}")
 
 
 def canonical_json(params: Mapping[str, Any]) -> str:
@@ -278,13 +302,20 @@ class SweepSpec:
 
     def runs(self) -> list[Run]:
         """Every run, in a stable order (options, road, v0, dt, horizon, alpha, u_max, filter)."""
-        out = []
-        roads = [road for source in self.roads for road in source.roads()] or [({}, None)]
-        for options in self.options:
-            for road, path in roads:
+        return [run for _, _, group in self.groups() for run in group]
+
+    def groups(self) -> Iterator[tuple[int, int | None, list[Run]]]:
+        """The runs of :meth:`runs` in groups sharing one :attr:`Run.group_key` (every
+        ``u_max`` x filter of one options table, road, v0, dt, horizon and alpha), each as
+        ``(index of its options table, index of its road source or None, runs)``."""
+        roads = [(i, road, path) for i, source in enumerate(self.roads)
+                 for road, path in source.roads()] or [(None, {}, None)]  # fmt: skip
+        for k, options in enumerate(self.options):
+            for i, road, path in roads:
                 for v0, dt, horizon, alpha in product(
                     self.v0 or (None,), self.dt, self.preview_horizon, self.alpha
                 ):
+                    group = []
                     for u_max, name in product(self.u_max, self.filters):
                         params: dict[str, Any] = {"plant": self.plant, **road}
                         if self.plant == "lane-keeping":
@@ -294,8 +325,8 @@ class SweepSpec:
                             duration=self.duration, preview_horizon=horizon,
                             preview_step=self.preview_step, options=dict(options),
                         )  # fmt: skip
-                        out.append(Run(run_id_of(params), params, path, self.name))
-        return out
+                        group.append(Run(run_id_of(params), params, path, self.name))
+                    yield k, i, group
 
 
 def load_spec(path: str | Path) -> SweepSpec:
@@ -371,11 +402,6 @@ def parse_spec(
     else:
         duration = None if plant == "lane-keeping" else 20.0
     preview_step = _number("preview_step", data.get("preview_step", 0.01))
-    for h in axes["preview_horizon"]:
-        if preview_step > h:
-            raise SpecError(
-                f"preview_step = {preview_step:g} s exceeds grid.preview_horizon = {h:g} s"
-            )
 
     if plant == "lane-keeping":
         sources = tuple(
@@ -404,6 +430,7 @@ def parse_spec(
     )  # fmt: skip
     if spec.n_runs > MAX_RUNS:
         raise SpecError(f"the spec expands to {spec.n_runs} runs (more than {MAX_RUNS})")
+    _check_runs(spec)
     return spec
 
 
@@ -461,6 +488,7 @@ def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSo
         params = _plain(_table(f"{where}.params", table["params"]))
         valid = [p for p in signature.parameters if p != "seed"]
         _check_keys(f"{where}.params", params, valid)
+        _check_finite(f"{where}.params", params)
     if random:
         if "seeds" not in table:
             raise SpecError(f"{where}: road generator {key!r} is random and needs seeds "
@@ -476,9 +504,9 @@ def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSo
 
 def _seeds(where: str, value: Any) -> tuple[int, ...]:
     def seed(v: Any, name: str) -> int:
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
             raise SpecError(f"{name} must be an int >= 0, got {v!r}")
-        return v
+        return int(v)
 
     if isinstance(value, Mapping):
         _check_keys(where, value, SEED_RANGE_KEYS)
@@ -486,10 +514,10 @@ def _seeds(where: str, value: Any) -> tuple[int, ...]:
         if "count" not in value:
             raise SpecError(f"{where} needs count (number of seeds), got {dict(value)!r}")
         count = value["count"]
-        if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        if isinstance(count, bool) or not isinstance(count, numbers.Integral) or count < 1:
             raise SpecError(f"{where}.count must be an int >= 1, got {count!r}")
-        return tuple(range(start, start + count))
-    if isinstance(value, int) and not isinstance(value, bool):
+        return tuple(range(start, start + int(count)))
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return (seed(value, where),)
     if not isinstance(value, list) or not value:
         raise SpecError(f"{where} must be a list of ints >= 0 or {{start = 0, count = N}}, "
@@ -535,3 +563,78 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
         "tau_amplitude": _number(f"{where}.tau_amplitude",
                                  table.get("tau_amplitude", exo.TAU_AMPLITUDE), positive=False),
     }  # fmt: skip
+
+
+# -- every run checked by its experiment -----------------------------------------------------------
+
+
+def _check_runs(spec: SweepSpec) -> None:
+    """Build (not run) the experiment of every group of runs, as the workers will; a parameter
+    the experiment rejects raises :class:`SpecError` naming its TOML key(s)."""
+    from experiments.sweep.worker import build_experiment
+
+    for k, i, group in spec.groups():
+        try:
+            build_experiment(group)
+        except (TypeError, ValueError) as exc:  # ConfigurationError, or a value of a wrong type
+            raise SpecError(_located(spec, k, i, group, exc)) from None
+
+
+def _show(value: Any) -> str:
+    """A parameter value as written in TOML."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_show(v) for v in value) + "]"
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{key} = {_show(v)}" for key, v in value.items()) + "}"
+    return str(value)
+
+
+def _located(spec: SweepSpec, k: int, i: int | None, group: list[Run],
+             exc: Exception) -> str:  # fmt: skip
+    """``TOML key = value`` of the parameters that ``exc`` names, then its message (one line).
+
+    The experiment names its parameters (``v0``, ``preview_step``, a road generator's
+    ``radius``, ...); each is mapped to where the spec gives it, and an error of the road
+    (:class:`roads.RoadError`) names the road too. A message that names none of them gets every
+    parameter of the group.
+    """
+    from roads.errors import RoadError
+
+    p = group[0].params
+    road: dict[str, str] = {}
+    if i is not None and p["road_file"] is not None:
+        road["road_file"] = f"road[{i}].files = {_show(p['road_file'])}"
+    elif i is not None:
+        road["road"] = f"road[{i}].generator = {_show(p['road'])}"
+        if p["road_seed"] is not None:
+            road["road_seed"] = f"road[{i}].seeds (seed {p['road_seed']})"
+    where = dict(road)
+    if i is not None:
+        for name, value in (p["road_params"] or {}).items():
+            where[name] = f"road[{i}].params.{name} = {_show(value)}"
+    if "v0" in p:
+        where["v0"] = f"grid.v0 = {_show(p['v0'])}"
+    where["dt"] = f"grid.dt = {_show(p['dt'])}"
+    where["preview_horizon"] = f"grid.preview_horizon = {_show(p['preview_horizon'])}"
+    where["alpha"] = f"grid.alpha = {_show(p['alpha'])}"
+    where["u_max"] = f"grid.u_max = {_show(list(spec.u_max))}"
+    where["filters"] = f"grid.filters = {_show(list(spec.filters))}"
+    where["preview_step"] = f"preview_step = {_show(p['preview_step'])}"
+    where["duration"] = ("duration (omitted: road length / v0)" if p["duration"] is None
+                         else f"duration = {_show(p['duration'])}")  # fmt: skip
+    for name, value in p["options"].items():
+        if value is not None:
+            where[name] = f"options[{k}].{name} = {_show(value)}"
+    message = " ".join(str(exc).split())
+    named = [name for name in where
+             if re.search(rf"(?<![\w.]){re.escape(name)}(?!\w)", message)]  # fmt: skip
+    if isinstance(exc, RoadError):
+        if exc.field in where and exc.field not in named:
+            named.append(exc.field)
+        named = list(road) + [name for name in named if name not in road]
+    texts = [where[name] for name in named] or list(where.values())
+    return f"{', '.join(texts)}: {message}"

@@ -12,7 +12,14 @@ merges the part files into one (written the same atomic way before the merged fi
 removed).
 
 ``DIR/.lock`` is held (``fcntl.flock``) by the sweep writing to ``DIR``; the OS releases it
-when the process dies, however it dies.
+when the process dies, however it dies. Its descriptor is not inheritable (``O_CLOEXEC``, as every
+file Python opens) and the process pool starts its workers as fresh interpreters that inherit
+no descriptor (*forkserver* or *spawn*, see :mod:`.runner`), so no worker ever holds the lock.
+
+Test hook: with the environment variable ``PREVLANE_SWEEP_STOP_AT`` set to ``write`` the writing
+process stops itself (``SIGSTOP``) inside every atomic write, once the temporary file is on
+disk and before it is renamed; with ``merge``, inside a merge, once the merged file is in place
+and before the merged part files are removed. ``tests/sweep/test_kill.py`` kills it there.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import contextlib
 import itertools
 import json
 import os
+import signal
 import time
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -40,10 +48,18 @@ TMP_PREFIX = ".tmp-"
 #: ``feasible``), ``error`` (the run raised; ``error_type``/``error`` say what), ``lost`` (its
 #: task never came back: a worker died or the cluster failed; such runs are always re-run).
 STATUS_RANK = {"ok": 2, "error": 1, "lost": 0}
+#: Environment variable of the test hook (see the module docstring).
+STOP_AT_ENV = "PREVLANE_SWEEP_STOP_AT"
 
 
 class SweepLockedError(PrevlaneRuntimeError):
     """Another sweep process is writing to the same output directory."""
+
+
+def _stop_at(point: str) -> None:
+    """Stop this process here if the test hook asks for ``point`` (see the module docstring)."""
+    if os.environ.get(STOP_AT_ENV) == point and hasattr(signal, "SIGSTOP"):
+        os.kill(os.getpid(), signal.SIGSTOP)
 
 
 def _part_files(runs_dir: Path) -> list[Path]:
@@ -200,6 +216,7 @@ class ResultStore:
             pq.write_table(table, fh, compression="zstd")
             fh.flush()
             os.fsync(fh.fileno())
+        _stop_at("write")
         os.replace(tmp, final)
         return final
 
@@ -221,6 +238,7 @@ class ResultStore:
         if table is None:
             return None
         merged = self._atomic_write(_dedupe(table))
+        _stop_at("merge")
         for path in files:
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()

@@ -15,17 +15,28 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import multiprocessing
 import os
 import socket
+import threading
 import time
 import traceback
 from collections import OrderedDict
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from experiments.sweep.spec import Run
+from prevlane.errors import PrevlaneRuntimeError
 
-__all__ = ["RESULT_COLUMNS", "TIMING_COLUMNS", "execute_batch", "execute_run", "flat_value"]
+__all__ = [
+    "RESULT_COLUMNS",
+    "TIMING_COLUMNS",
+    "build_experiment",
+    "execute_batch",
+    "execute_run",
+    "exit_with_parent",
+    "flat_value",
+]
 
 #: Columns added by the sweep to every row.
 RESULT_COLUMNS = ("run_id", "sweep", "status", "error_type", "error", "wall_time_s",
@@ -120,19 +131,32 @@ def run_from_row(row: Mapping[str, Any]) -> Run:
     return Run(str(row.get("run_id", "")), params, value("road_path"), str(row.get("sweep", "")))
 
 
-def build_experiment(run: Run) -> Any:
-    """The experiment object of a run (``LaneKeepingExperiment`` or ``ExoskeletonExperiment``)."""
-    return _build_experiment(run)
+def build_experiment(runs: Run | Sequence[Run]) -> Any:
+    """The experiment object (``LaneKeepingExperiment`` or ``ExoskeletonExperiment``) of a run,
+    or of runs that share one :attr:`Run.group_key`, built but not run.
 
-
-def _build_experiment(run: Run) -> Any:
+    Building checks every parameter (the ``u_max`` and ``filter`` of each run included), builds
+    the road and the simulation timing, and simulates nothing (the LQR-alone reference run and
+    the filters are made when a run executes). A parameter that is not allowed raises the
+    experiment's ``ConfigurationError`` (its message names the experiment's parameter). The
+    worker builds the experiment it runs with this function, and :func:`parse_spec
+    <experiments.sweep.spec.parse_spec>` builds the experiment of every group of a spec with it
+    when the spec is loaded, so a spec that loads holds no run that its experiment rejects.
+    """
+    runs = [runs] if isinstance(runs, Run) else list(runs)
+    if not runs or len({r.group_key for r in runs}) != 1:
+        raise ValueError(f"build_experiment takes runs of one group key, got {len(runs)} runs "
+                         f"of {len({r.group_key for r in runs})} groups")  # fmt: skip
+    run = runs[0]
     p = run.params
     options = p.get("options", {}) or {}
+    u_max_values = tuple(dict.fromkeys(r.params["u_max"] for r in runs))
+    filters = tuple(dict.fromkeys(r.params["filter"] for r in runs))
     if p["plant"] == "lane-keeping":
         from experiments.lane_keeping import LaneKeepingExperiment
 
         data: dict[str, Any] = {
-            "v0": p["v0"], "u_max_values": [p["u_max"]], "filters": [p["filter"]],
+            "v0": p["v0"], "u_max_values": u_max_values, "filters": filters,
             "alpha": p["alpha"], "dt": p["dt"], "duration": p["duration"],
             "preview_horizon": p["preview_horizon"], "preview_step": p["preview_step"],
             "f0_bound": options.get("f0_bound", "state-bounds"),
@@ -147,12 +171,13 @@ def _build_experiment(run: Run) -> Any:
         return LaneKeepingExperiment.from_dict(data)
     if p["plant"] == "exoskeleton":
         from experiments.exoskeleton import ExoskeletonExperiment
+        from prevlane.plants.exoskeleton import TAU_AMPLITUDE
 
         return ExoskeletonExperiment(
-            u_max_values=(p["u_max"],), filters=(p["filter"],), alpha=p["alpha"], dt=p["dt"],
+            u_max_values=u_max_values, filters=filters, alpha=p["alpha"], dt=p["dt"],
             duration=p["duration"], preview_horizon=p["preview_horizon"],
             preview_step=p["preview_step"], edot_max=options.get("edot_max"),
-            tau_amplitude=options.get("tau_amplitude", 0.43),
+            tau_amplitude=options.get("tau_amplitude", TAU_AMPLITUDE),
         )  # fmt: skip
     raise ValueError(f"unknown plant {p['plant']!r}")
 
@@ -162,7 +187,7 @@ def _experiment(run: Run) -> Any:
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    experiment = _build_experiment(run)
+    experiment = build_experiment(run)
     _CACHE[key] = experiment
     while len(_CACHE) > CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -212,6 +237,31 @@ def execute_batch(runs: Iterable[Run]) -> list[dict[str, Any]]:
     """Rows of ``runs``, executed in order in this process (the task of a worker)."""
     with one_blas_thread():
         return [execute_run(run) for run in runs]
+
+
+def exit_with_parent() -> None:
+    """Initializer of a pool worker: end the worker (``os._exit``) as soon as its driver ends.
+
+    A worker of a :class:`concurrent.futures.ProcessPoolExecutor` waits for tasks on a pipe that
+    it holds both ends of, so a driver killed with SIGKILL (no clean-up) would leave it waiting
+    forever. A daemon thread here waits on the parent's sentinel
+    (:func:`multiprocessing.parent_process`): a pipe whose write end only the driver holds, at
+    EOF the moment the driver dies, however it dies (the kernel closes its descriptors). With
+    the *forkserver* and *spawn* start methods of :mod:`.runner` no other process inherits that
+    end (a *fork* would give it to the sibling workers, which then keep each other alive), and
+    the worker's parent may be the fork server rather than the driver, so the sentinel is the
+    one signal that tracks the driver itself. ``os._exit`` is safe: a worker writes no file (the
+    driver stores the results); a task in flight is lost and runs again when the sweep resumes.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        raise PrevlaneRuntimeError("exit_with_parent runs in a process started by multiprocessing")
+
+    def watch() -> None:
+        parent.join()  # returns when the driver's end of the sentinel pipe is closed
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def warm_up() -> str:

@@ -5,7 +5,10 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
+import pandas as pd
 import pytest
+
+from experiments.sweep import TIMING_COLUMNS, SweepSpec, load_spec, read_results
 
 #: 2 random roads x 2 input bounds x 2 filters, 5 s each (8 runs, about a second in process).
 #: At u_max = 0.08 the standard CBF has no authority on these roads (a_max <= 0): its runs are
@@ -25,12 +28,36 @@ u_max = [0.08, 0.18]
 filters = ["standard", "prev"]
 """
 
-#: The same plus a road whose generator parameter is invalid (radius < 0): its runs fail.
-FAILING_ROAD = """
+#: The same plus a road file that is removed once the spec is loaded (see
+#: :func:`load_with_missing_road`): its runs fail when they execute.
+MISSING_ROAD = """
 [[road]]
-generator = "arc"
-params = {radius = -5.0}
+files = ["missing.json"]
 """
+
+
+def load_with_missing_road(folder: Path) -> tuple[SweepSpec, Path]:
+    """SMALL_SPEC + MISSING_ROAD loaded, then the road file removed (as on a worker that cannot
+    read it): ``(spec, road file)``. A spec is checked whole when it loads, so a run can only
+    fail afterwards, for a reason like this one. The experiments cached in this process are
+    cleared (one of an earlier test may hold the same road)."""
+    from experiments.sweep.worker import clear_cache
+    from roads import make_road, save_road
+
+    road = folder / "missing.json"
+    save_road(make_road("arc", radius=100.0, angle=0.5), road)
+    spec = load_spec(write_spec(folder, SMALL_SPEC + MISSING_ROAD))
+    road.unlink()
+    clear_cache()
+    return spec, road
+
+
+def comparable(out: Path) -> pd.DataFrame:
+    """The stored results of ``out`` without the timing columns, by run id (column order fixed):
+    equal for two executions of the same spec."""
+    frame = read_results(out).drop(columns=list(TIMING_COLUMNS))
+    frame = frame.sort_values("run_id").reset_index(drop=True)
+    return frame[sorted(frame.columns)]
 
 
 def write_spec(folder: Path, text: str, name: str = "spec.toml") -> Path:

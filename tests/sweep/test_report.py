@@ -11,7 +11,7 @@ import pytest
 from experiments import cli
 from experiments.sweep import load_spec, read_results, run_sweep
 
-from .conftest import FAILING_ROAD, SMALL_SPEC, write_spec
+from .conftest import SMALL_SPEC, load_with_missing_road, write_spec
 
 FIGURES = ("safe_fraction", "intervention_l1", "first_intervention", "stopping_time",
            "filter_time")  # fmt: skip
@@ -20,7 +20,7 @@ FIGURES = ("safe_fraction", "intervention_l1", "first_intervention", "stopping_t
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("report")
-    spec = load_spec(write_spec(folder, SMALL_SPEC + FAILING_ROAD))
+    spec, _ = load_with_missing_road(folder)
     run_sweep(spec, folder / "out", progress=False)
     return folder / "out"
 
@@ -47,7 +47,7 @@ def test_report_files(swept: Path, capsys) -> None:
         assert f"](figures/{name}.png)" in report
     assert "[summary.csv](summary.csv)" in report
     assert f"[{run_id}.mp4](videos/{run_id}.mp4)" in report
-    assert "## Failed runs" in report and "RoadParameterError" in report
+    assert "## Failed runs" in report and "FileNotFoundError" in report
     assert "12 of 12" in report and "8 ok, 4 failed" in report
 
     summary = pd.read_csv(swept / "summary.csv")

@@ -9,16 +9,10 @@ import pandas as pd
 import pytest
 
 from experiments import cli
-from experiments.sweep import TIMING_COLUMNS, load_spec, make_batches, read_results, run_sweep
+from experiments.sweep import load_spec, make_batches, read_results, run_sweep
 from experiments.sweep.worker import clear_cache
 
-from .conftest import FAILING_ROAD, SMALL_SPEC, write_spec
-
-
-def comparable(out: Path) -> pd.DataFrame:
-    frame = read_results(out).drop(columns=list(TIMING_COLUMNS))
-    frame = frame.sort_values("run_id").reset_index(drop=True)
-    return frame[sorted(frame.columns)]
+from .conftest import SMALL_SPEC, comparable, load_with_missing_road, write_spec
 
 
 @pytest.fixture(scope="module")
@@ -83,27 +77,33 @@ def test_process_pool_equals_in_process(inline_result, small_spec, tmp_path) -> 
 
 
 def test_failing_runs_are_recorded_and_can_be_retried(tmp_path: Path, capsys) -> None:
-    spec_path = write_spec(tmp_path, SMALL_SPEC + FAILING_ROAD)
+    spec, road = load_with_missing_road(tmp_path)
     out = tmp_path / "out"
-    assert cli.main(["sweep", str(spec_path), "--out", str(out), "--no-progress"]) == 0
-    err = capsys.readouterr().err
-    assert "8 ok, 4 failed" in err and "RoadParameterError" in err
+    result = run_sweep(spec, out, progress=False)
+    assert (result.ok, result.failed, result.lost) == (8, 4, 0)
+    assert {f["error_type"] for f in result.failures} == {"FileNotFoundError"}
     frame = read_results(out)
     assert len(frame) == 12 and frame["run_id"].is_unique
     failed = frame[frame["status"] == "error"]
-    assert len(failed) == 4 and set(failed["road"]) == {"arc"}
-    assert failed["error_type"].eq("RoadParameterError").all()
-    assert failed["error"].str.contains("radius").all()
+    assert len(failed) == 4 and set(failed["road_file"]) == {"missing.json"}
+    assert failed["error_type"].eq("FileNotFoundError").all()
+    assert failed["error"].str.contains("missing.json").all()
     assert failed["u_max"].notna().all() and failed["filter"].notna().all()  # parameters kept
     ok = frame[frame["status"] == "ok"]
     assert ok["error"].isna().all()
-    # failed runs count as done; --retry-failed runs them again (and they fail again)
-    assert cli.main(["sweep", str(spec_path), "--out", str(out), "--no-progress"]) == 0
+    # the road file back (same content: the same run ids): failed runs count as done, and
+    # --retry-failed runs them again
+    from roads import make_road, save_road
+
+    save_road(make_road("arc", radius=100.0, angle=0.5), road)
+    command = ["sweep", str(tmp_path / "spec.toml"), "--out", str(out), "--no-progress"]
+    assert cli.main(command) == 0
     assert "0 to run" in capsys.readouterr().err
-    assert cli.main(["sweep", str(spec_path), "--out", str(out), "--no-progress",
-                     "--retry-failed"]) == 0  # fmt: skip
-    assert "4 to run" in capsys.readouterr().err
-    assert len(read_results(out)) == 12
+    assert cli.main([*command, "--retry-failed"]) == 0
+    err = capsys.readouterr().err
+    assert "4 to run" in err and "(4 ok, 0 failed, 0 lost)" in err
+    frame = read_results(out)
+    assert len(frame) == 12 and (frame["status"] == "ok").all()
 
 
 def test_broken_spec_exits_with_the_key_named(tmp_path: Path, capsys) -> None:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from experiments.sweep.spec import (
@@ -91,7 +93,7 @@ def test_broken_toml_file_names_the_key(tmp_path: Path) -> None:
         ({**lane(), "road": {"files": ["a.json"], "generator": "arc"}}, r"either generator"),
         ({**lane(), "options": {"f0_bound": "tight"}}, r"options\[0\].f0_bound"),
         ({**lane(), "options": {"lqr": {"q": [1, 0, 0]}}}, r"options\[0\].lqr"),
-        ({**lane(), "preview_step": 5.0}, r"preview_step = 5 s exceeds"),
+        ({**lane(), "preview_step": 5.0}, r"grid.preview_horizon = 3, preview_step = 5: "),
         ({"plant": "exoskeleton", "road": {"generator": "arc"}}, r"lane-keeping' only"),
         ({"plant": "exoskeleton", "grid": {"v0": 3.0}}, r"'grid.v0'"),
         ({"plant": "exoskeleton", "grid": {"filters": ["prev-ct"]}}, r"unknown filter"),
@@ -173,3 +175,84 @@ def test_exoskeleton_spec() -> None:
     assert len(runs) == 4 and spec.roads == ()
     assert "v0" not in runs[0].params and "road" not in runs[0].params
     assert runs[0].params["options"] == {"edot_max": None, "tau_amplitude": 0.43}
+
+
+# -- every run checked by its experiment when the spec loads ------------------------------------
+
+#: Specs with one value that the experiment rejects, with the text naming its TOML key and
+#: value. The preview grid, the period and the speed are the experiment's checks
+#: (experiments/lane_keeping.py, prevlane/sim.py); the sweep names where the spec gives them.
+REJECTED = [
+    ({"preview_step": 0.07}, "grid.preview_horizon = 3, preview_step = 0.07: "),
+    ({"grid": {"filters": ["prev"], "dt": [0.01, 5.0]}}, "grid.dt = 5, grid.preview_horizon = 3: "),
+    ({"grid": {"filters": ["prev"], "v0": 1e-6}}, "grid.v0 = 1e-06: "),
+    ({"road": [{"generator": "random", "seeds": [0]},
+               {"generator": "arc", "params": {"radius": -5.0}}]},
+     'road[1].generator = "arc", road[1].params.radius = -5: radius must be > 0'),
+    ({"road": {"generator": "random", "seeds": [3, 4],
+               "params": {"length": 320.0, "straight_length": [40.0, 10.0]}}},
+     'road[0].generator = "random", road[0].seeds (seed 3), '
+     "road[0].params.straight_length = [40, 10]: "),
+    ({"road": {"generator": "random", "seeds": [0], "params": {"length": 320.0, "x0": math.nan}}},
+     "road[0].params.x0 must be finite, got nan"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("change", "named"), REJECTED)
+def test_every_run_is_checked_when_the_spec_loads(change, named) -> None:
+    with pytest.raises(SpecError) as info:
+        parse_spec({**lane(), **change})
+    message = str(info.value)
+    assert named in message and "\n" not in message
+
+
+def test_an_exoskeleton_run_is_checked_when_the_spec_loads() -> None:
+    with pytest.raises(SpecError, match=r"^grid.preview_horizon = 2, preview_step = 0.3: "):
+        parse_spec({"plant": "exoskeleton", "preview_step": 0.3,
+                    "grid": {"preview_horizon": [3.0, 2.0]}})  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("toml", "named"),
+    [
+        ("preview_step = 0.07", "grid.preview_horizon = 3, preview_step = 0.07: "),
+        ("[grid]\ndt = [5.0]", "grid.dt = 5, grid.preview_horizon = 3: "),
+        ("[grid]\nv0 = 1e-6", "grid.v0 = 1e-06: "),
+        ('[[road]]\ngenerator = "arc"\nparams = {radius = -5.0}',
+         'road[0].generator = "arc", road[0].params.radius = -5: radius must be > 0'),
+    ],
+)  # fmt: skip
+def test_dry_run_rejects_a_bad_run_in_one_line(toml, named, tmp_path: Path, capsys) -> None:
+    from experiments import cli
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'plant = "lane-keeping"\nduration = 5.0\n{toml}\n')
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(spec), "--out", str(out), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("prevlane sweep: error: ")
+    assert named in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_numpy_numbers_are_taken_for_floats_and_ints() -> None:
+    plain = parse_spec(lane(
+        duration=5, preview_step=0.25,
+        road={"generator": "random", "seeds": {"start": 0, "count": 2},
+              "params": {"length": 320.0, "design_speed": 12}},
+        grid={"u_max": [0.125, 0.25], "filters": ["prev"], "v0": 20, "alpha": 10.0},
+        options={"nu_max": 0.5, "lqr": {"q": [1, 0, 0.125, 0], "r": 200}},
+    ))  # fmt: skip
+    numpy = parse_spec(lane(
+        duration=np.int64(5), preview_step=np.float32(0.25),
+        road={"generator": "random", "seeds": {"start": np.int64(0), "count": np.int32(2)},
+              "params": {"length": np.float64(320.0), "design_speed": np.int64(12)}},
+        grid={"u_max": [np.float32(0.125), np.float64(0.25)], "filters": ["prev"],
+              "v0": np.int64(20), "alpha": np.float32(10.0)},
+        options={"nu_max": np.float32(0.5),
+                 "lqr": {"q": [np.int64(1), 0, np.float32(0.125), 0], "r": np.int64(200)}},
+    ))  # fmt: skip
+    assert [r.run_id for r in numpy.runs()] == [r.run_id for r in plain.runs()]
+    for value in (True, "20", None):
+        with pytest.raises(SpecError, match=r"^grid.v0 must be a number"):
+            parse_spec(lane(grid={"v0": value}))
