@@ -34,11 +34,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                         help="output directory (default results/sweep-NAME)")  # fmt: skip
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="local process pool of N processes")  # fmt: skip
+                       help="local process pool of N processes (default: in process, unless --scheduler "
+                       "or --dask-local is given)")  # fmt: skip
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="address of an existing Dask scheduler (tcp://host:8786)")
+                       help="address of an existing Dask scheduler, tcp://host:8786 (default: no cluster)")
     where.add_argument("--dask-local", type=int, default=None, metavar="N",
-                       help="start a local Dask cluster of N worker processes")
+                       help="start a local Dask cluster of N worker processes (default: no cluster)")
     parser.add_argument("--batch-size", type=int, default=None, metavar="N",
                         help="runs per task sent to a worker (default 8)")  # fmt: skip
     parser.add_argument("--retry-failed", action="store_true",
