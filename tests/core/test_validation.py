@@ -387,7 +387,7 @@ CASES = [
         r"^solver 'exact' handles one input.*m = 2",
         lambda: SafetyFilter(PreviewCBF(_two_input_system(), 0.2, 1.0), solver="exact"),
     ),
-    ("not a barrier", ConfigurationError, r"^barrier must be", lambda: SafetyFilter(object())),
+    ("not a barrier", ConfigurationError, r"^barrier must provide system, u_max", lambda: SafetyFilter(object())),
     (
         "intervention_tol zero",
         ConfigurationError,
