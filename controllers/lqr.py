@@ -110,10 +110,16 @@ def lane_keeping_lqr(
     gain = np.array(K, dtype=float).reshape(1, len(LateralState))
     worst = float(np.max(np.linalg.eigvals(p.A - p.B @ gain).real))
     if not worst < -STABILITY_MARGIN:
+        # q[0] = 0 leaves y unweighted (the theoretical cause); otherwise the Riccati solution
+        # itself is unreliable, which happens when q and r are orders of magnitude apart.
+        fix = (
+            "LqrWeights.q[0] (the weight on y) must be > 0"
+            if w.q[LateralState.Y] == 0.0
+            else "bring LqrWeights.q and LqrWeights.r closer in magnitude"
+        )
         raise ConfigurationError(
             f"the LQR closed loop for LqrWeights(q={list(w.q)}, r={w.r}) is not asymptotically "
-            f"stable (largest real part of the eigenvalues of A - B K: {worst:.3g} 1/s); "
-            "LqrWeights.q[0] (the weight on y) must be > 0"
+            f"stable (largest real part of the eigenvalues of A - B K: {worst:.3g} 1/s); {fix}"
         )
     return gain
 

@@ -2,21 +2,23 @@
 
 For each input bound ``u_max`` and each filter (``none``, ``standard``, ``prev``) the joint is
 simulated from rest with ``tau_e = 0.43 sin(0.2 pi t)`` and the legacy input ``k = 0``; the
-records carry the metrics of docs/metrics.md plus the run's parameters. The standard CBF's ``a_max`` comes
-from eq. (18); where it is not positive the standard CBF is infeasible for that ``u_max`` and
-appears as such, without a trajectory (as in the paper).
+records carry the metrics of docs/metrics.md plus the run's parameters. The standard CBF's
+``a_max`` comes from eq. (18); where it is not positive the standard CBF is infeasible for that
+``u_max`` and appears as such, without a trajectory (as in the paper).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from difflib import get_close_matches
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from experiments.metrics import empty_metrics, trajectory_metrics
-from prevlane._validation import positive_float
+from prevlane._validation import is_real, positive_float, real_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.filter import SafetyFilter
@@ -36,13 +38,33 @@ PAPER_U_MAX = (1.0, 1.05, 1.1, 1.115, 1.2, 1.5, 1.8, 2.0, 3.0)
 EXOSKELETON_DT = 1e-3
 
 
+def _nonnegative(name: str, value: Any, unit: str, or_none: bool = False) -> float:
+    """``value`` (a real number) as a finite float >= 0, else a ConfigurationError naming
+    ``name``, its ``unit`` and (``or_none``) that None is allowed too."""
+    allowed = f">= 0 ({unit})" + (" or None" if or_none else "")
+    number = real_float(name, value, f"a number {allowed}")
+    if not (math.isfinite(number) and number >= 0.0):
+        raise ConfigurationError(f"{name} must be finite and {allowed}, got {number}")
+    return number
+
+
 @dataclass(frozen=True)
 class ExoskeletonExperiment:
     """Parameters of the exoskeleton comparison (SI units).
 
-    ``edot_max``: bound on ``|e'|`` for eq. (18); None derives it from the uncontrolled run
-    (0.13269 rad/s, the paper's 0.1326 rounded up). ``e_max`` and ``tau_max`` likewise
-    (defaults ``y_max`` and the torque amplitude).
+    ``u_max_values``: torque bounds (N m), a sequence or one number. ``filters``: names among
+    :data:`FILTERS`. ``alpha``: gain of ``alpha(h) = gamma h`` (1/s). ``dt``, ``duration``,
+    ``preview_horizon``, ``preview_step`` (s): as :class:`prevlane.sim.SimulationConfig`.
+    ``edot_max``: bound on ``|e'|`` (rad/s) for eq. (18); None derives it from the uncontrolled
+    run (0.13269 rad/s, the paper's 0.1326 rounded up). ``tau_amplitude`` (N m) of the default
+    torque ``tau_amplitude sin(0.2 pi t)``, also its bound ``tau_max`` in eq. (18).
+
+    Every parameter is checked at construction (before any run); a bad one raises
+    :class:`~prevlane.errors.ConfigurationError` naming it: bounds, ``alpha`` and the timing
+    finite and > 0 (the timing as :class:`~prevlane.sim.SimulationConfig`), ``edot_max`` and
+    ``tau_amplitude`` finite and >= 0, ``params`` an :class:`ExoskeletonParams
+    <prevlane.plants.exoskeleton.ExoskeletonParams>`, ``interaction`` a torque
+    :func:`prevlane.signals.as_signal` accepts.
     """
 
     u_max_values: tuple[float, ...] = PAPER_U_MAX
@@ -60,13 +82,46 @@ class ExoskeletonExperiment:
     interaction: Any = None
 
     def __post_init__(self) -> None:
-        unknown = [f for f in self.filters if f not in FILTERS]
-        if unknown:
-            raise ConfigurationError(f"filters must be among {FILTERS}, got {unknown}")
-        if not self.u_max_values:
+        values = self.u_max_values
+        if is_real(values):
+            values = (values,)
+        if isinstance(values, str) or not hasattr(values, "__iter__"):
+            raise ConfigurationError(
+                f"u_max_values must be a sequence of torque bounds > 0 (N m), got {values!r}"
+            )
+        values = tuple(values)
+        if not values:
             raise ConfigurationError("u_max_values must hold at least one bound (N m)")
-        values = tuple(positive_float("u_max", u) for u in self.u_max_values)
-        object.__setattr__(self, "u_max_values", values)
+        object.__setattr__(self, "u_max_values", tuple(positive_float("u_max", u) for u in values))
+        filters = self.filters
+        if not isinstance(filters, str) and hasattr(filters, "__iter__"):
+            filters = tuple(filters)
+        if not isinstance(filters, tuple) or not filters:
+            raise ConfigurationError(
+                f"filters must be a non-empty sequence of names among {FILTERS}, "
+                f"got {self.filters!r}"
+            )
+        unknown = [f for f in filters if f not in FILTERS]
+        if unknown:
+            hints = []
+            for name in unknown:
+                close = get_close_matches(str(name), FILTERS, n=1)
+                hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
+            raise ConfigurationError(f"filters must be among {FILTERS}, got {', '.join(hints)}")
+        object.__setattr__(self, "filters", filters)
+        object.__setattr__(self, "alpha", positive_float("alpha", self.alpha))
+        if not isinstance(self.params, exo.ExoskeletonParams):
+            raise ConfigurationError(f"params must be an ExoskeletonParams, got {self.params!r}")
+        if self.edot_max is not None:
+            edot_max = _nonnegative("edot_max", self.edot_max, "rad/s", or_none=True)
+            object.__setattr__(self, "edot_max", edot_max)
+        tau_amplitude = _nonnegative("tau_amplitude", self.tau_amplitude, "N m")
+        object.__setattr__(self, "tau_amplitude", tau_amplitude)
+        if self.interaction is not None:
+            try:
+                _ = self.signal
+            except ConfigurationError as exc:
+                raise type(exc)(f"interaction: {exc}") from exc
         # validates dt, duration and the preview grid
         self.config()
 

@@ -37,8 +37,9 @@ as ``v0 -> 0`` the model is singular.
 
 Input bound: a curve of curvature ``kappa`` needs the steady-state steering angle of
 :func:`steady_state_on_curve` to be driven on the centre line. When the road's sharpest curve needs
-more than ``u_max``, no controller can follow it within the bound: the experiment warns
-(:class:`BeyondInputBoundWarning`) and marks the records (``steering_demand``,
+more than ``u_max``, no controller can follow it within the bound: running the experiment warns
+(:class:`BeyondInputBoundWarning`, once per :meth:`~LaneKeepingExperiment.run` or
+:meth:`~LaneKeepingExperiment.run_one`) and marks the records (``steering_demand``,
 ``beyond_input_bound``).
 """
 
@@ -158,8 +159,10 @@ class LaneKeepingExperiment:
     :class:`~prevlane.errors.ConfigurationError` naming it: ``v0 >= V0_MIN``; ``dt``,
     ``duration``, ``preview_horizon``, ``preview_step`` as :class:`prevlane.sim.SimulationConfig`
     (finite and > 0, the step dividing the horizon, the horizon exceeding ``dt``, the duration at
-    least ``dt``); ``road_seed`` only for a random road. A road whose sharpest curve needs more
-    steering than some ``u_max`` gives a :class:`BeyondInputBoundWarning`.
+    least ``dt``); ``road_seed`` only for a random road; ``lqr`` must give a stabilising gain
+    (:func:`~controllers.lqr.lane_keeping_lqr`). A road whose sharpest curve needs more steering
+    than some ``u_max`` is not an error: running it gives a :class:`BeyondInputBoundWarning`
+    (building it does not, so a sweep spec loads quietly).
     """
 
     road: str | None = None
@@ -254,18 +257,8 @@ class LaneKeepingExperiment:
         # Build what can fail now, so that bad parameters are reported at construction.
         _ = self.road_geometry
         _ = self.params
+        _ = self.gain
         self.config()
-        beyond = [u for u in self.u_max_values if u < self.steering_demand]
-        if beyond:
-            warnings.warn(
-                f"road {self.road_label} needs a steady-state steering angle of "
-                f"{self.steering_demand:.3g} rad (max |kappa| = "
-                f"{self.road_geometry.profile.max_abs_curvature:.3g} 1/m at v0 = {self.v0:g} m/s), "
-                f"more than u_max = {', '.join(f'{u:g}' for u in beyond)} rad: no controller can "
-                f"follow it within the input bound",
-                BeyondInputBoundWarning,
-                stacklevel=3,
-            )
 
     # -- construction from a mapping ------------------------------------------------------------
 
@@ -462,16 +455,36 @@ class LaneKeepingExperiment:
             "lqr_gain": self.gain[0].tolist(),
         }
 
+    def _warn_beyond_input_bound(self, u_max_values: tuple[float, ...]) -> None:
+        """One :class:`BeyondInputBoundWarning`, at the caller of :meth:`run` or :meth:`run_one`,
+        if the road needs more steering than some of ``u_max_values`` (rad) allow."""
+        beyond = [u for u in u_max_values if u < self.steering_demand]
+        if beyond:
+            warnings.warn(
+                f"road {self.road_label} needs a steady-state steering angle of "
+                f"{self.steering_demand:.3g} rad (max |kappa| = "
+                f"{self.road_geometry.profile.max_abs_curvature:.3g} 1/m at v0 = {self.v0:g} m/s), "
+                f"more than u_max = {', '.join(f'{u:g}' for u in beyond)} rad: no controller can "
+                f"follow it within the input bound",
+                BeyondInputBoundWarning,
+                stacklevel=3,
+            )
+
     def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         """One record (metrics and parameters) and its trajectory (None if infeasible).
 
         Every record has the same keys. ``feasible``: the filter met its condition at every step
         (None for ``none``, which has no filter); ``reason``: why not, when the run was not
         simulated (``"a_max <= 0"``: the standard CBF has no authority at this ``u_max``; then
-        the metrics are None).
+        the metrics are None). Warns (:class:`BeyondInputBoundWarning`) if the road needs more
+        steering than ``u_max``.
         """
         name = check_composition_name(name)
         u_max = positive_float("u_max", u_max)
+        self._warn_beyond_input_bound((u_max,))
+        return self._run_one(name, u_max)
+
+    def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)
         if name == "standard" and record["a_max"] <= 0.0:
             record.update(feasible=False, reason="a_max <= 0", **empty_metrics(),
@@ -494,11 +507,13 @@ class LaneKeepingExperiment:
         on_record: Callable[[dict[str, Any]], None] | None = None,
     ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
         """Every (u_max, filter) pair; ``on_record(record)`` and ``progress(done, total)`` are
-        called after each run."""
+        called after each run. Warns once (:class:`BeyondInputBoundWarning`, naming every
+        ``u_max`` concerned) if the road needs more steering than some ``u_max``."""
+        self._warn_beyond_input_bound(self.u_max_values)
         records, trajectories = [], {}
         pairs = self.pairs()
         for i, (u_max, name) in enumerate(pairs):
-            record, traj = self.run_one(name, u_max)
+            record, traj = self._run_one(name, u_max)
             records.append(record)
             if traj is not None:
                 trajectories[(name, u_max)] = traj

@@ -426,30 +426,32 @@ def _canonical(name: str) -> str:
     return name.strip().lower().replace("_", "-")
 
 
-def make_road(name: str, seed: SeedLike | None = None, **params: Any) -> Road:
-    """Build a road with the generator registered as ``name`` in :data:`ROAD_GENERATORS`.
+def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) -> Road:
+    """Build a road with the generator registered as ``generator`` in :data:`ROAD_GENERATORS`.
 
     Names are matched case-insensitively, with ``_`` read as ``-`` (``'s_curve'`` works).
-    ``seed`` is passed to generators that take one (``'random'``, where it is required) and
-    ignored by the deterministic ones. ``params`` are the generator's keyword parameters; unknown
-    ones are rejected with the list of valid ones.
+    ``generator`` is positional-only, so every generator parameter, the road option ``name``
+    included, can be given as a keyword. ``seed`` is passed to generators that take one
+    (``'random'``, where it is required) and ignored by the deterministic ones. ``params`` are the
+    generator's keyword parameters; unknown ones are rejected with the list of valid ones.
     """
-    if not isinstance(name, str):
+    if not isinstance(generator, str):
         raise UnknownGeneratorError(
-            f"road generator name must be a string, got {describe(name)}; "
+            f"road generator name must be a string, got {describe(generator)}; "
             f"valid names are {sorted(ROAD_GENERATORS)}",
-            field="name",
+            field="generator",
         )
-    key = _canonical(name)
+    key = _canonical(generator)
     if key not in ROAD_GENERATORS:
         close = get_close_matches(key, list(ROAD_GENERATORS), n=2, cutoff=0.5)
         hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
         raise UnknownGeneratorError(
-            f"unknown road generator {name!r}{hint}; valid names are {sorted(ROAD_GENERATORS)}",
-            field="name",
+            f"unknown road generator {generator!r}{hint}; valid names are "
+            f"{sorted(ROAD_GENERATORS)}",
+            field="generator",
         )
-    generator = ROAD_GENERATORS[key]
-    signature = inspect.signature(generator)
+    build = ROAD_GENERATORS[key]
+    signature = inspect.signature(build)
     valid = [p for p in signature.parameters if p != "seed"]
     unknown = [p for p in params if p not in valid]
     if unknown:
@@ -480,4 +482,4 @@ def make_road(name: str, seed: SeedLike | None = None, **params: Any) -> Road:
             f"road generator {key!r} needs parameter(s) {missing}; valid parameters are {valid}",
             field=missing[0],
         )
-    return generator(**params)
+    return build(**params)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import matplotlib.image as mpimg
 import numpy as np
@@ -12,6 +13,7 @@ from scipy.integrate import solve_ivp
 from experiments.cli import main
 from experiments.exoskeleton import PAPER_U_MAX, ExoskeletonExperiment
 from experiments.metrics import METRIC_NAMES
+from prevlane.errors import ConfigurationError
 from prevlane.plants import exoskeleton as exo
 
 #: 5 s covers the first approach to +0.2 rad (about 3.2 s); the slow test runs 20 s.
@@ -124,3 +126,52 @@ def test_custom_interaction_torque_is_previewed_and_bounds_eq18():
     )
     assert by_filter["none"]["max_abs_y"] > 0.2  # the square torque pushes past the bound
     assert by_filter["prev"]["feasible"] and by_filter["prev"]["max_abs_y"] <= 0.2 + 1e-4
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"alpha": -1.0}, r"^alpha must be > 0, got -1\.0"),
+        ({"alpha": True}, r"^alpha must be a number > 0, got True"),
+        ({"alpha": math.inf}, r"^alpha must be finite"),
+        ({"u_max_values": ()}, r"^u_max_values must hold at least one bound"),
+        ({"u_max_values": "1.5"}, r"^u_max_values must be a sequence"),
+        ({"u_max_values": (1.5, -2.0)}, r"^u_max must be > 0, got -2\.0"),
+        ({"filters": "prev"}, r"^filters must be a non-empty sequence of names among"),
+        ({"filters": ()}, r"^filters must be a non-empty sequence"),
+        ({"filters": ("none", "prv")}, r"^filters must be among .*'prv' \(did you mean 'prev'\?\)"),
+        ({"edot_max": -0.1}, r"^edot_max must be finite and >= 0 \(rad/s\) or None, got -0\.1"),
+        ({"edot_max": "0.1"}, r"^edot_max must be a number"),
+        ({"tau_amplitude": math.nan}, r"^tau_amplitude must be finite and >= 0 \(N m\), got nan"),
+        ({"tau_amplitude": -0.4}, r"^tau_amplitude must be finite and >= 0 \(N m\), got -0\.4"),
+        ({"params": {"I_j": 1.0}}, r"^params must be an ExoskeletonParams, got \{"),
+        ({"interaction": 3.0}, r"^interaction: disturbance must be a callable"),
+        ({"duration": 1e9}, r"^duration .*1e\+09 s.*dt.*0\.001 s.*steps"),
+    ],
+)  # fmt: skip
+def test_bad_parameters_are_reported_at_construction(kwargs, pattern):
+    """Every parameter is checked when the experiment is built, before the first run."""
+    with pytest.raises(ConfigurationError, match=pattern) as info:
+        ExoskeletonExperiment(**kwargs)
+    assert "\n" not in str(info.value)
+
+
+def test_real_number_types_are_accepted():
+    experiment = ExoskeletonExperiment(
+        u_max_values=(np.float32(1.5), np.int64(2)), alpha=np.int64(10), duration=np.float64(1.0),
+        edot_max=np.float32(0.5), tau_amplitude=np.int64(0), filters=["none"],
+    )  # fmt: skip
+    assert experiment.u_max_values == (1.5, 2.0) and experiment.filters == ("none",)
+    assert type(experiment.alpha) is float and experiment.alpha == 10.0
+    assert experiment.edot_max == 0.5 and experiment.tau_amplitude == 0.0
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("--alpha", "-1"), ("--duration", "1e9")]
+)
+def test_cli_refuses_bad_parameters_before_any_run(tmp_path, capsys, option, value):
+    out = tmp_path / "out"
+    assert main(["exoskeleton", option, value, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert option.lstrip("-") in err and "Traceback" not in err and "run 1/" not in err
+    assert not out.exists()  # nothing written: no run started

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from controllers.lqr import LqrWeights
 from experiments.cli import main
 from experiments.lane_keeping import (
     DEFAULT_ROAD,
@@ -288,6 +289,46 @@ def test_bad_parameters_name_the_field(kwargs, pattern):
         LaneKeepingExperiment(**kwargs)
 
 
+@pytest.mark.parametrize(
+    ("q", "r", "pattern"),
+    [
+        ((0.0, 1.0, 0.0, 0.0), 200.0,
+         r"LqrWeights\(q=\[0\.0, 1\.0, 0\.0, 0\.0\], r=200\.0\).*LqrWeights\.q\[0\] \(the weight "
+         r"on y\) must be > 0"),
+        ((1.0, 0.0, 0.0, 0.0), 1e-300, r"LqrWeights\(q=\[1\.0, 0\.0, 0\.0, 0\.0\], r=1e-300\)"),
+    ],
+)  # fmt: skip
+def test_lqr_weights_without_a_stabilising_gain_fail_at_construction(q, r, pattern):
+    """The gain is computed when the experiment is built: no run starts with weights that
+    python-control cannot turn into a stabilising LQR. The message tells q[0] = 0 (no weight on
+    y) from weights the solver fails on."""
+    with pytest.raises(ConfigurationError, match=pattern) as info:
+        LaneKeepingExperiment(lqr=LqrWeights(q=q, r=r), filters=("none",))
+    message = str(info.value)
+    assert "\n" not in message
+    assert ("must be > 0" in message) == (q[0] == 0.0)
+    with pytest.raises(ConfigurationError, match=pattern):
+        LaneKeepingExperiment.from_dict({"lqr": {"q": list(q), "r": r}})
+
+
+def test_a_road_name_in_the_road_params_names_the_road():
+    """``name`` is a road option of every generator, not make_road's generator argument."""
+    experiment = LaneKeepingExperiment(road="arc", road_params={"radius": 90.0, "name": "bend"},
+                                       u_max_values=(0.5,), filters=("none",))  # fmt: skip
+    assert experiment.road_geometry.name == "bend"
+    assert experiment.road_geometry == arc(radius=90.0, name="bend")
+    assert experiment.base_record("none", 0.5)["road_name"] == "bend"
+
+
+def test_a_run_too_long_to_record_is_refused_at_construction(tmp_path, capsys):
+    with pytest.raises(ConfigurationError, match=r"^duration .*1e\+09 s.*dt.*0\.01 s.*steps"):
+        LaneKeepingExperiment(duration=1e9)
+    assert main(["lane-keeping", "--duration", "1e9", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "duration" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_lowest_allowed_speed_runs():
     experiment = LaneKeepingExperiment(v0=V0_MIN, duration=1.0, filters=("none", "prev"),
                                        u_max_values=(0.18,))  # fmt: skip
@@ -413,28 +454,41 @@ def test_steady_state_on_a_curve_is_an_equilibrium_of_the_model(v0):
     assert u_ss == pytest.approx(wheelbase * kappa + understeer * v0**2 * kappa, rel=1e-12)
 
 
-def test_a_road_beyond_the_input_bound_warns_and_is_marked():
-    """kappa = 0.5 1/m at 20 m/s needs about 2.3 rad of steering: beyond every u_max."""
+def test_a_road_beyond_the_input_bound_warns_when_it_runs_and_is_marked():
+    """kappa = 0.5 1/m at 20 m/s needs about 2.3 rad of steering: beyond every u_max. Building
+    the experiment does not warn (a sweep builds one per road when its spec loads); running does,
+    once per call, at the caller."""
     road = {"radius": 2.0, "angle": 1.0, "transition_length": 1.0, "lead_in": 5.0}
-    with pytest.warns(BeyondInputBoundWarning) as caught:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BeyondInputBoundWarning)
         experiment = LaneKeepingExperiment(road="arc", road_params=road, duration=1.0,
                                            u_max_values=(0.5, 3.0), filters=("none",))  # fmt: skip
-    (message,) = [str(w.message) for w in caught]
+    with pytest.warns(BeyondInputBoundWarning) as caught:
+        records, _ = experiment.run()
+    (warning,) = caught
+    message = str(warning.message)
     assert "\n" not in message and "more than u_max = 0.5 rad:" in message  # not 3
     assert "2.3 rad" in message and "arc" in message and "0.5 1/m" in message
+    assert warning.filename == __file__
     demand = experiment.steering_demand
     assert demand == pytest.approx(abs(steady_state_on_curve(experiment.params, 0.5)[1]))
-    records, _ = experiment.run()
     marked = {r["u_max"]: r["beyond_input_bound"] for r in records}
     assert marked == {0.5: True, 3.0: False}
     assert all(r["steering_demand"] == demand for r in records)
+    with pytest.warns(BeyondInputBoundWarning, match="more than u_max = 0.5 rad:") as caught:
+        experiment.run_one("none", 0.5)
+    assert len(caught) == 1 and caught[0].filename == __file__
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", BeyondInputBoundWarning)
+        record, _ = experiment.run_one("none", 3.0)
+    assert record["beyond_input_bound"] is False
 
 
 def test_the_default_road_is_within_the_paper_bounds(default_runs):
     experiment, records, _ = default_runs
     with warnings.catch_warnings():
         warnings.simplefilter("error", BeyondInputBoundWarning)
-        LaneKeepingExperiment()
+        experiment.run_one("none", min(PAPER_U_MAX))
     assert 0.0 < experiment.steering_demand < min(PAPER_U_MAX)
     assert not any(r["beyond_input_bound"] for r in records.values())
 

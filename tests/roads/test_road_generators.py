@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -241,6 +242,16 @@ def test_registry_builds_every_road():
     assert make_road("arc", seed=1, radius=90.0) == make_road("arc", seed=2, radius=90.0)
     with pytest.raises(TypeError):
         ROAD_GENERATORS["mine"] = straight  # type: ignore[index]
+
+
+@pytest.mark.parametrize("generator", sorted(ROAD_GENERATORS))
+def test_make_road_passes_the_road_name_to_every_generator(generator):
+    """``name`` is a road option of every generator; make_road's generator argument is
+    positional-only, so it does not take it."""
+    params = {"length": 300.0} if generator == "random" else {}
+    road = make_road(generator, seed=5, name="my road", **params)
+    assert road.name == "my road"
+    assert road == dataclasses.replace(make_road(generator, seed=5, **params), name="my road")
 
 
 def test_unknown_generator_suggests_close_names():
