@@ -13,21 +13,100 @@ from libc.stdlib cimport free, malloc
 
 import numpy as np
 
+from prevlane._kernel_types import PredictionCode, ProjectionCode
+
 cdef double ROOT_TOL = 1e-13
 cdef double LAST_STEP = 2e-5
 cdef int MAX_ITER = 200
 
-#: Outcome codes of ``predict`` (mirrored in prevlane.prediction).
+# The codes of prevlane._kernel_types in C; PREDICTION_CODES and PROJECTION_CODES below export
+# these values so that a test can check them against the IntEnums.
 cdef enum:
     AT_REST_C = 0
     FOUND_C = 1
     NOT_IN_PREVIEW_C = 2
     NOT_FINITE_C = 3
 
-AT_REST = AT_REST_C
-FOUND = FOUND_C
-NOT_IN_PREVIEW = NOT_IN_PREVIEW_C
-NOT_FINITE = NOT_FINITE_C
+cdef enum:
+    FEASIBLE_C = 0
+    EMPTY_C = 1
+    NO_STOP_AFTER_HOLD_C = 2
+    HOLD_NOT_FINITE_C = 3
+
+#: The C values of :class:`PredictionCode`, by name.
+PREDICTION_CODES = {"AT_REST": AT_REST_C, "FOUND": FOUND_C, "NOT_IN_PREVIEW": NOT_IN_PREVIEW_C,
+                    "NOT_FINITE": NOT_FINITE_C}
+#: The C values of :class:`ProjectionCode`, by name.
+PROJECTION_CODES = {"FEASIBLE": FEASIBLE_C, "EMPTY": EMPTY_C,
+                    "NO_STOP_AFTER_HOLD": NO_STOP_AFTER_HOLD_C, "NOT_FINITE": HOLD_NOT_FINITE_C}
+
+# the IntEnum member of each C value (index = value), so that results carry the members
+cdef tuple _PREDICTION_MEMBERS = tuple(PredictionCode(c) for c in range(len(PredictionCode)))
+cdef tuple _PROJECTION_MEMBERS = tuple(ProjectionCode(c) for c in range(len(ProjectionCode)))
+
+
+cdef class Prediction:
+    """Result of :meth:`PredictionKernel.predict` (read-only; made by the kernel only).
+
+    ``code``: a :class:`PredictionCode`; ``direction``: ``s = sgn(ydot)`` (0 unless FOUND or
+    NOT_IN_PREVIEW); ``y``, ``ydot``: the output and its rate now (``y`` NaN for NOT_FINITE);
+    ``stopping_time`` (s), ``y_stop``: the stop (FOUND; 0 and ``y`` for AT_REST; NaN
+    otherwise); ``c_t``: ``c_T`` at the stop for a one-column response table (NaN without
+    one, or without a stop); ``cell``, ``sigma`` (s): the internal cell of the stop and the time
+    into it (-1 and NaN without a stop), from which a multi-column ``c_T`` is evaluated.
+    """
+
+    # the kernel allocates a result and sets its C fields directly (no __init__ call, and a
+    # value becomes a Python object only when it is read)
+    cdef readonly object code
+    cdef readonly int direction
+    cdef readonly double y, ydot, stopping_time, y_stop, c_t, sigma
+    cdef readonly Py_ssize_t cell
+
+    def __repr__(self):
+        return (f"Prediction(code={self.code!r}, direction={self.direction}, y={self.y!r}, "
+                f"ydot={self.ydot!r}, stopping_time={self.stopping_time!r}, "
+                f"y_stop={self.y_stop!r}, c_t={self.c_t!r}, cell={self.cell}, "
+                f"sigma={self.sigma!r})")
+
+
+cdef class Projection:
+    """The projection part of :func:`sampled_step` (read-only), with the fields of
+    :class:`prevlane.sampled.Projection`.
+
+    ``code``: a :class:`ProjectionCode`; ``u``: the input found (FEASIBLE: the verified input;
+    otherwise the last one evaluated); ``H_up``, ``dH_up``, ``H_lo``, ``dH_lo``: the barriers
+    after holding ``u`` and their derivatives d/du (NaN for NO_STOP_AFTER_HOLD and NOT_FINITE);
+    ``active``: the condition whose boundary ``u`` lies on (0 upper, 1 lower, -1 none).
+    """
+
+    cdef readonly object code
+    cdef readonly double u, H_up, dH_up, H_lo, dH_lo
+    cdef readonly int active
+
+    def __repr__(self):
+        return (f"Projection(code={self.code!r}, u={self.u!r}, H_up={self.H_up!r}, "
+                f"dH_up={self.dH_up!r}, H_lo={self.H_lo!r}, dH_lo={self.dH_lo!r}, "
+                f"active={self.active})")
+
+
+cdef class SampledStep:
+    """Result of :func:`sampled_step` (read-only).
+
+    ``prediction``: the :class:`Prediction` from the current state; ``h_up``, ``h_lo``: the
+    barriers now; ``target_up``, ``target_lo``: what they must be at least after the hold;
+    ``projection``: the :class:`Projection`. When the prediction's code is NOT_IN_PREVIEW or
+    NOT_FINITE there are no barriers: the four values are NaN and ``projection`` is None.
+    """
+
+    cdef readonly Prediction prediction
+    cdef readonly double h_up, h_lo, target_up, target_lo
+    cdef readonly Projection projection
+
+    def __repr__(self):
+        return (f"SampledStep(prediction={self.prediction!r}, h_up={self.h_up!r}, "
+                f"h_lo={self.h_lo!r}, target_up={self.target_up!r}, "
+                f"target_lo={self.target_lo!r}, projection={self.projection!r})")
 
 
 cdef struct Outcome:
@@ -40,6 +119,21 @@ cdef struct Outcome:
     double y_stop
     double c_t
     double sigma
+
+
+cdef Prediction _prediction(const Outcome* out):
+    """``out`` as a :class:`Prediction`."""
+    cdef Prediction result = Prediction.__new__(Prediction)
+    result.code = _PREDICTION_MEMBERS[out.code]
+    result.direction = out.s
+    result.y = out.y
+    result.ydot = out.ydot
+    result.stopping_time = out.t_stop
+    result.y_stop = out.y_stop
+    result.c_t = out.c_t
+    result.cell = out.cell
+    result.sigma = out.sigma
+    return result
 
 
 cdef inline double _dot(const double* row, const double* z, Py_ssize_t w) noexcept nogil:
@@ -231,15 +325,12 @@ cdef class PredictionKernel:
         self._x_end = np.zeros(n)
 
     def predict(self, const double[:] x, const double[:, :] d):
-        """``(code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma)`` from state ``x`` (n,) and
-        preview samples ``d`` (N+1, l); codes AT_REST, FOUND, NOT_IN_PREVIEW, NOT_FINITE.
-        ``c_t`` is NaN without a one-column response table."""
+        """The :class:`Prediction` from state ``x`` (n,) with preview samples ``d`` (N+1, l)."""
         cdef Outcome out
         if x.shape[0] != self._n or d.shape[1] != self._nd:
             raise ValueError(f"x must have {self._n} entries and d {self._nd} column(s)")
         self._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &out)
-        return (out.code, out.s, out.y, out.ydot, out.t_stop, out.y_stop, out.c_t, out.cell,
-                out.sigma)
+        return _prediction(&out)
 
     cdef int _run(self, const double* x, Py_ssize_t x_stride, const double[:, :] d,
                   const double* direction, Py_ssize_t direction_stride, double u,
@@ -376,6 +467,12 @@ cdef int _after_hold(
     return out.code
 
 
+cdef inline int _hold_failure(int code) noexcept:
+    """The projection code for a prediction after the hold that gives no barriers: NOT_IN_PREVIEW
+    or NOT_FINITE."""
+    return NO_STOP_AFTER_HOLD_C if code == NOT_IN_PREVIEW_C else HOLD_NOT_FINITE_C
+
+
 cdef inline int _violated(const double* values, const double* targets, double tol) noexcept:
     """Index of the first condition violated by more than ``tol`` (0 upper, 1 lower), or -1."""
     if values[0] - targets[0] < -tol:
@@ -399,26 +496,26 @@ cdef int _project(
     ``plan`` predicts from the state after the hold, ``base + u direction`` (``direction`` =
     Gamma_u; the plan's response table must be ``C expm(A T) Gamma_u``), on the shifted preview
     ``d``. ``result`` = u, H_up, dH_up/du, H_lo, dH_lo/du; ``active_out``: the condition whose
-    boundary u lies on (0 upper, 1 lower, -1 none). Returns 0 feasible, 1 no input meets the
-    targets, 2 no braked stop after the hold inside the preview (barriers unset), 3 non-finite
-    state (barriers unset).
+    boundary u lies on (0 upper, 1 lower, -1 none). Returns the :class:`ProjectionCode`'s C
+    value: FEASIBLE_C, EMPTY_C (no input meets the targets), NO_STOP_AFTER_HOLD_C or
+    HOLD_NOT_FINITE_C (for these two the barriers in ``result`` are unset).
     """
     cdef double values[4]
     cdef double good[4]
     cdef double targets[2]
     cdef double u = u0, u_new, u_bad = NAN, mid, H, g
-    cdef int code, it, i, direction_sign = 0, step_sign, outcome = 1, active = -1
+    cdef int code, it, i, direction_sign = 0, step_sign, outcome = EMPTY_C, active = -1
     targets[0] = target_up
     targets[1] = target_lo
     active_out[0] = -1
     code = _after_hold(plan, base, direction, direction_stride, d, u, y_max, c_direction, values)
     if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
         result[0] = u
-        return 2 if code == NOT_IN_PREVIEW_C else 3
+        return _hold_failure(code)
     for it in range(2 * max_newton):
         i = _violated(values, targets, tol)
         if i < 0:
-            outcome = 0
+            outcome = FEASIBLE_C
             break
         H = values[2 * i]
         g = values[2 * i + 1]
@@ -442,8 +539,8 @@ cdef int _project(
         if code == NOT_IN_PREVIEW_C or code == NOT_FINITE_C:
             result[0] = u
             active_out[0] = active
-            return 2 if code == NOT_IN_PREVIEW_C else 3
-    if outcome == 0 and active >= 0 and values[2 * active] - targets[active] > tol:
+            return _hold_failure(code)
+    if outcome == FEASIBLE_C and active >= 0 and values[2 * active] - targets[active] > tol:
         for i in range(4):
             good[i] = values[i]
         while good[2 * active] - targets[active] > tol and fabs(u - u_bad) > bracket_width:
@@ -454,7 +551,7 @@ cdef int _project(
             if code == NOT_FINITE_C:
                 result[0] = mid
                 active_out[0] = active
-                return 3
+                return HOLD_NOT_FINITE_C
             if code != NOT_IN_PREVIEW_C and _violated(values, targets, tol) < 0:
                 u = mid
                 for i in range(4):
@@ -470,6 +567,14 @@ cdef int _project(
     return outcome
 
 
+cdef inline double _target(double h, double period, double gamma) noexcept:
+    """:meth:`prevlane.sampled.SampledPreviewCBF._target` for ``alpha(h) = gamma h``."""
+    cdef double target = h - period * (gamma * h)
+    if h >= 0.0 and target < 0.0:
+        return 0.0
+    return target
+
+
 def sampled_step(
     PredictionKernel now_plan, PredictionKernel next_plan, const double[:] x,
     const double[:, :] d, const double[:, :] d_after, const double[:] d_next,
@@ -477,22 +582,23 @@ def sampled_step(
     double period, double gamma, double u_max, double c_direction, double tol,
     double bracket_width, int max_newton,
 ):
-    """:meth:`prevlane.sampled.SampledPreviewCBF.evaluate` compiled, for ``alpha(h) = gamma h``.
+    """:meth:`prevlane.sampled.SampledPreviewCBF.evaluate` compiled, for ``alpha(h) = gamma h``:
+    a :class:`SampledStep`.
 
     ``d`` (N+1, l): the preview now; ``d_after``: the preview one period later, ``d_next`` its
     first sample; ``free_map`` (n, n + 2l): the state after the hold with ``u = 0`` is
-    ``free_map [x; d(0); d_next]``; ``direction`` = Gamma_u. Returns ``(now_code, s, y, ydot,
-    t_stop, y_stop, h_up, h_lo, target_up, target_lo, code, u, H_up, dH_up/du, H_lo,
-    dH_lo/du, active)`` (``active``: the condition whose boundary u lies on, -1 none); when ``now_code`` is NOT_IN_PREVIEW or NOT_FINITE the fields after ``ydot``
-    are NaN and ``code`` is -1; otherwise ``code`` is that of ``_project`` (0 feasible, 1 empty,
-    2 no stop after the hold, 3 non-finite; for 2 and 3 the barrier fields are NaN).
+    ``free_map [x; d(0); d_next]``; ``direction`` = Gamma_u (n,). The projection (``_project``)
+    starts from ``u0`` and runs only when the prediction from ``x`` gives barriers (its code is
+    AT_REST or FOUND).
     """
     cdef Outcome now
     cdef Py_ssize_t n = now_plan._n, nd = now_plan._nd, i, j
-    cdef double h_up, h_lo, t_up, t_lo, acc
+    cdef double acc
     cdef double result[5]
     cdef double* base
     cdef int code, active = -1
+    cdef SampledStep step
+    cdef Projection projection
     if (x.shape[0] != n or d.shape[1] != nd or d_after.shape[1] != nd or d_next.shape[0] != nd
             or free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd
             or direction.shape[0] != n or next_plan._n != n or next_plan._nd != nd):
@@ -500,17 +606,15 @@ def sampled_step(
     if next_plan._response == NULL:
         raise ValueError("the plan after the hold needs a one-column response table")
     now_plan._run(&x[0], x.strides[0], d, NULL, 0, 0.0, &now)
+    step = SampledStep.__new__(SampledStep)
+    step.prediction = _prediction(&now)
     if now.code == NOT_IN_PREVIEW_C or now.code == NOT_FINITE_C:
-        return (now.code, now.s, now.y, now.ydot, NAN, NAN, NAN, NAN, NAN, NAN, -1, NAN, NAN,
-                NAN, NAN, NAN, -1)
-    h_up = y_max - (now.y_stop if now.s > 0 else now.y)
-    h_lo = y_max + (now.y_stop if now.s < 0 else now.y)
-    t_up = h_up - period * (gamma * h_up)
-    if h_up >= 0.0 and t_up < 0.0:
-        t_up = 0.0
-    t_lo = h_lo - period * (gamma * h_lo)
-    if h_lo >= 0.0 and t_lo < 0.0:
-        t_lo = 0.0
+        step.h_up = step.h_lo = step.target_up = step.target_lo = NAN
+        return step
+    step.h_up = y_max - (now.y_stop if now.s > 0 else now.y)
+    step.h_lo = y_max + (now.y_stop if now.s < 0 else now.y)
+    step.target_up = _target(step.h_up, period, gamma)
+    step.target_lo = _target(step.h_lo, period, gamma)
     base = <double*>malloc(n * sizeof(double))
     if base == NULL:
         raise MemoryError()
@@ -522,13 +626,21 @@ def sampled_step(
             for j in range(nd):
                 acc = acc + free_map[i, n + j] * d[0, j] + free_map[i, n + nd + j] * d_next[j]
             base[i] = acc
-        code = _project(next_plan, base, &direction[0], direction.strides[0], d_after, u0, t_up,
-                        t_lo, u_max, y_max, c_direction, tol, bracket_width, max_newton, result,
-                        &active)
+        code = _project(next_plan, base, &direction[0], direction.strides[0], d_after, u0,
+                        step.target_up, step.target_lo, u_max, y_max, c_direction, tol,
+                        bracket_width, max_newton, result, &active)
     finally:
         free(base)
-    if code >= 2:
-        return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
-                code, result[0], NAN, NAN, NAN, NAN, active)
-    return (now.code, now.s, now.y, now.ydot, now.t_stop, now.y_stop, h_up, h_lo, t_up, t_lo,
-            code, result[0], result[1], result[2], result[3], result[4], active)
+    projection = Projection.__new__(Projection)
+    projection.code = _PROJECTION_MEMBERS[code]
+    projection.u = result[0]
+    projection.active = active
+    if code == NO_STOP_AFTER_HOLD_C or code == HOLD_NOT_FINITE_C:
+        projection.H_up = projection.dH_up = projection.H_lo = projection.dH_lo = NAN
+    else:
+        projection.H_up = result[1]
+        projection.dH_up = result[2]
+        projection.H_lo = result[3]
+        projection.dH_lo = result[4]
+    step.projection = projection
+    return step

@@ -13,8 +13,9 @@ import math
 
 #: Newton stops when the bracket or the step is below this many seconds.
 ROOT_TOL = 1e-13
-#: A Halley step this small (s) is taken as the last: the error after it is of order
-#: ``step**3 / T**2`` with T the time scale of A (about 0.05 s here), below 1e-12 s.
+#: A Halley step this small (s) is taken as the last: Halley's method converges cubically, so
+#: the error after it is of order ``step**3 / T**2`` (``T`` the time scale of ``A``), far below
+#: the step itself whenever the step is much shorter than ``T``.
 LAST_STEP = 2e-5
 
 

@@ -1,4 +1,5 @@
-"""Caches of :class:`prevlane.prediction.BrakingPlan` (building one takes milliseconds).
+"""Caches of :class:`prevlane.prediction.BrakingPlan` (building one costs far more than a
+prediction: matrix exponentials and the chunk matrices of the whole preview grid).
 
 A :class:`PlanCache` per barrier keyed on the preview grid, backed by one process-wide cache
 keyed on the system's matrices, so that runs of a sweep that rebuild equal systems share plans.

@@ -28,9 +28,11 @@ to 1e-13 s.
 The per-step search runs in the compiled kernel ``prevlane._kernel`` when it is built
 (:data:`KERNEL`), on the same precomputed matrices and with the same steps, evaluating rows
 knot by knot instead of as one product; :meth:`BrakingPlan.predict_python` is the pure-Python
-reference it is tested against (``tests/core/test_kernel.py``: equal to about 1e-15). Where the
-kernel is not built (no C compiler at install) the first plan warns once and the pure-Python
-path runs; ``PREVLANE_PURE_PYTHON=1`` chooses it on purpose (:func:`pure_python_requested`).
+reference it is tested against (``tests/core/test_kernel.py``: they differ only in the order
+of floating-point sums, so they agree to rounding). The outcome codes both use are in
+:mod:`prevlane._kernel_types`. Where the kernel is not built (no C compiler at install) the
+first plan warns once and the pure-Python path runs; ``PREVLANE_PURE_PYTHON=1`` chooses it on
+purpose (:func:`pure_python_requested`).
 
 A crossing can enter and leave inside one internal cell with ``s ydot > 0`` at both knots (a
 shallow touch). The chunk products also give ``yddot`` at both ends of every cell; where
@@ -53,6 +55,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.linalg import expm
 
+from prevlane._kernel_types import PredictionCode
 from prevlane.cell_roots import horner, interior_minimum, stop_in_cell
 from prevlane.errors import ConfigurationError, NonFiniteError, ShapeError
 from prevlane.preview import Preview, PreviewGrid
@@ -100,7 +103,7 @@ KERNEL = "python" if _kernel is None else "compiled"
 #: :data:`KERNEL` for people: ``"compiled"`` or ``"pure-Python (<why>)"`` (``prevlane
 #: --version`` and the benchmarks print it).
 KERNEL_DESCRIPTION = "compiled" if _kernel is not None else f"pure-Python ({KERNEL_REASON})"
-# the slower path is announced at its first use when it was not asked for
+# the pure-Python path is announced at its first use when it was not asked for
 _warn_pending = _missing is not None and not _forced
 
 
@@ -201,7 +204,8 @@ class BrakingPlan:
     """Precomputed exact braking prediction for one (system, preview grid, u_max).
 
     ``predict(x, d)`` gives the :class:`BrakingPrediction` for state ``x`` (n,) and preview
-    samples ``d`` (N+1, l) on this grid. Build through :func:`braking_plan` (cached).
+    samples ``d`` (N+1, l) on this grid. Building one costs far more than a prediction: get
+    plans through a :class:`prevlane.plan_cache.PlanCache` (barriers keep one).
     """
 
     def __init__(
@@ -389,23 +393,29 @@ class BrakingPlan:
             return self.predict_python(x, d)
         return self._from_kernel(kernel.predict(x, d), x)
 
-    def _from_kernel(self, result: tuple, x: np.ndarray) -> BrakingPrediction:
-        code, s, y, ydot, t_stop, y_stop, c_t, cell, sigma = result
-        if code == _FOUND:
-            # c_t is NaN unless the response has one column (then the kernel computed it)
-            c_T = np.array((c_t,)) if c_t == c_t else self._c_T(cell, sigma)
+    def _from_kernel(self, result, x: np.ndarray) -> BrakingPrediction:
+        """The :class:`BrakingPrediction` of the kernel's ``Prediction`` for state ``x``."""
+        code = result.code
+        if code is _FOUND:
+            s = result.direction
+            c_t = result.c_t  # NaN unless the response has one column (then the kernel has it)
+            c_T = np.array((c_t,)) if c_t == c_t else self._c_T(result.cell, result.sigma)
             return BrakingPrediction(
-                s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_T, self._brake[s]
-            )
-        if code == _NOT_IN_PREVIEW:
+                s, result.y, result.ydot, StopStatus.FOUND, result.stopping_time, result.y_stop,
+                c_T, self._brake[s],
+            )  # fmt: skip
+        if code is _NOT_IN_PREVIEW:
+            s = result.direction
             return BrakingPrediction(
-                s, y, ydot, StopStatus.NOT_IN_PREVIEW, math.nan, math.nan,
+                s, result.y, result.ydot, StopStatus.NOT_IN_PREVIEW, math.nan, math.nan,
                 np.full(self._q, math.nan), self._brake[s],
             )  # fmt: skip
-        if code == _AT_REST:
+        if code is _AT_REST:
+            y = result.y
             return BrakingPrediction(
-                0, y, ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(), np.zeros(self._m)
-            )
+                0, y, result.ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(),
+                np.zeros(self._m),
+            )  # fmt: skip
         raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
 
     def predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
@@ -527,7 +537,10 @@ def _is_float_array(a: object) -> bool:
     """What the compiled kernel takes without conversion (any strides)."""
     return a.__class__ is np.ndarray and a.dtype == np.float64  # type: ignore[union-attr]
 
-_AT_REST, _FOUND, _NOT_IN_PREVIEW = 0, 1, 2
+# bound once: reading a member off an Enum class is a descriptor call, slow on the hot path
+_AT_REST, _FOUND, _NOT_IN_PREVIEW = (
+    PredictionCode.AT_REST, PredictionCode.FOUND, PredictionCode.NOT_IN_PREVIEW
+)
 _ZERO = np.zeros(1)
 _SIGN = {1: np.ones(1), -1: -np.ones(1)}
 
@@ -537,8 +550,9 @@ def predict_braking(
 ) -> BrakingPrediction:
     """Stopping time and braked extreme from state ``x`` (n,) for a one-off query.
 
-    Builds a :class:`BrakingPlan` for the preview's grid each call (milliseconds); for repeated
-    queries keep a plan (or a :class:`prevlane.PreviewCBF`, which caches them).
+    Builds a :class:`BrakingPlan` for the preview's grid each call, which costs far more than
+    the prediction itself; for repeated queries keep a plan (or a :class:`prevlane.PreviewCBF`,
+    which caches them).
     """
     from prevlane._validation import positive_vector
 

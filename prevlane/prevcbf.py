@@ -53,9 +53,10 @@ Where the paper's printed formulas depart from this
 ---------------------------------------------------
 * Proposition 1 (eq. 15) is wrong, not only mistyped: its ``eps_dot`` lacks the factor
   ``(1 + dT_s/dt)`` on ``A e^{A T_s} x + Bd d(t + T_s)``; its ``hdot`` is off by exactly
-  ``s dT_s/dt (C A e^{A T_s} x + C Bd d(t + T_s))`` (35-50 % of ``|hdot|`` along trajectories),
-  and Proposition 2's ``P u <= q`` inherits the error (it admits inputs that violate the true
-  condition). Lemma 2's ``dT_s/dt`` (eq. 14) is itself correct but is not needed.
+  ``s dT_s/dt (C A e^{A T_s} x + C Bd d(t + T_s))``, which is of the same order as ``hdot``
+  itself along trajectories, and Proposition 2's ``P u <= q`` inherits the error (it admits
+  inputs that violate the true condition). Lemma 2's ``dT_s/dt`` (eq. 14) is itself correct
+  but is not needed.
 * Typos: ``C E d(t)`` in eq. (13) means ``C Bd d(t)``; ``C A B d`` means ``C A Bd d``;
   ``C e^{A T_s} B u(t)`` inside ``eps_dot`` is ``e^{A T_s} B u``; eq. (13) misses ``sgn(ydot)``
   on ``|C A B| u_m``; Section IV-A's ``B_j = K_h + K_r`` means ``B_h + B_r``; several ``B`` /
@@ -64,8 +65,9 @@ Where the paper's printed formulas depart from this
   stopping time; if it does not, the state is reported as uncertified
   (:attr:`BarrierStatus.NO_STOPPING_TIME`), never given a made-up ``T_s``.
 
-Verification: ``tests/test_barrier_oracles.py`` checks ``h`` against brute-force ODE prediction
-and ``hdot`` against central finite differences of ``h`` along simulated trajectories.
+Verification: ``tests/core/test_barrier_oracles.py`` checks ``h`` against brute-force ODE
+prediction and ``hdot`` against central finite differences of ``h`` along simulated
+trajectories.
 """
 
 from __future__ import annotations

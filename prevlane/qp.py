@@ -66,7 +66,6 @@ class OsqpProjection:
         self._data = self._A.data.copy()
         self._lower = np.concatenate([np.full(n_rows, -np.inf), -self.u_max])
         self._upper = np.concatenate([np.zeros(n_rows), self.u_max])
-        self.last_failure: str | None = None
         self._solver = osqp.OSQP()
         self._solver.setup(
             P=sp.identity(m, format="csc"),
@@ -107,5 +106,4 @@ class OsqpProjection:
             return np.clip(result.x, -self.u_max, self.u_max), "solved"
         if status in ("primal infeasible", "primal infeasible inaccurate"):
             return None, "infeasible"
-        self.last_failure = status
         return None, "failed"

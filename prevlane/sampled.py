@@ -5,9 +5,9 @@ Why
 The continuous-time constraint of :mod:`prevlane.prevcbf` is ``s c_T u <= alpha(h) - ...`` with
 ``c_T = C e^{A T_s} B``. Because ``C B = 0``, ``c_T ~ C A B T_s -> 0`` whenever ``ydot`` crosses
 zero, e.g. while the filter holds the output at the bound: the constraint loses its grip on
-``u``. A sampled-data loop that holds each input for a period ``tau`` then alternates between
-"inactive" and "active" (measured on the lane-keeping model: about 600 switches per second)
-and creeps past ``y_max`` by an amount proportional to ``tau``.
+``u``. A sampled-data loop that holds each input for a period ``tau`` then keeps switching
+between "inactive" and "active" and creeps past ``y_max`` by an amount proportional to
+``tau``.
 
 Formulation
 -----------
@@ -29,7 +29,7 @@ time of functions affine in ``u``, so ``H_i`` is concave there. It is not concav
 where ``ydot(t + tau)`` changes sign with ``u`` (at a turning point near the bound) ``H_i``
 switches between the braked extreme and ``y(t + tau)``, and where the braked ``ydot`` has a
 dip that touches zero for one ``u`` and not for the next, the first stopping time jumps and
-``H_i`` is discontinuous in ``u``. The boundary nearest the legacy input is found by Newton's
+``H_i`` is discontinuous in ``u``. The boundary nearest the nominal input is found by Newton's
 method from it (the derivative is exact by the envelope argument,
 ``dH_up/du = -C e^{A T_s'} Gamma_u``, ``T_s'`` the stopping time after the hold); where a
 Newton step lands past the boundary, bisection between that point and the previous iterate
@@ -45,9 +45,9 @@ set), so ``|y| <= y_max`` at the instants. Between them the output can pass a tu
 inside a hold; it then exceeds its value at the next instant by at most ``ydot^2 / (2 |yddot|)``
 at the start of that hold, which at the bound (where ``|ydot|`` is of order ``|yddot| tau``) is
 of order ``|yddot| tau^2 / 8`` and in practice far smaller (``tests/test_sampled_cbf.py``
-measures it between samples). Requiring the extreme inside the hold as a constraint too was
-tried and rejected: at the bound it is nearly independent of ``u`` (the turning point comes
-before the input acts), which made the held input oscillate from step to step. As
+measures it between samples). The extreme inside the hold is not made a constraint too: at
+the bound it is nearly independent of ``u`` (the turning point comes before the input acts),
+so such a constraint would make the held input oscillate from step to step. As
 ``tau -> 0`` the condition tends to the continuous-time one. The gradient
 ``C Gamma_u ~ C A B tau^2 / 2`` does not vanish at ``T_s = 0``, so the filter keeps its
 authority at turning points and holds the output at the bound without switching.
@@ -58,9 +58,11 @@ Limitation: one input (``m = 1``).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
+from prevlane._kernel_types import PredictionCode, ProjectionCode
 from prevlane._validation import positive_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
@@ -80,6 +82,47 @@ MAX_NEWTON = 30
 #: Bisection on a boundary (after a Newton step past it) stops when the bracket is narrower
 #: than this times ``u_max``; the input returned is the end that meets both conditions.
 BRACKET_TOL = 1e-12
+
+
+class Projection(NamedTuple):
+    """Outcome of :meth:`SampledPreviewCBF._project_python`, with the fields of the compiled
+    kernel's ``Projection`` (so both go to one :meth:`SampledPreviewCBF._certified`).
+
+    ``code``: a :class:`ProjectionCode` (the reference raises :class:`NonFiniteError` instead
+    of returning NOT_FINITE); ``u``: the input found (FEASIBLE: the verified input; otherwise
+    the last one evaluated); ``H_up``, ``dH_up``, ``H_lo``, ``dH_lo``: the barriers (units of
+    y) after holding ``u`` and their derivatives d/du (NaN for NO_STOP_AFTER_HOLD);
+    ``active``: the condition whose boundary ``u`` lies on (0 upper, 1 lower, -1 none).
+    """
+
+    code: ProjectionCode
+    u: float
+    H_up: float
+    dH_up: float
+    H_lo: float
+    dH_lo: float
+    active: int
+
+
+def _projection(code: ProjectionCode, u: float, values, active: int) -> Projection:
+    """A :class:`Projection` from ``values``, the ``((H_up, dH_up/du), (H_lo, dH_lo/du))`` of
+    :meth:`SampledPreviewCBF._after_hold` at ``u``, or None when the braked output after the
+    hold does not stop inside the preview (the barriers are then NaN)."""
+    if values is None:
+        nan = math.nan
+        return Projection(code, u, nan, nan, nan, nan, active)
+    (H_up, g_up), (H_lo, g_lo) = values
+    return Projection(code, u, H_up, g_up, H_lo, g_lo, active)
+
+
+# bound once: reading a member off an Enum class is a descriptor call, slow on the hot path
+_NOW_NOT_FINITE, _NOW_NOT_IN_PREVIEW, _NOW_FOUND = (
+    PredictionCode.NOT_FINITE, PredictionCode.NOT_IN_PREVIEW, PredictionCode.FOUND
+)
+_FEASIBLE, _EMPTY, _NO_STOP_AFTER_HOLD, _HOLD_NOT_FINITE = (
+    ProjectionCode.FEASIBLE, ProjectionCode.EMPTY, ProjectionCode.NO_STOP_AFTER_HOLD,
+    ProjectionCode.NOT_FINITE,
+)
 
 
 def _violated(values, targets: tuple[float, float]) -> int:
@@ -192,28 +235,43 @@ class SampledPreviewCBF(BarrierBase):
         u0 = self._nominal(u_nominal)
         if not self._compiled:
             return self._evaluate_python(x, preview.values, u0)
+        step = self._kernel_step(x, preview.values, u0)
+        now, projection = step.prediction, step.projection
+        code = now.code
+        if code is _NOW_NOT_FINITE:
+            raise NonFiniteError(f"x must be finite, got {x.tolist()}")
+        if code is _NOW_NOT_IN_PREVIEW:
+            s = now.direction
+            return self._no_stop_now(s, now.y, now.ydot, self._grid_state[1]._brake[s])
+        if projection.code is _HOLD_NOT_FINITE:
+            raise self._not_finite_after_hold(x)
+        if code is _NOW_FOUND:
+            stop_status, u_brake = StopStatus.FOUND, self._grid_state[1]._brake[now.direction]
+        else:
+            stop_status, u_brake = StopStatus.AT_REST, np.zeros(1)
+        return self._certified(
+            step.h_up, step.h_lo, (step.target_up, step.target_lo), u0, projection, u_brake,
+            now.y, now.ydot, now.stopping_time, stop_status, now.y_stop,
+        )  # fmt: skip
+
+    def _kernel_step(self, x: np.ndarray, values: np.ndarray, u0: float):
+        """The compiled kernel's ``SampledStep`` for state ``x`` (n,), preview samples
+        ``values`` (N+1, l) on the prepared grid and nominal input ``u0``."""
         _, now_plan, plan1, index, lam = self._grid_state
-        values = preview.values
         values1, d_next = self._after_period(values, index, lam)
-        (now_code, s, y, ydot, t_stop, y_stop, h_up, h_lo, t_up, t_lo, code, u_ref, H_up, g_up,
-         H_lo, g_lo, active) = _compiled.sampled_step(
+        return _compiled.sampled_step(
             now_plan._kernel, plan1._kernel, x, values, values1, d_next, self._stepper._free,
             self._gamma_u, u0, self.y_max, self.period, self._gamma, self._u_max_scalar,
             self._c_gamma_u, BOUNDARY_TOL, BRACKET_TOL * self._u_max_scalar, MAX_NEWTON,
         )  # fmt: skip
-        if now_code == _compiled.NOT_FINITE or code == 3:
-            raise NonFiniteError(f"x must be finite, got {x.tolist()}")
-        if now_code == _compiled.NOT_IN_PREVIEW:
-            return self._no_stop_now(s, y, ydot, now_plan._brake[s])
-        if now_code == _compiled.FOUND:
-            stop_status, u_brake = StopStatus.FOUND, now_plan._brake[s]
-        else:
-            stop_status, u_brake = StopStatus.AT_REST, np.zeros(1)
-        after = None if code == 2 else ((H_up, g_up), (H_lo, g_lo))
-        return self._certified(
-            h_up, h_lo, (t_up, t_lo), u0, u_ref, active, after, code == 0, u_brake, y, ydot,
-            t_stop, stop_status, y_stop,
-        )  # fmt: skip
+
+    def _not_finite_after_hold(self, x: np.ndarray) -> NonFiniteError:
+        """The error for a finite state ``x`` from which the state after holding an input for
+        one period is not finite."""
+        return NonFiniteError(
+            f"x must give a finite state after holding the input for one period "
+            f"({self.period:g} s); x = {x.tolist()} overflows"
+        )
 
     def evaluate_python(
         self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | float | None = None
@@ -265,38 +323,41 @@ class SampledPreviewCBF(BarrierBase):
         targets = (self._target(h_up), self._target(h_lo))
         values1, d_next = self._after_period(values, index, lam)
         context = (self._free_step(x, values[0], d_next), plan1, values1)
-        u_ref, after, feasible, active = self._project_python(
-            u0, targets, context, self._u_max_scalar
-        )
+        try:
+            projection = self._project_python(u0, targets, context, self._u_max_scalar)
+        except NonFiniteError:  # x is finite (predict_python checked it): a hold overflows
+            raise self._not_finite_after_hold(x) from None
         return self._certified(
-            h_up, h_lo, targets, u0, u_ref, active, after, feasible, now.u_brake, now.y,
-            now.ydot, now.stopping_time, now.status, now.y_stop,
+            h_up, h_lo, targets, u0, projection, now.u_brake, now.y, now.ydot,
+            now.stopping_time, now.status, now.y_stop,
         )  # fmt: skip
 
     def _certified(
-        self, h_up, h_lo, targets, u0, u_ref, active, after, feasible, u_brake, y, ydot, t_stop,
-        stop_status, y_stop,
+        self, h_up, h_lo, targets, u0, projection, u_brake, y, ydot, t_stop, stop_status, y_stop,
     ) -> BarrierEvaluation:  # fmt: skip
-        """The evaluation from the barriers now and after the hold.
+        """The evaluation from the barriers now and the ``projection`` (a :class:`Projection`
+        or the kernel's, FEASIBLE, EMPTY or NO_STOP_AFTER_HOLD) after the hold.
 
-        The rows are the tangents of ``H_up`` and ``H_lo`` at ``u_ref`` (the projection of the
-        nominal input ``u0``), placed so that the filter's projection of ``u0`` onto them is
-        ``u_ref`` exactly, the input the projection verified: the row of the ``active``
-        condition passes through ``u_ref`` and excludes ``u0``; the other row keeps ``u_ref``
-        (a slack below zero, within the tolerance, counts as zero)."""
-        if after is None:  # no braked stop inside the preview after the hold
+        The rows are the tangents of ``H_up`` and ``H_lo`` at ``projection.u`` (the projection
+        of the nominal input ``u0``), placed so that the filter's projection of ``u0`` onto
+        them is ``projection.u`` exactly, the input the projection verified: the row of the
+        ``active`` condition passes through it and excludes ``u0``; the other row keeps it (a
+        slack below zero, within the tolerance, counts as zero)."""
+        code = projection.code
+        if code is _NO_STOP_AFTER_HOLD:
             nan = math.nan
             return BarrierEvaluation(
                 BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
                 (nan, nan), u_brake, y, ydot, t_stop, stop_status, y_stop,
             )  # fmt: skip
-        (H_up, g_up), (H_lo, g_lo) = after
-        if not feasible:
+        H_up, H_lo = projection.H_up, projection.H_lo
+        if code is _EMPTY:
             rows = ((0.0,), (0.0,))
             bounds = (-1.0, -1.0)  # empty: no input meets the sampled condition
         else:
             # H_i(u_ref) + g_i (u - u_ref) >= target_i  <=>  -g_i u <= slack_i - g_i u_ref
-            gradients = [g_up, g_lo]
+            u_ref, active = projection.u, projection.active
+            gradients = [projection.dH_up, projection.dH_lo]
             slacks = [max(H_up - targets[0], 0.0), max(H_lo - targets[1], 0.0)]
             if active >= 0:
                 slacks[active] = 0.0
@@ -325,11 +386,7 @@ class SampledPreviewCBF(BarrierBase):
     def barriers_after_hold(self, u: float, x: np.ndarray, preview: Preview):
         """``((H_up, dH_up/du), (H_lo, dH_lo/du))`` for input ``u`` held one period from ``x``
         (None if a braked stop after the hold is not inside the preview)."""
-        x = self._check_inputs(x, preview)
-        grid1, values1, d_next = self._shift(preview)
-        d0 = preview.values[0]
-        base = self._free_step(x, d0, d_next)
-        return self._after_hold(u, (base, self._next_plans.get(grid1), values1))
+        return self._after_hold(u, self._hold_context(x, preview))
 
     def recovery_input(self, x: np.ndarray, preview: Preview) -> np.ndarray:
         """The input (1,) applied when no input meets the sampled condition: the input extreme,
@@ -340,7 +397,7 @@ class SampledPreviewCBF(BarrierBase):
         out of the curve, and the extreme that steers into the curve is chosen even though
         ``ydot`` is still zero or points the other way."""
         u_max = self._u_max_scalar
-        context = self._recovery_context(x, preview)
+        context = self._hold_context(x, preview)
         better = self._recovery_margin(u_max, context) >= self._recovery_margin(-u_max, context)
         return np.array((u_max if better else -u_max,))
 
@@ -349,9 +406,11 @@ class SampledPreviewCBF(BarrierBase):
         ``min(H_up, H_lo)`` of :meth:`barriers_after_hold`, where, if the output braked after
         the hold does not stop inside the preview, its braked extreme is its value at the end
         of the preview (the farthest the preview lets the prediction go)."""
-        return self._recovery_margin(u, self._recovery_context(x, preview))
+        return self._recovery_margin(u, self._hold_context(x, preview))
 
-    def _recovery_context(self, x: np.ndarray, preview: Preview):
+    def _hold_context(self, x: np.ndarray, preview: Preview):
+        """``(state after holding u = 0 for one period, plan after the hold, preview one period
+        later)`` from state ``x`` (n,): what :meth:`_after_hold` needs."""
         x = self._check_inputs(x, preview)
         grid1, values1, d_next = self._shift(preview)
         base = self._free_step(x, preview.values[0], d_next)
@@ -388,12 +447,13 @@ class SampledPreviewCBF(BarrierBase):
             g_up = g_lo = self._c_gamma_u
         return (y_max - up, -g_up), (y_max + lo, g_lo)
 
-    def _project_python(self, u0: float, targets: tuple[float, float], context, u_max: float):
-        """Nearest ``u`` to ``u0`` in ``[-u_max, u_max]`` meeting both targets:
-        ``(u, ((H_up, dH_up/du), (H_lo, dH_lo/du)) or None, feasible, active)``, where
-        ``active`` is the condition whose boundary ``u`` lies on (0 upper, 1 lower, -1 when
-        ``u0`` itself meets both). The reference of the compiled ``_project`` of
-        :mod:`prevlane._kernel` (run by ``sampled_step``).
+    def _project_python(
+        self, u0: float, targets: tuple[float, float], context, u_max: float
+    ) -> Projection:
+        """The :class:`Projection` of ``u0`` onto the inputs in ``[-u_max, u_max]`` that meet
+        both targets (``u`` the nearest such input found). The reference of the compiled
+        ``_project`` of :mod:`prevlane._kernel` (run by ``sampled_step``); raises
+        :class:`NonFiniteError` where that returns NOT_FINITE.
 
         Newton steps from ``u0`` toward the boundary of the violated condition. ``H`` need not
         be concave (see :meth:`_bracket`), so a step can land past the boundary, inside the
@@ -402,33 +462,35 @@ class SampledPreviewCBF(BarrierBase):
         feasible has been evaluated and meets both targets to :data:`BOUNDARY_TOL`."""
         values = self._after_hold(u0, context)
         if values is None:
-            return u0, None, False, -1
+            return _projection(_NO_STOP_AFTER_HOLD, u0, None, -1)
         u, direction, active, u_bad = u0, 0, -1, math.nan
         for _ in range(2 * MAX_NEWTON):
             i = _violated(values, targets)
             if i < 0:
                 if active >= 0 and values[active][0] - targets[active] > BOUNDARY_TOL:
                     return self._bracket(u_bad, u, values, active, targets, context)
-                return u, values, True, active
+                return _projection(_FEASIBLE, u, values, active)
             H, g = values[i]
             if g == 0.0:
-                return u, values, False, i
+                return _projection(_EMPTY, u, values, i)
             step_dir = 1 if g > 0.0 else -1
             if direction and step_dir != direction:
-                return u, values, False, i  # the two conditions pull apart: empty set
+                return _projection(_EMPTY, u, values, i)  # the two conditions pull apart
             direction, active = step_dir, i
             u_new = u + (targets[i] - H) / g
             if u_new > u_max or u_new < -u_max:
                 u_new = math.copysign(u_max, u_new)
                 if u_new == u:
-                    return u, values, False, i
+                    return _projection(_EMPTY, u, values, i)
             u_bad, u = u, u_new
             values = self._after_hold(u, context)
             if values is None:
-                return u, None, False, i
-        return u, values, False, active
+                return _projection(_NO_STOP_AFTER_HOLD, u, None, i)
+        return _projection(_EMPTY, u, values, active)
 
-    def _bracket(self, u_bad: float, u_good: float, good, active: int, targets, context):
+    def _bracket(
+        self, u_bad: float, u_good: float, good, active: int, targets, context
+    ) -> Projection:
         """Bisect between ``u_bad`` (violates a target, or has no braked stop after the hold)
         and ``u_good`` (meets both) until ``u_good`` lies on the boundary of condition
         ``active`` to :data:`BOUNDARY_TOL`, or the bracket is narrower than
@@ -449,7 +511,7 @@ class SampledPreviewCBF(BarrierBase):
                 u_good, good = mid, values
             else:
                 u_bad = mid
-        return u_good, good, True, active
+        return _projection(_FEASIBLE, u_good, good, active)
 
     def __repr__(self) -> str:
         return (

@@ -10,7 +10,6 @@ import numpy as np
 
 from prevlane._validation import _describe
 from prevlane.errors import PreviewError, ShapeError
-from prevlane.preview import PreviewGrid
 
 
 @runtime_checkable
@@ -100,8 +99,3 @@ def as_signal(d: Any) -> Signal:
     if first.ndim != 1:
         raise ShapeError(f"d(t) must return a scalar or a 1-D array, got shape {first.shape}")
     return FunctionSignal(d, first.size, False)
-
-
-def preview_values(signal: Signal, grid: PreviewGrid, now: float) -> np.ndarray:
-    """``d(now + t_k)`` on the grid, shape (N+1, l)."""
-    return signal.sample(now + grid.times)

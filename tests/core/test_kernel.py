@@ -22,8 +22,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from prevlane import LinearSystem, Preview, PreviewCBF, PreviewGrid, StopStatus, prediction
+from prevlane._kernel_types import PredictionCode, ProjectionCode
 from prevlane.errors import NonFiniteError
 from prevlane.prediction import BrakingPlan
+from prevlane.sampled import SampledPreviewCBF
 
 compiled = pytest.mark.skipif(
     prediction.KERNEL != "compiled", reason="compiled kernel disabled (PREVLANE_PURE_PYTHON)"
@@ -131,12 +133,13 @@ def test_forced_pure_python_does_not_warn() -> None:
                          "at use: 0"], lines  # fmt: skip
 
 
-def test_kernel_codes_match() -> None:
+@pytest.mark.skipif(not KERNEL_BUILT, reason="prevlane._kernel is not built")
+def test_kernel_codes_match_the_enums() -> None:
+    """The kernel's C enums have the values of the IntEnums the Python side compares with."""
     from prevlane import _kernel
 
-    assert (_kernel.AT_REST, _kernel.FOUND, _kernel.NOT_IN_PREVIEW) == (
-        prediction._AT_REST, prediction._FOUND, prediction._NOT_IN_PREVIEW,
-    )  # fmt: skip
+    assert {code.name: code.value for code in PredictionCode} == _kernel.PREDICTION_CODES
+    assert {code.name: code.value for code in ProjectionCode} == _kernel.PROJECTION_CODES
 
 
 def _assert_same(plan: BrakingPlan, x: np.ndarray, d: np.ndarray) -> None:
@@ -249,22 +252,54 @@ def test_kernel_finds_the_crossing_inside_one_cell() -> None:
     _assert_same(plan, xs[1], values)
 
 
-@compiled
-def test_kernel_at_rest_and_non_finite(lane_system: LinearSystem) -> None:
-    grid = PreviewGrid.uniform(3.0, 0.01)
-    plan = BrakingPlan(lane_system, grid, np.array([0.18]))
+def _prediction_case(code: PredictionCode, lane: LinearSystem):
+    """``(plan, x, d)`` on the lane-keeping model whose prediction has outcome ``code``."""
+    u_max = np.array([0.18])
+    if code is PredictionCode.NOT_IN_PREVIEW:  # stops after about 0.09 s; the preview is 0.05 s
+        plan = BrakingPlan(lane, PreviewGrid.uniform(0.05, 0.01), u_max)
+        return plan, np.array([0.0, 1.5, 0.0, 0.0]), np.zeros((6, 1))
+    plan = BrakingPlan(lane, PreviewGrid.uniform(3.0, 0.01), u_max)
     values = np.full((301, 1), 0.1)
-    psi = 2.0**-7
-    x = np.array([0.25, -20.0 * psi, psi, 0.03])
-    fast = plan.predict(x, values)
-    assert fast.status is StopStatus.AT_REST and fast.y_stop == 0.25
-    _assert_same(plan, x, values)
-    for bad in (math.nan, math.inf):
-        x_bad = np.array([0.0, bad, 0.0, 0.0])
+    psi = 2.0**-7  # ydot = v_y + v0 psi = 0 exactly (powers of two)
+    x = {
+        PredictionCode.AT_REST: [0.25, -20.0 * psi, psi, 0.03],
+        PredictionCode.FOUND: [0.4, 0.1, 0.02, 0.05],
+        PredictionCode.NOT_FINITE: [0.0, math.nan, 0.0, 0.0],
+    }[code]
+    return plan, np.array(x), values
+
+
+@pytest.mark.parametrize("code", list(PredictionCode))
+def test_reference_gives_every_prediction_code(code: PredictionCode, lane_system) -> None:
+    """The pure-Python reference has an outcome for each code: the :class:`StopStatus` of the
+    same name, or NonFiniteError for NOT_FINITE."""
+    plan, x, d = _prediction_case(code, lane_system)
+    if code is PredictionCode.NOT_FINITE:
         with pytest.raises(NonFiniteError, match="x must be finite"):
-            plan.predict(x_bad, values)
+            plan.predict_python(x, d)
+    else:
+        assert plan.predict_python(x, d).status is StopStatus[code.name]
+
+
+@compiled
+@pytest.mark.parametrize("code", list(PredictionCode))
+def test_kernel_gives_every_prediction_code_as_the_reference(
+    code: PredictionCode, lane_system: LinearSystem
+) -> None:
+    """Each outcome code from the kernel, and what :meth:`BrakingPlan.predict` makes of it,
+    against :meth:`BrakingPlan.predict_python`."""
+    plan, x, d = _prediction_case(code, lane_system)
+    result = plan._kernel.predict(x, d)
+    assert result.code is code, result
+    if code is PredictionCode.NOT_FINITE:
         with pytest.raises(NonFiniteError, match="x must be finite"):
-            plan.predict_python(x_bad, values)
+            plan.predict(x, d)
+        for bad in (math.inf, -math.inf):
+            assert plan._kernel.predict(np.array([0.0, bad, 0.0, 0.0]), d).code is code
+        return
+    _assert_same(plan, x, d)
+    if code is PredictionCode.AT_REST:
+        assert plan.predict(x, d).y_stop == x[0]
 
 
 @compiled
@@ -290,7 +325,7 @@ def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
 @compiled
 def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypatch) -> None:
     """No silent fallback: float64 arrays, strided or not, never reach the Python reference
-    (a kernel call that failed and fell back would hide a 2-3x slowdown)."""
+    (a kernel call that failed and fell back would hide that the slower path runs)."""
     grid = PreviewGrid.uniform(3.0, 0.01)
     plan = BrakingPlan(lane_system, grid, np.array([0.18]))
     values = (0.01 * np.sin(grid.times))[:, None]
@@ -324,6 +359,102 @@ def _assert_same_evaluation(cbf, x, pv, u0) -> None:
         np.testing.assert_allclose(fast.hdot_offset, ref.hdot_offset, rtol=1e-7, atol=1e-9)
 
 
+def _projection_case(code: ProjectionCode, lane: LinearSystem):
+    """``(cbf, x, preview, u0)`` whose projection has outcome ``code``."""
+    if code is ProjectionCode.NO_STOP_AFTER_HOLD:
+        # double integrator braking at 1 m/s^2: it stops after 0.995 s inside the 1 s preview;
+        # holding u0 = +1 for 0.01 s makes the stop 1.005 s away, past the 0.99 s left
+        system = LinearSystem(
+            np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
+            np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]),
+        )  # fmt: skip
+        grid = PreviewGrid.uniform(1.0, 0.01)
+        cbf = SampledPreviewCBF(system, 10.0, 1.0, period=0.01)
+        return cbf, np.array([0.0, 0.995]), Preview(grid, np.zeros(grid.n_samples)), 1.0
+    if code is ProjectionCode.NOT_FINITE:
+        # y'' = 400 y + u: at rest at y = 1e307 (finite barriers and targets), but the hold
+        # multiplies y into ydot by about 23 and ydot overflows
+        system = LinearSystem(
+            np.array([[0.0, 1.0], [400.0, 0.0]]), np.array([[0.0], [1.0]]),
+            np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]),
+        )  # fmt: skip
+        grid = PreviewGrid.uniform(0.1, 0.01)
+        cbf = SampledPreviewCBF(system, 1.0, 1.0, period=0.05)
+        return cbf, np.array([1e307, 0.0]), Preview(grid, np.zeros(grid.n_samples)), 0.0
+    cbf = SampledPreviewCBF(lane, 0.6, 0.18, period=0.01)
+    grid = PreviewGrid.uniform(3.0, 0.01)
+    x, u0 = {
+        # near the upper edge, moving out: +u_max violates the upper condition, a smaller
+        # input lies on its boundary
+        ProjectionCode.FEASIBLE: ([0.55, 0.3, 0.0, 0.0], 0.18),
+        # moving out so fast that even -u_max leaves the upper barrier below its target
+        ProjectionCode.EMPTY: ([0.55, 1.5, 0.0, 0.0], 0.0),
+    }[code]
+    return cbf, np.array(x), Preview(grid, np.zeros(grid.n_samples)), u0
+
+
+def _reference_projection(cbf: SampledPreviewCBF, x, pv: Preview, u0: float):
+    """The reference's projection for this step: targets from :meth:`evaluate_python`'s
+    barriers, the state after the hold from :meth:`_hold_context`."""
+    ref = cbf.evaluate_python(x, pv, np.array([u0]))
+    targets = (cbf._target(ref.h_up), cbf._target(ref.h_lo))
+    context = cbf._hold_context(x, pv)
+    return targets, cbf._project_python(u0, targets, context, cbf._u_max_scalar)
+
+
+@pytest.mark.parametrize("code", list(ProjectionCode))
+def test_reference_gives_every_projection_code(code: ProjectionCode, lane_system) -> None:
+    """The pure-Python reference has an outcome for each code (NonFiniteError for NOT_FINITE),
+    with the evaluation that code stands for."""
+    cbf, x, pv, u0 = _projection_case(code, lane_system)
+    if code is ProjectionCode.NOT_FINITE:
+        with np.errstate(over="ignore", invalid="ignore"), pytest.raises(
+            NonFiniteError, match="finite state after holding the input"
+        ):
+            cbf.evaluate_python(x, pv, np.array([u0]))
+        return
+    ev = cbf.evaluate_python(x, pv, np.array([u0]))
+    assert ev.stop_status in (StopStatus.AT_REST, StopStatus.FOUND)  # barriers now exist
+    _, projection = _reference_projection(cbf, x, pv, u0)
+    assert projection.code is code, projection
+    if code is ProjectionCode.NO_STOP_AFTER_HOLD:
+        assert ev.status.value == "no_stopping_time" and ev.G.shape == (0, 1)
+        return
+    assert ev.status.value == "certified"
+    if code is ProjectionCode.EMPTY:
+        assert ev.bounds == (-1.0, -1.0) and ev.rows == ((0.0,), (0.0,))
+    else:  # on the upper boundary, strictly between u0 and the lower bound of the input
+        assert projection.active == 0 and -0.18 < projection.u < u0
+
+
+@compiled
+@pytest.mark.parametrize("code", list(ProjectionCode))
+def test_kernel_gives_every_projection_code_as_the_reference(
+    code: ProjectionCode, lane_system: LinearSystem
+) -> None:
+    """Each projection code from the compiled ``sampled_step``, field by field against the
+    reference's :class:`prevlane.sampled.Projection`, and the evaluations of both paths."""
+    cbf, x, pv, u0 = _projection_case(code, lane_system)
+    cbf._prepare(pv)
+    assert cbf._compiled
+    step = cbf._kernel_step(x, pv.values, u0)
+    assert step.projection.code is code, step
+    assert step.prediction.code in (PredictionCode.AT_REST, PredictionCode.FOUND)
+    if code is ProjectionCode.NOT_FINITE:
+        with pytest.raises(NonFiniteError, match="finite state after holding the input"):
+            cbf.evaluate(x, pv, np.array([u0]))
+        return  # the reference raises the same error (test_reference_gives_every_projection_code)
+    targets, ref = _reference_projection(cbf, x, pv, u0)
+    np.testing.assert_allclose((step.target_up, step.target_lo), targets, rtol=1e-12)
+    assert (step.projection.code, step.projection.active) == (ref.code, ref.active)
+    fields = ("u", "H_up", "dH_up", "H_lo", "dH_lo")
+    np.testing.assert_allclose(
+        [getattr(step.projection, f) for f in fields], [getattr(ref, f) for f in fields],
+        rtol=1e-9, atol=1e-14,
+    )  # fmt: skip
+    _assert_same_evaluation(cbf, x, pv, u0)
+
+
 @compiled
 @pytest.mark.parametrize("period", [0.01, 0.015])
 def test_sampled_kernel_matches_python(period: float) -> None:
@@ -332,7 +463,6 @@ def test_sampled_kernel_matches_python(period: float) -> None:
     interpolated sample)."""
     from experiments.bench_core import DT, HORIZON, make_cases
     from prevlane.plants import bicycle
-    from prevlane.sampled import SampledPreviewCBF
 
     cases = make_cases(300, seed=8)
     system = bicycle.lateral_system(cases["params"])
@@ -348,7 +478,6 @@ def test_sampled_kernel_matches_python(period: float) -> None:
 def test_sampled_kernel_on_the_exoskeleton(exo_system: LinearSystem) -> None:
     from core_oracles import exo_torque
 
-    from prevlane.sampled import SampledPreviewCBF
 
     cbf = SampledPreviewCBF(exo_system, 0.2, 1.1, period=1e-3)
     grid = PreviewGrid.uniform(2.0, 0.01)
@@ -360,7 +489,6 @@ def test_sampled_kernel_on_the_exoskeleton(exo_system: LinearSystem) -> None:
 
 
 def test_sampled_filter_with_a_nonlinear_alpha_uses_the_reference(lane_system) -> None:
-    from prevlane.sampled import SampledPreviewCBF
 
     cbf = SampledPreviewCBF(lane_system, 0.6, 0.18, period=0.01, alpha=lambda h: 5.0 * h**3)
     grid = PreviewGrid.uniform(3.0, 0.01)
@@ -382,7 +510,6 @@ def test_threads_sharing_plans_get_the_sequential_results() -> None:
     from experiments.bench_core import DT, HORIZON, make_cases
     from prevlane import SafetyFilter
     from prevlane.plants import bicycle
-    from prevlane.sampled import SampledPreviewCBF
 
     cases = make_cases(300, seed=4)
     system = bicycle.lateral_system(cases["params"])
