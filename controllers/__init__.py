@@ -4,7 +4,7 @@
   ``control.lqr``), :class:`LaneKeepingLQR` (``u = -K (x - x_ff)``);
 - :mod:`controllers.f0_bound`: the standard CBF's ``F0_max`` choices and ``a_max``;
 - :mod:`controllers.compositions`: ``none`` / ``standard`` / ``prev`` / ``prev-ct`` behind
-  :func:`make_composition`.
+  :func:`make_composition`, with the filters of :func:`prevlane.factory.make_filter`.
 """
 
 from controllers.compositions import (
@@ -14,7 +14,13 @@ from controllers.compositions import (
     check_composition_name,
     make_composition,
 )
-from controllers.f0_bound import F0_BOUND_CHOICES, a_max_from_f0, f0_state_bound, parse_f0_bound
+from controllers.f0_bound import (
+    F0_BOUND_CHOICES,
+    a_max_from_f0,
+    f0_state_bound,
+    parse_f0_bound,
+    standard_a_max,
+)
 from controllers.lqr import DEFAULT_Q, DEFAULT_R, LaneKeepingLQR, LqrWeights, lane_keeping_lqr
 
 __all__ = [
@@ -32,4 +38,5 @@ __all__ = [
     "lane_keeping_lqr",
     "make_composition",
     "parse_f0_bound",
+    "standard_a_max",
 ]

@@ -13,6 +13,9 @@ name          composition
               straightforward formulation; kept to show that it chatters in a sampled loop
 ============  ==============================================================================
 
+The filters come from :func:`prevlane.factory.make_filter`, so a composition takes any plant: the
+LQR and the vehicle parameters are only the lane-keeping defaults.
+
 >>> from prevlane.plants import bicycle
 >>> params = bicycle.BicycleParams()
 >>> system = bicycle.lateral_system(params)
@@ -25,21 +28,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from difflib import get_close_matches
 from types import MappingProxyType
 from typing import Any
 
-from controllers.f0_bound import a_max_from_f0
+from controllers.f0_bound import standard_a_max
 from controllers.lqr import LaneKeepingLQR, LqrWeights
 from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
+from prevlane.factory import UnknownFilterError, check_filter_name, make_filter
 from prevlane.filter import SafetyFilter
 from prevlane.plants.bicycle import BicycleParams, lateral_system
-from prevlane.prevcbf import PreviewCBF
-from prevlane.sampled import SampledPreviewCBF
 from prevlane.sim import LegacyController, SimulationConfig, Trajectory, simulate
-from prevlane.standard import StandardCBF
 from prevlane.system import LinearSystem
 
 __all__ = [
@@ -61,19 +61,13 @@ COMPOSITIONS: Mapping[str, str] = MappingProxyType(
 )
 
 
-class UnknownCompositionError(ConfigurationError):
-    """A composition name that is not in :data:`COMPOSITIONS`."""
+#: A name that is not in :data:`COMPOSITIONS` (a composition is named by its filter).
+UnknownCompositionError = UnknownFilterError
 
 
 def check_composition_name(name: Any) -> str:
     """Return ``name`` if it is a composition name, else raise with the valid ones."""
-    if isinstance(name, str) and name in COMPOSITIONS:
-        return name
-    close = get_close_matches(str(name), list(COMPOSITIONS), n=1, cutoff=0.5)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    raise UnknownCompositionError(
-        f"unknown filter/composition {name!r}{hint}; valid names are {list(COMPOSITIONS)}"
-    )
+    return check_filter_name(name, tuple(COMPOSITIONS))
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,7 +110,7 @@ class Composition:
 def make_composition(
     name: str,
     system: LinearSystem | None,
-    params: BicycleParams,
+    params: BicycleParams | None,
     u_max: float,
     *,
     legacy: LegacyController | None = None,
@@ -125,49 +119,47 @@ def make_composition(
     period: float | None = None,
     f0_max: float | None = None,
     a_max: float | None = None,
+    y_max: float | None = None,
 ) -> Composition:
-    """Build the composition ``name`` (one of :data:`COMPOSITIONS`).
+    """Build the composition ``name`` (one of :data:`COMPOSITIONS`) on any plant.
+
+    The filter comes from :func:`prevlane.factory.make_filter`. For lane keeping, ``params``
+    supplies the defaults of ``system``, ``legacy`` and ``y_max``; for another plant (any
+    :class:`~prevlane.system.LinearSystem` with a previewed disturbance) pass ``params=None``
+    and give ``system``, ``legacy`` and ``y_max`` (and ``a_max`` for ``standard``).
 
     Parameters
     ----------
-    system : the lateral model (None: :func:`~prevlane.plants.bicycle.lateral_system(params)`).
-    params : vehicle parameters (``y_max``, and ``Cf``, ``M`` for ``a_max``).
-    u_max : steering bound (rad), > 0.
+    system : the plant (None: :func:`~prevlane.plants.bicycle.lateral_system(params)`).
+    params : vehicle parameters (:class:`~prevlane.plants.bicycle.BicycleParams`) or None.
+    u_max : input bound (rad for lane keeping), > 0.
     legacy : the legacy controller; default :class:`~controllers.lqr.LaneKeepingLQR` with
         ``weights`` (default :class:`~controllers.lqr.LqrWeights`).
     alpha : class-K gain or function of the barrier condition.
     period : control period (s); required by ``prev``.
-    f0_max, a_max : for ``standard``, exactly one: ``F0_max`` (N), giving
-        ``a_max = (Cf u_max - F0_max) / M``, or ``a_max`` (m/s^2) directly. ``a_max <= 0`` gives
-        a composition with :attr:`Composition.feasible` False (its filter flags every step).
+    f0_max, a_max : for ``standard``, exactly one: ``F0_max`` (N, lane keeping only), giving
+        ``a_max = (Cf u_max - F0_max) / M``, or ``a_max`` (units of y / s^2) directly.
+        ``a_max <= 0`` gives a composition with :attr:`Composition.feasible` False (its filter
+        flags every step).
+    y_max : output bound (units of y; default ``params.y_max``).
     """
     name = check_composition_name(name)
     u_max = positive_float("u_max", u_max)
+    if params is None:
+        missing = [n for n, v in (("system", system), ("legacy", legacy), ("y_max", y_max))
+                   if v is None]  # fmt: skip
+        if missing:
+            raise ConfigurationError(
+                f"without params (the lane-keeping BicycleParams) give the plant's "
+                f"{', '.join(missing)}"
+            )
     if system is None:
         system = lateral_system(params)
     if legacy is None:
         legacy = LaneKeepingLQR.from_params(params, weights)
-    y_max = params.y_max
-    if name != "standard" and (f0_max is not None or a_max is not None):
-        raise ConfigurationError(f"f0_max and a_max apply to 'standard' only, not to {name!r}")
-    if name == "none":
-        return Composition(name, system, legacy, None, u_max)
-    if name == "standard":
-        if (f0_max is None) == (a_max is None):
-            raise ConfigurationError(
-                "the standard CBF needs exactly one of f0_max (N) or a_max (m/s^2), got "
-                f"f0_max={f0_max!r}, a_max={a_max!r}"
-            )
-        if a_max is None:
-            a_max = a_max_from_f0(u_max, f0_max, params)
-        barrier = StandardCBF(system, y_max, u_max, a_max, alpha)
-        return Composition(name, system, legacy, SafetyFilter(barrier), u_max, float(a_max))
-    if name == "prev":
-        if period is None:
-            raise ConfigurationError(
-                "the sampled-data Prev-CBF ('prev') needs period = the control period (s)"
-            )
-        barrier = SampledPreviewCBF(system, y_max, u_max, period=period, alpha=alpha)
-        return Composition(name, system, legacy, SafetyFilter(barrier), u_max)
-    barrier = PreviewCBF(system, y_max, u_max, alpha)
-    return Composition(name, system, legacy, SafetyFilter(barrier), u_max)
+    if y_max is None:
+        y_max = params.y_max
+    a_max = standard_a_max(name, u_max, params, a_max=a_max, f0_max=f0_max)
+    safety_filter = make_filter(name, system, y_max, u_max, alpha=alpha, period=period, a_max=a_max)
+    a_max = None if a_max is None else safety_filter.barrier.a_max
+    return Composition(name, system, legacy, safety_filter, u_max, a_max)

@@ -25,6 +25,9 @@ it is feasible at small ``u_max`` depends entirely on how ``F0_max`` is taken (D
     inequality, term by term).
 a number
     ``F0_max`` in N, given directly (>= 0).
+
+:func:`standard_a_max` turns the ``a_max`` / ``f0_max`` options of a composition or of the
+environment's safety-filter wrapper into the ``a_max`` of :func:`prevlane.factory.make_filter`.
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ __all__ = [
     "a_max_from_f0",
     "f0_state_bound",
     "parse_f0_bound",
+    "standard_a_max",
 ]
 
 #: The named choices of ``f0_bound`` (a number in N is accepted as well).
@@ -99,3 +103,36 @@ def a_max_from_f0(u_max: float, f0_max: float, params: BicycleParams) -> float:
     u_max = finite_float("u_max", u_max)
     f0_max = finite_float("f0_max", f0_max)
     return float((params.Cf * u_max - f0_max) / params.M)
+
+
+def standard_a_max(
+    name: str,
+    u_max: float,
+    params: BicycleParams | None,
+    *,
+    a_max: Any = None,
+    f0_max: Any = None,
+) -> Any:
+    """The ``a_max`` argument of :func:`prevlane.factory.make_filter` for filter ``name``.
+
+    For ``standard``: exactly one of ``a_max`` (m/s^2, returned as given) or ``f0_max`` (N,
+    giving :func:`a_max_from_f0` at ``u_max`` (rad) with ``params``, which it needs). For the
+    other filters None, and neither may be given.
+    """
+    if name != "standard":
+        if f0_max is not None or a_max is not None:
+            raise ConfigurationError(f"f0_max and a_max apply to 'standard' only, not to {name!r}")
+        return None
+    if (f0_max is None) == (a_max is None):
+        raise ConfigurationError(
+            "the standard CBF needs exactly one of f0_max (N) or a_max (m/s^2), got "
+            f"f0_max={f0_max!r}, a_max={a_max!r}"
+        )
+    if f0_max is None:
+        return a_max
+    if params is None:
+        raise ConfigurationError(
+            "f0_max gives a_max = (Cf u_max - F0_max) / M of the lane-keeping model and needs its "
+            "params (BicycleParams); for another plant give a_max"
+        )
+    return a_max_from_f0(u_max, f0_max, params)

@@ -3,8 +3,9 @@
 :class:`SafetyFilterWrapper` takes the policy's action as the legacy input ``k``, reads the
 exact state and the curvature preview from the environment, and applies
 ``SafetyFilter(barrier).step(x, preview, k).u`` instead, so an RL agent or a hand-written policy
-is filtered exactly as the LQR of the lane-keeping experiment (the same barrier, built the same
-way as :func:`controllers.compositions.make_composition`). Filters:
+is filtered exactly as the LQR of the lane-keeping experiment (the same barrier, built by the
+same :func:`prevlane.factory.make_filter` as :func:`controllers.compositions.make_composition`).
+Filters:
 
 ============  ======================================================================================
 ``prev``      :class:`prevlane.sampled.SampledPreviewCBF` with ``period = dt`` (default Prev-CBF)
@@ -18,7 +19,8 @@ way as :func:`controllers.compositions.make_composition`). Filters:
 that it fits (:meth:`~prevlane.envs.LaneKeepingEnv.check_filter`: the same model, ``u_max`` within
 the action bound, and a sampled-data barrier built for the control period ``dt``).
 
-What the filter did is reported in ``info`` (keys :data:`prevlane.envs.FILTER_INFO_KEYS`):
+What the filter did is added by the wrapper to the environment's ``info`` (keys
+:data:`prevlane.envs.FILTER_INFO_KEYS`, None in the environment's own ``info``):
 ``u_legacy`` (the policy's action), ``u`` (applied), ``intervened``, ``feasible``, ``status``
 (:class:`prevlane.FilterStatus` value), ``h_up``, ``h_lo``, ``h`` (their minimum, m),
 ``stopping_time`` (``T_s``, s) and ``filter_time`` (s), all for the step just taken.
@@ -31,28 +33,18 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from controllers.f0_bound import standard_a_max
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.envs.config import real_number
 from prevlane.errors import ConfigurationError, ShapeError
+from prevlane.factory import FILTER_LABELS, check_filter_name, filter_name_of, make_filter
 from prevlane.filter import FilterResult, SafetyFilter
-from prevlane.prevcbf import PreviewCBF
-from prevlane.sampled import SampledPreviewCBF
 from prevlane.standard import StandardCBF
 
 __all__ = ["WRAPPER_FILTERS", "SafetyFilterWrapper"]
 
 #: Filter names accepted by :class:`SafetyFilterWrapper`.
 WRAPPER_FILTERS = ("prev", "prev-ct", "standard")
-
-_LABELS = {
-    "prev": "Prev-CBF (sampled-data)",
-    "prev-ct": "Prev-CBF (continuous-time)",
-    "standard": "standard CBF",
-}
-
-
-#: Barrier class of each filter name (a SafetyFilter given as such is reported by this name).
-_KINDS = {"prev": SampledPreviewCBF, "prev-ct": PreviewCBF, "standard": StandardCBF}
 
 
 class SafetyFilterWrapper(gym.Wrapper):
@@ -102,51 +94,32 @@ class SafetyFilterWrapper(gym.Wrapper):
             base.check_filter(filter)
             self._use(filter)
             return
-        if not isinstance(filter, str) or filter not in WRAPPER_FILTERS:
-            from difflib import get_close_matches
-
-            close = get_close_matches(str(filter), WRAPPER_FILTERS, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ConfigurationError(
-                f"unknown filter {filter!r}{hint}; valid filters are {list(WRAPPER_FILTERS)} "
-                f"or a prevlane.SafetyFilter"
-            )
+        name = check_filter_name(filter, WRAPPER_FILTERS, " or a prevlane.SafetyFilter")
         bound = base.u_max if u_max is None else real_number("u_max", u_max)
         if not 0.0 < bound <= base.u_max * (1.0 + 1e-12):
             raise ConfigurationError(
                 f"u_max must be in (0, {base.u_max:g}] (rad; at most the environment's bound), "
                 f"got {u_max!r}"
             )
-        if alpha is None:
-            alpha = DEFAULT_GAMMA
-        if filter != "standard" and (a_max is not None or f0_max is not None):
-            raise ConfigurationError(f"a_max and f0_max apply to 'standard' only, not {filter!r}")
-        system, params = base.system, base.params
-        if filter == "prev":
-            barrier = SampledPreviewCBF(system, params.y_max, bound, period=base.dt, alpha=alpha)
-        elif filter == "prev-ct":
-            barrier = PreviewCBF(system, params.y_max, bound, alpha)
-        else:
-            if (a_max is None) == (f0_max is None):
-                raise ConfigurationError(
-                    "the standard CBF needs exactly one of a_max (m/s^2) or f0_max (N), got "
-                    f"a_max={a_max!r}, f0_max={f0_max!r}"
-                )
-            if a_max is None:
-                a_max = (params.Cf * bound - real_number("f0_max", f0_max)) / params.M
-            barrier = StandardCBF(system, params.y_max, bound, real_number("a_max", a_max), alpha)
-        self._use(SafetyFilter(barrier, solver=solver))
+        if name == "standard":  # numpy numbers at the value they print as, like the config's
+            a_max = None if a_max is None else real_number("a_max", a_max)
+            f0_max = None if f0_max is None else real_number("f0_max", f0_max)
+        a_max = standard_a_max(name, bound, base.params, a_max=a_max, f0_max=f0_max)
+        self._use(make_filter(
+            name, base.system, base.y_max, bound, alpha=DEFAULT_GAMMA if alpha is None else alpha,
+            period=base.dt, a_max=a_max, solver=solver,
+        ))  # fmt: skip
 
     def _use(self, safety_filter: SafetyFilter) -> None:
         barrier = safety_filter.barrier
-        name = next((n for n, kind in _KINDS.items() if type(barrier) is kind),
-                    type(barrier).__name__)  # fmt: skip
+        name = filter_name_of(barrier) or type(barrier).__name__
         self.filter_name = name
-        self.label = _LABELS.get(name, name)
+        self.label = FILTER_LABELS.get(name, name)
         self.a_max = float(barrier.a_max) if isinstance(barrier, StandardCBF) else None
         self.u_max = float(np.max(barrier.u_max))
         self.safety_filter = safety_filter
         self.last_result: FilterResult | None = None
+        self._fields: dict[str, Any] | None = None  # of last_result, for info and the scene
 
     def filter_action(self, action: Any) -> FilterResult:
         """The filter's result for ``action`` at the environment's current state."""
@@ -159,11 +132,9 @@ class SafetyFilterWrapper(gym.Wrapper):
         base = self.env.unwrapped
         return self.safety_filter.step(base.state, base.preview, k)
 
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        res = self.filter_action(action)
-        self.last_result = res
-        h = float(np.fmin(res.h_up, res.h_lo))
-        self.env.unwrapped.set_filter_result({
+    def _filter_fields(self, res: FilterResult) -> dict[str, Any]:
+        """The info fields of ``res`` (keys :data:`prevlane.envs.FILTER_INFO_KEYS`)."""
+        return {
             "filter": self.filter_name,
             "u_legacy": float(res.u_legacy[0]),
             "intervened": bool(res.intervened),
@@ -171,15 +142,20 @@ class SafetyFilterWrapper(gym.Wrapper):
             "status": res.status.value,
             "h_up": float(res.h_up),
             "h_lo": float(res.h_lo),
-            "h": h,
+            "h": float(np.fmin(res.h_up, res.h_lo)),
             "stopping_time": float(res.stopping_time),
             "filter_time": float(res.solve_time),
-        })  # fmt: skip
-        return self.env.step(res.u)
+        }
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        self.last_result = self.filter_action(action)
+        self._fields = self._filter_fields(self.last_result)
+        obs, reward, terminated, truncated, info = self.env.step(self.last_result.u)
+        return obs, reward, terminated, truncated, {**info, **self._fields}
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
-        self.last_result = None
+        self.last_result = self._fields = None
         obs, info = self.env.reset(**kwargs)
-        info = dict(info)
-        info["filter"] = self.filter_name
-        return obs, info
+        # this episode's frames draw the fields of the step being taken
+        self.env.unwrapped.show_filter(lambda: self._fields)
+        return obs, {**info, "filter": self.filter_name}

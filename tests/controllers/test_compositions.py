@@ -16,6 +16,7 @@ from controllers import (
 )
 from prevlane import PreviewCBF, StandardCBF
 from prevlane.errors import ConfigurationError
+from prevlane.plants import exoskeleton as exo
 from prevlane.plants.bicycle import BicycleParams, lateral_system
 from prevlane.sampled import SampledPreviewCBF
 from prevlane.sim import SimulationConfig
@@ -67,6 +68,35 @@ def test_required_arguments(system):
     for bad in (0.0, -0.1, float("nan"), "0.1", True):
         with pytest.raises(ConfigurationError, match="u_max"):
             make_composition("none", system, PARAMS, bad)
+
+
+def test_a_max_must_be_a_number(system):
+    for bad in (True, "2.0"):
+        with pytest.raises(ConfigurationError, match=r"a_max must be a finite number, got"):
+            make_composition("standard", system, PARAMS, 0.18, a_max=bad)
+
+
+def test_compositions_on_another_plant():
+    """Any LinearSystem with a previewed disturbance: the exoskeleton joint with its own legacy
+    torque (pushing out at full strength), y_max (rad) and eq. (18)'s a_max (rad/s^2)."""
+    system, u_max, y_max = exo.joint_system(), 1.2, 0.2
+
+    def legacy(t, x, preview):
+        return [u_max]
+
+    prev = make_composition("prev", system, None, u_max, legacy=legacy, y_max=y_max, period=0.01)
+    std = make_composition("standard", system, None, u_max, legacy=legacy, y_max=y_max,
+                           a_max=exo.standard_cbf_a_max(u_max))  # fmt: skip
+    assert std.a_max == exo.standard_cbf_a_max(u_max) > 0.0
+    config = SimulationConfig(0.01, 1.0, 3.0, 0.01)
+    for comp in (prev, std):
+        traj = comp.simulate([0.15, 0.0], exo.interaction_torque, config)
+        assert traj.feasible.all() and traj.intervened.any()
+        assert np.max(np.abs(traj.x[:, exo.JointState.E])) <= y_max
+    with pytest.raises(ConfigurationError, match="give the plant's legacy, y_max"):
+        make_composition("prev", system, None, u_max, period=0.01)
+    with pytest.raises(ConfigurationError, match="f0_max gives .* needs its params"):
+        make_composition("standard", system, None, u_max, legacy=legacy, y_max=y_max, f0_max=1.0)
 
 
 def test_standard_without_authority_is_infeasible(system):

@@ -78,6 +78,35 @@ def test_info_reports_what_the_filter_changed() -> None:
     assert seen == {True, False}
 
 
+class _TwoSteps(gym.Wrapper):
+    """Two environment steps per call with the same action, as frame-skipping wrappers do."""
+
+    def step(self, action):
+        self.env.step(action)
+        return self.env.step(action)
+
+
+def test_the_wrapper_adds_its_own_info() -> None:
+    """The filter's fields in ``info`` come from the wrapper's own ``step``, whatever lies between
+    it and the environment (here a wrapper that steps twice); the scene draws the same fields, and
+    the environment's own ``info`` has them None."""
+    env = penvs.SafetyFilterWrapper(_TwoSteps(gym.make(penvs.ENV_ID)), "prev")
+    base = env.unwrapped
+    _, info = env.reset(seed=0)
+    assert info["filter"] == "prev" and base.scene().filter_info["filter"] is None
+    _, _, _, _, info = env.step(np.array([0.05]))
+    result = env.last_result
+    assert info["filter"] == "prev" and info["u_legacy"] == 0.05
+    assert info["intervened"] is result.intervened and info["status"] == result.status.value
+    assert info["h"] == min(info["h_up"], info["h_lo"]) == min(result.h_up, result.h_lo)
+    drawn = base.scene().filter_info
+    assert drawn == {key: info[key] for key in penvs.FILTER_INFO_KEYS}
+    *_, own = base.step(np.array([0.0]))
+    assert all(own[key] is None for key in penvs.FILTER_INFO_KEYS)
+    base.reset(seed=0)  # an episode not reset by the wrapper draws no filter
+    assert base.scene().filter_info["filter"] is None
+
+
 def test_standard_and_continuous_filters() -> None:
     base = gym.make(penvs.ENV_ID, config={"u_max": 0.5})
     std = penvs.SafetyFilterWrapper(base, "standard", a_max=2.0)

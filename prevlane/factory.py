@@ -1,0 +1,137 @@
+"""Safety filters by name, for any plant: the one place that builds them.
+
+============  ======================================================================================
+name          filter
+============  ======================================================================================
+``none``      no filter (None): the legacy input alone, for callers that compose it with the rest
+``standard``  :class:`prevlane.StandardCBF` (Ames et al.; paper eq. 18-21), needs ``a_max``
+``prev``      :class:`prevlane.SampledPreviewCBF` with ``period`` = the control period: the default
+              Prev-CBF; it accounts for the input being held over the period
+``prev-ct``   :class:`prevlane.PreviewCBF`, the continuous-time Prev-CBF (chatters when sampled)
+============  ======================================================================================
+
+The plant is any :class:`prevlane.LinearSystem` of relative degree 2 with a previewed
+disturbance; what is plant-specific comes in as numbers: the output bound ``y_max`` and, for
+``standard``, its deceleration bound ``a_max`` (computed by the plant's own formula, e.g.
+:func:`controllers.f0_bound.a_max_from_f0` for lane keeping or
+:func:`prevlane.plants.exoskeleton.standard_cbf_a_max`).
+
+>>> from prevlane.plants import exoskeleton as exo
+>>> make_filter("prev", exo.joint_system(), y_max=0.2, u_max=1.2, period=0.01).barrier.period
+0.01
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from difflib import get_close_matches
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from prevlane._validation import finite_float
+from prevlane.barrier import BarrierBase
+from prevlane.classk import DEFAULT_GAMMA
+from prevlane.errors import ConfigurationError
+from prevlane.filter import SafetyFilter
+from prevlane.prevcbf import PreviewCBF
+from prevlane.sampled import SampledPreviewCBF
+from prevlane.standard import StandardCBF
+from prevlane.system import LinearSystem
+
+__all__ = [
+    "FILTER_LABELS",
+    "FILTER_NAMES",
+    "UnknownFilterError",
+    "check_filter_name",
+    "filter_name_of",
+    "make_filter",
+]
+
+#: Short label of each filter name (read-only), in the order of :data:`FILTER_NAMES`.
+FILTER_LABELS: Mapping[str, str] = MappingProxyType(
+    {
+        "none": "no filter",
+        "standard": "standard CBF",
+        "prev": "Prev-CBF (sampled-data)",
+        "prev-ct": "Prev-CBF (continuous-time)",
+    }
+)
+
+#: Every filter name: ``("none", "standard", "prev", "prev-ct")``.
+FILTER_NAMES: tuple[str, ...] = tuple(FILTER_LABELS)
+
+#: The barrier class each name builds (exactly: ``SampledPreviewCBF`` is also a ``PreviewCBF``).
+_BARRIERS: Mapping[str, type[BarrierBase]] = MappingProxyType(
+    {"standard": StandardCBF, "prev": SampledPreviewCBF, "prev-ct": PreviewCBF}
+)
+
+
+class UnknownFilterError(ConfigurationError):
+    """A filter name that is not among the names a caller accepts."""
+
+
+def check_filter_name(name: Any, names: tuple[str, ...] = FILTER_NAMES, also: str = "") -> str:
+    """Return ``name`` if it is one of ``names`` (default :data:`FILTER_NAMES`), else raise
+    :class:`UnknownFilterError` listing them, with the closest as a hint; ``also`` is appended to
+    the list of valid names (e.g. ``" or a prevlane.SafetyFilter"``)."""
+    if isinstance(name, str) and name in names:
+        return name
+    close = get_close_matches(str(name), list(names), n=1, cutoff=0.5)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    raise UnknownFilterError(
+        f"unknown filter {name!r}{hint}; valid names are {list(names)}{also}"
+    )
+
+
+def filter_name_of(barrier: object) -> str | None:
+    """The name whose filter has exactly ``barrier``'s class, None for another barrier."""
+    return next((name for name, kind in _BARRIERS.items() if type(barrier) is kind), None)
+
+
+def make_filter(
+    name: str,
+    system: LinearSystem,
+    y_max: float,
+    u_max: float | np.ndarray,
+    *,
+    alpha: Any = DEFAULT_GAMMA,
+    period: float | None = None,
+    a_max: float | None = None,
+    solver: str = "auto",
+) -> SafetyFilter | None:
+    """The safety filter ``name`` (one of :data:`FILTER_NAMES`) for ``system``; None for ``none``.
+
+    Parameters
+    ----------
+    system : the plant, a :class:`prevlane.LinearSystem` (``y = C x`` of relative degree 2).
+    y_max : output bound ``|y| <= y_max`` (units of y), > 0.
+    u_max : input bound ``|u| <= u_max``, a number or (m,) numbers > 0.
+    alpha : class-K gain ``gamma`` (1/s) of ``alpha(h) = gamma h``, or a class-K function.
+    period : the control period (s): the sampled-data barrier of ``prev`` holds each input for
+        it, so ``prev`` requires it; the continuous-time barriers do not use it.
+    a_max : ``standard`` only, required there: the deceleration bound of the output (units of
+        y / s^2); ``a_max <= 0`` builds a filter without authority (it flags every step).
+    solver : :class:`prevlane.SafetyFilter` solver (``"auto"``: exact closed form for one input).
+
+    Bad arguments raise :class:`~prevlane.errors.ConfigurationError` naming them.
+    """
+    name = check_filter_name(name)
+    if name != "standard" and a_max is not None:
+        raise ConfigurationError(f"a_max applies to 'standard' only, not to {name!r}")
+    if name == "none":
+        return None
+    if name == "standard":
+        if a_max is None:
+            raise ConfigurationError("the standard CBF needs a_max (units of y / s^2)")
+        barrier = StandardCBF(system, y_max, u_max, finite_float("a_max", a_max), alpha)
+    elif name == "prev":
+        if period is None:
+            raise ConfigurationError(
+                "the sampled-data Prev-CBF ('prev') needs period = the control period (s)"
+            )
+        barrier = SampledPreviewCBF(system, y_max, u_max, period=period, alpha=alpha)
+    else:
+        barrier = PreviewCBF(system, y_max, u_max, alpha)
+    return SafetyFilter(barrier, solver=solver)
