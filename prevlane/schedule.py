@@ -8,9 +8,9 @@ preview at step ``k`` is the strided view ``table[k : k + r N + 1 : r]``, checke
 copied. Other grids are sampled step by step at ``t_k + tau_j``.
 
 The sample times are ``t0 + (k + r j) dt`` rather than ``t_k + tau_j``: the same times up to
-rounding (about 1e-16 relative). Every consumer of previews in prevlane (the experiment runner,
-:func:`prevlane.sim.simulate`, the highway-env environment) goes through this class, so they see
-identical samples.
+rounding (about 1e-16 relative). Every consumer of previews in prevlane goes through this class
+(the closed loop :class:`prevlane.loop.ClosedLoop`, which :func:`prevlane.sim.simulate`, the
+experiment runner and the highway-env environment step), so they see identical samples.
 """
 
 from __future__ import annotations
@@ -73,6 +73,7 @@ class PreviewSchedule:
             self.times = self.t0 + self.dt * np.arange(n_steps + self.ratio * cells + 1)
             self.table = self._checked(signal.sample(self.times), self.times.size)
             self._span = self.ratio * cells + 1
+            steps = self.times[: n_steps + 1]
             #: ``d(t_k)`` for ``k = 0 .. n_steps``, shape (n_steps + 1, l).
             self.at_steps = self.table[: n_steps + 1]
         else:
@@ -80,6 +81,9 @@ class PreviewSchedule:
             self.table = None
             steps = self.t0 + self.dt * np.arange(n_steps + 1)
             self.at_steps = self._checked(signal.sample(steps), steps.size)
+        steps.setflags(write=False)
+        #: The control instants ``t_k = t0 + k dt`` (s), ``k = 0 .. n_steps``, read-only.
+        self.step_times = steps
 
     @staticmethod
     def _checked(values: np.ndarray, count: int) -> np.ndarray:

@@ -2,12 +2,14 @@
 
 The plant ``xdot = A x + B u + Bd d`` is advanced exactly over each control period ``dt`` with
 the input held (zero-order hold) and ``d`` linear between the control instants (first-order
-hold), via the matrix exponential of the augmented matrix (computed once). At each step the
-preview window is sampled from the disturbance signal, the legacy controller is called, the
-filter (if any) modifies its input, and everything is recorded in a :class:`Trajectory`.
+hold), via the matrix exponential of the augmented matrix (computed once). :func:`simulate` runs
+the closed loop :class:`prevlane.loop.ClosedLoop` over a whole run: at each step the legacy
+controller is called on the state and the preview (from the
+:class:`~prevlane.schedule.PreviewSchedule` of the disturbance signal), the filter (if any)
+modifies its input, the plant advances, and everything is recorded in a :class:`Trajectory`.
 
-The experiment runner and the highway-env environment both use :class:`ExactStepper` and
-:func:`simulate`, so a video shows exactly what a table measured.
+The highway-env environment steps the same :class:`~prevlane.loop.ClosedLoop` (with the action
+as the legacy input), so a video shows exactly what a table measured.
 """
 
 from __future__ import annotations
@@ -15,14 +17,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
-from prevlane._validation import finite_float, positive_float, positive_vector
-from prevlane.errors import ConfigurationError, NonFiniteError, PreviewError, ShapeError
+from prevlane._validation import finite_float, positive_float
+from prevlane.errors import ConfigurationError, PreviewError
 from prevlane.filter import SafetyFilter
+from prevlane.loop import ClosedLoop
 from prevlane.prediction import augmented_matrix
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.schedule import PreviewSchedule
@@ -35,8 +39,6 @@ LegacyController = Callable[[float, np.ndarray, Preview], Any]
 #: Default control period (s) of the library, the lane-keeping experiment, the environment and
 #: the command line (100 Hz). Import it rather than restating the value.
 DEFAULT_DT = 0.01
-#: A barrier's ``period`` matches the loop's ``dt`` when they differ by at most this, relative.
-PERIOD_RTOL = 1e-12
 
 
 class ExactStepper:
@@ -68,16 +70,24 @@ class ExactStepper:
         return self._free.dot(np.concatenate((x, d_now, d_next)))
 
 
+#: Most control periods one run may have (``duration / dt``). A :class:`Trajectory` keeps
+#: ``114 + 8 (n + l) + 24 m`` bytes per step (n states, m inputs, l disturbances: float64 ``t``,
+#: ``x``, ``y``, three inputs, four filter columns, ``d``; two bools; a 16-character status), 178
+#: bytes for the lane-keeping model, and the run holds about as much again in the filter's
+#: per-step results until they become columns: a few GB at this limit.
+MAX_STEPS = 10**7
+
+
 @dataclass(frozen=True)
 class SimulationConfig:
     """Timing of a closed-loop run (all in s).
 
     ``dt``: control period (default :data:`DEFAULT_DT`); ``duration``: simulated time
-    (``round(duration / dt)`` steps), at least one period; ``preview_horizon`` and
-    ``preview_step``: the preview grid ``0, step, ..., horizon``. The horizon must be a whole
-    multiple of the step and exceed ``dt`` (the preview reaches past the next control instant).
-    Each value must be a finite real number > 0; a bad one raises
-    :class:`~prevlane.errors.ConfigurationError` naming it.
+    (``round(duration / dt)`` steps), at least one period and at most :data:`MAX_STEPS` periods
+    (every step is recorded in memory); ``preview_horizon`` and ``preview_step``: the preview
+    grid ``0, step, ..., horizon``. The horizon must be a whole multiple of the step and exceed
+    ``dt`` (the preview reaches past the next control instant). Each value must be a finite real
+    number > 0; a bad one raises :class:`~prevlane.errors.ConfigurationError` naming it.
     """
 
     dt: float = DEFAULT_DT
@@ -107,6 +117,13 @@ class SimulationConfig:
         if self.duration < dt:
             raise ConfigurationError(
                 f"duration ({self.duration} s) must be at least one control period dt ({dt} s)"
+            )
+        steps = self.duration / dt  # inf when the ratio overflows
+        if steps > MAX_STEPS:
+            raise ConfigurationError(
+                f"duration ({self.duration:g} s) / dt ({dt:g} s) = {steps:.3g} steps; a run has "
+                f"at most MAX_STEPS = {MAX_STEPS:.0e} steps (each is recorded in memory): "
+                f"shorten duration or lengthen dt"
             )
 
     @property
@@ -151,29 +168,6 @@ class Trajectory:
         return self.t.size
 
 
-def _check_filter(safety_filter: Any, system: LinearSystem, dt: float) -> None:
-    """Raise unless ``safety_filter`` is a filter on ``system`` built for the period ``dt``."""
-    if not (hasattr(safety_filter, "step") and hasattr(safety_filter, "barrier")):
-        raise ConfigurationError(
-            f"safety_filter must be a SafetyFilter (wrap a barrier as SafetyFilter(barrier)), "
-            f"got {type(safety_filter).__name__}"
-        )
-    barrier = safety_filter.barrier
-    if barrier.system is not system:
-        raise ConfigurationError("safety_filter must be built on the same LinearSystem instance")
-    for owner in (safety_filter, barrier):
-        period = getattr(owner, "period", None)
-        if period is None:
-            continue
-        name = f"{type(owner).__name__}.period"
-        period = positive_float(name, period)
-        if abs(period - dt) > PERIOD_RTOL * dt:
-            raise ConfigurationError(
-                f"{name} ({period} s) must equal the loop's control period dt ({dt} s): "
-                f"it predicts the state one period ahead; build it with period = dt"
-            )
-
-
 def simulate(
     system: LinearSystem,
     x0: Any,
@@ -200,65 +194,29 @@ def simulate(
     """
     t0 = finite_float("t0", t0)
     signal = as_signal(disturbance)
-    if signal.n_disturbances != system.n_disturbances:
-        raise ShapeError(
-            f"disturbance gives {signal.n_disturbances} value(s) per time but Bd has "
-            f"{system.n_disturbances} column(s)"
-        )
-    try:
-        x = np.array(x0, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ShapeError(f"x0 must be a numeric array of shape ({system.n_states},)") from exc
-    if x.shape != (system.n_states,):
-        raise ShapeError(f"x0 must have shape ({system.n_states},), got {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise NonFiniteError(f"x0 must be finite (the initial state), got {x.tolist()}")
-    if safety_filter is not None:
-        _check_filter(safety_filter, system, config.dt)
-    if u_max is None and safety_filter is not None:
-        bound = safety_filter.barrier.u_max
-    elif u_max is None:
-        bound = np.full(system.n_inputs, np.inf)
-    else:
-        bound = positive_vector("u_max", u_max, system.n_inputs)
     stepper = ExactStepper(system, config.dt)
-    grid = config.grid
-    K, n, m = config.n_steps, system.n_states, system.n_inputs
-    dt = config.dt
-    t = t0 + dt * np.arange(K)
-    schedule = PreviewSchedule(signal, grid, t0, dt, K)
-    d_at_steps = schedule.at_steps
+    K = config.n_steps
+    schedule = PreviewSchedule(signal, config.grid, t0, config.dt, K)
+    loop = ClosedLoop(stepper, schedule, x0, legacy=legacy, safety_filter=safety_filter,
+                      u_max=u_max)  # fmt: skip
+    n, m = system.n_states, system.n_inputs
     xs = np.empty((K + 1, n))
     us = np.empty((K, m))
     legacy_u = np.empty((K, m))
-    xs[0] = x
-    times = t.tolist()
+    xs[0] = loop.x
+    step = loop.step
+    # the filter's fields as scalars: a FilterResult is not kept beyond its step
+    fields = attrgetter("h_up", "h_lo", "stopping_time", "intervened", "feasible", "status",
+                        "solve_time")  # fmt: skip
     results: list = []
-    filter_step = None if safety_filter is None else safety_filter.step
     for k in range(K):
-        tk = times[k]
-        preview = schedule.preview(k)
-        raw = np.asarray(legacy(tk, x, preview), dtype=float).reshape(-1)
-        if raw.shape != (m,):
-            raise ShapeError(f"legacy controller must return {m} input(s), got shape {raw.shape}")
-        # one float per step for the usual single input; the filter takes it as is
-        legacy_input = float(raw[0]) if m == 1 else raw
-        if not (math.isfinite(legacy_input) if m == 1 else np.isfinite(raw).all()):
-            raise NonFiniteError(
-                f"the legacy controller returned a non-finite input at t = {tk:.6g} s "
-                f"(step {k}): {raw.tolist()}"
-            )
-        legacy_u[k] = raw
-        if filter_step is None:
-            u = np.clip(raw, -bound, bound)
-        else:
-            res = filter_step(x, preview, legacy_input)
-            results.append((res.h_up, res.h_lo, res.stopping_time, res.intervened, res.feasible,
-                            res.status, res.solve_time))  # fmt: skip
-            u = res.u
-        us[k] = u
-        x = stepper.step(x, u, d_at_steps[k], d_at_steps[k + 1])
-        xs[k + 1] = x
+        record = step()
+        legacy_u[k] = record.u_legacy
+        us[k] = record.u
+        xs[k + 1] = record.x_next
+        result = record.result
+        if result is not None:
+            results.append(fields(result))
     if results:
         columns = list(zip(*results, strict=True))
         h_up, h_lo, stop = (np.array(c, dtype=float) for c in columns[:3])
@@ -274,8 +232,10 @@ def simulate(
         status = np.full(K, "none")
         ftime = np.full(K, math.nan)
     y = xs[:-1] @ system.C[0]
+    bound = loop.bound
     return Trajectory(
-        t=t, x=xs, y=y, u=us, u_legacy=legacy_u, u_nominal=np.clip(legacy_u, -bound, bound),
-        h_up=h_up, h_lo=h_lo, stopping_time=stop, intervened=intervened, feasible=feasible,
-        status=status, filter_time=ftime, d=d_at_steps[:K], dt=dt,
+        t=schedule.step_times[:K].copy(), x=xs, y=y, u=us, u_legacy=legacy_u,
+        u_nominal=np.clip(legacy_u, -bound, bound), h_up=h_up, h_lo=h_lo, stopping_time=stop,
+        intervened=intervened, feasible=feasible, status=status, filter_time=ftime,
+        d=schedule.at_steps[:K], dt=config.dt,
     )  # fmt: skip

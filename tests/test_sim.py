@@ -189,6 +189,12 @@ def test_non_finite_legacy_input_with_two_inputs():
                  SimulationConfig(duration=0.05))  # fmt: skip
 
 
+def test_a_legacy_controller_that_is_not_callable_is_rejected_before_the_run():
+    system = exo.joint_system()
+    with pytest.raises(ConfigurationError, match=r"^legacy must be a callable .* got float"):
+        simulate(system, np.zeros(2), np.sin, 0.5, SimulationConfig(duration=0.05))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "pattern"),
     [

@@ -3,11 +3,12 @@
 Dynamics
 --------
 The ego's lateral state ``x = [y, nu, psi, r]`` (:class:`~prevlane.plants.bicycle.LateralState`;
-m, m/s, rad, rad/s) follows the linear bicycle model of :mod:`prevlane.plants.bicycle`, advanced
-by :class:`prevlane.sim.ExactStepper`: the action is held over the period ``dt`` (zero-order
-hold) and the disturbance ``d = r_d = v0 kappa`` goes linearly between the control instants,
-exactly as in :func:`prevlane.sim.simulate`. So an episode driven by the same inputs reproduces
-the experiment runner's trajectory to rounding (``tests/envs`` checks 1e-12). The arc length
+m, m/s, rad, rad/s) follows the linear bicycle model of :mod:`prevlane.plants.bicycle`, stepped
+by :class:`prevlane.loop.ClosedLoop`, the closed loop that :func:`prevlane.sim.simulate` runs,
+with the action as its input: the action is held over the period ``dt`` (zero-order hold) and
+the disturbance ``d = r_d = v0 kappa`` goes linearly between the control instants
+(:class:`prevlane.sim.ExactStepper`). So an episode driven by the same inputs reproduces the
+experiment runner's trajectory to rounding (``tests/envs`` checks 1e-12). The arc length
 advances at ``v0``: ``s(t) = v0 t``, ``t = k dt``.
 
 highway-env is used for the scene: the road's lanes (:mod:`prevlane.envs.lanes`), a road network,
@@ -65,6 +66,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -80,9 +82,9 @@ from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig
 from prevlane.envs.lanes import END, START, highway_lane_id, road_network
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
 from prevlane.filter import SafetyFilter
+from prevlane.loop import ClosedLoop, check_filter_period
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
-from prevlane.sampled import SampledPreviewCBF
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
 from roads import Road, RoadCurvatureSignal, load_road, make_road
@@ -200,19 +202,18 @@ class LaneKeepingEnv(gym.Env):
         self.action_space = spaces.Box(low=-cfg.u_max, high=cfg.u_max, shape=(1,), dtype=np.float64)
         self._renderer = None
         self._window = None
-        self._pending: dict[str, Any] | None = None
+        self._filter_source: Callable[[], dict[str, Any] | None] | None = None
         self._x = np.zeros(len(LateralState))
         self._u = math.nan
         self._k = 0
         self._done = True
-        self._filter_info: dict[str, Any] = dict(_NO_FILTER)
         self._trail_len = 0
         self._trail: deque[tuple[float, float, int, float]] = deque(maxlen=1)
         self.road: HighwayRoad | None = None
         self.vehicle: EgoVehicle | None = None
         self._setup_scene(self.road_geometry, np.random.RandomState(0))
         self._build_schedules()
-        self._set_preview(0)
+        self._start_loop(self._x)
 
     # -- road and scene --------------------------------------------------------------------------
 
@@ -339,10 +340,19 @@ class LaneKeepingEnv(gym.Env):
             replace(signal, yaw_rate=False), self.grid, self.t0, self.dt, n_steps
         )
 
-    def _set_preview(self, k: int) -> None:
-        self._k = k
-        self._kappa = self._curvatures.values(k)[:, 0]
-        self._preview = self._yaw_rates.preview(k)
+    def _start_loop(self, x0: np.ndarray) -> None:
+        """A closed loop from ``x0`` at step 0 on the yaw-rate schedule just built."""
+        # The runner's loop (prevlane.sim.simulate), with the action as its input; a
+        # SafetyFilterWrapper filters the action before step, so the loop has no filter.
+        self._loop = ClosedLoop(self.stepper, self._yaw_rates, x0, u_max=self.u_max,
+                                source="the policy")  # fmt: skip
+        self._follow_loop()
+
+    def _follow_loop(self) -> None:
+        """The loop's state, step and preview as the environment's, with the curvatures."""
+        loop = self._loop
+        self._x, self._k, self._preview = loop.x, loop.k, loop.preview
+        self._kappa = self._curvatures.values(loop.k)[:, 0]
 
     def _observation(self) -> np.ndarray:
         return np.concatenate((self._x, self._kappa))
@@ -357,7 +367,7 @@ class LaneKeepingEnv(gym.Env):
         self.vehicle.set_pose(x_pos, -y_pos, -heading,
                               (START, END, highway_lane_id(road, lane)))  # fmt: skip
         if self._trail_len:
-            if self._filter_info.get("intervened"):
+            if self._filter_info()["intervened"]:
                 code = TRAIL_FILTER
             elif abs(y) > self.y_max:
                 code = TRAIL_OUTSIDE
@@ -401,16 +411,14 @@ class LaneKeepingEnv(gym.Env):
                 )
         if cfg.initial_offset > 0.0:
             x0[LateralState.Y] += float(rng.uniform(-cfg.initial_offset, cfg.initial_offset))
-        self._x = x0
         self._u = math.nan
-        self._pending = None
-        self._filter_info = dict(_NO_FILTER)
+        self._filter_source = None
         self._trail_len = round(cfg.trail / cfg.dt) if cfg.overlays or cfg.hud else 0
         self._trail = deque(maxlen=max(1, self._trail_len))
         scene_seed = int(rng.integers(0, 2**31 - 1))
         self._setup_scene(self.road_geometry, np.random.RandomState(scene_seed))
         self._build_schedules()
-        self._set_preview(0)
+        self._start_loop(x0)
         self._place_ego()
         self._done = False
         if self._renderer is not None:
@@ -423,10 +431,11 @@ class LaneKeepingEnv(gym.Env):
         """Raise :class:`~prevlane.errors.ConfigurationError` unless ``safety_filter`` (a
         :class:`prevlane.SafetyFilter`) can filter this environment's actions: its barrier is
         built on this environment's model (equal ``A``, ``B``, ``Bd``, ``C``), its ``u_max`` is
-        at most the action bound, and a sampled-data barrier
-        (:class:`~prevlane.sampled.SampledPreviewCBF`) has ``period`` equal to the control period
-        ``dt``: it predicts one input held for ``period``, so at another period its guarantee
-        does not hold at this environment's sampling instants."""
+        at most the action bound, and a ``period`` that the filter or its barrier declares (a
+        sampled-data :class:`~prevlane.sampled.SampledPreviewCBF`) equals the control period
+        ``dt`` (:func:`prevlane.loop.check_filter_period`, the closed loop's check): such a
+        barrier predicts one input held for ``period``, so at another period its guarantee does
+        not hold at this environment's sampling instants."""
         if not isinstance(safety_filter, SafetyFilter):
             raise ConfigurationError(
                 f"the safety filter must be a prevlane.SafetyFilter, got "
@@ -448,43 +457,29 @@ class LaneKeepingEnv(gym.Env):
                 f"the safety filter's u_max = {u_max:g} rad exceeds the environment's action "
                 f"bound u_max = {self.u_max:g} rad (config['u_max'])"
             )
-        if isinstance(barrier, SampledPreviewCBF) and not math.isclose(
-            barrier.period, self.dt, rel_tol=1e-12, abs_tol=0.0
-        ):
-            raise ConfigurationError(
-                f"the safety filter's sampled-data barrier has period = {barrier.period:g} s but "
-                f"the environment's control period dt = {self.dt:g} s (config['dt']); build the "
-                f"SampledPreviewCBF with period = dt"
-            )
+        check_filter_period(safety_filter, self.dt)
 
-    def set_filter_result(self, info: dict[str, Any]) -> None:
-        """Filter fields for the next :meth:`step` (called by a safety-filter wrapper)."""
-        self._pending = info
+    def show_filter(self, source: Callable[[], dict[str, Any] | None] | None) -> None:
+        """Draw a safety filter's activity (HUD, trail) until the next :meth:`reset`.
+
+        ``source()`` returns the filter's fields (:data:`FILTER_INFO_KEYS`) for the step being
+        taken, or None; it is read while the step is drawn. Called by
+        :class:`~prevlane.envs.SafetyFilterWrapper` after each reset; the wrapper adds the same
+        fields to the ``info`` it returns, this environment's own ``info`` has them None.
+        """
+        self._filter_source = source
+
+    def _filter_info(self) -> dict[str, Any]:
+        """The shown filter's fields (not a copy), or all None."""
+        fields = None if self._filter_source is None else self._filter_source()
+        return _NO_FILTER if fields is None else fields
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done:
             raise PrevlaneRuntimeError("step() called on a finished episode: call reset() first")
-        try:
-            a = np.asarray(action, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(f"action must be a steering angle (rad), got {action!r}") from exc
-        if a.shape != (1,):
-            raise ShapeError(f"action must have shape (1,) (steering, rad), got {a.shape}")
-        value = float(a[0])
-        if not math.isfinite(value):
-            raise ConfigurationError(f"action must be finite, got {a.tolist()}")
-        u_max = self.u_max
-        u = np.array((-u_max if value < -u_max else u_max if value > u_max else value,))
-        d_now = self._preview.values[0]
-        self._set_preview(self._k + 1)
-        d_next = self._preview.values[0]
-        self._x = self.stepper.step(self._x, u, d_now, d_next)
-        self._u = float(u[0])
-        if self._pending is not None:
-            self._filter_info = self._pending
-            self._pending = None
-        else:
-            self._filter_info = dict(_NO_FILTER)
+        record = self._loop.step(action)
+        self._u = float(record.u[0])
+        self._follow_loop()
         self._place_ego()
         if self._traffic:
             self.road.act()
@@ -511,7 +506,7 @@ class LaneKeepingEnv(gym.Env):
             "off_road": self.off_road,
             "crashed": bool(self.vehicle.crashed),
         }
-        info.update(self._filter_info)
+        info.update(_NO_FILTER)  # a safety-filter wrapper sets its own fields
         return info
 
     # -- rendering -------------------------------------------------------------------------------
@@ -522,7 +517,7 @@ class LaneKeepingEnv(gym.Env):
             road=self.road_geometry, t=self.t, s=self.s, x=self._x.copy(), u=self._u,
             r_d=float(self._preview.values[0, 0]), kappa_preview=self._kappa,
             preview_times=self.grid.times, v0=self.v0, y_max=self.y_max, u_max=self.u_max,
-            filter_info=dict(self._filter_info), trail=list(self._trail),
+            filter_info=dict(self._filter_info()), trail=list(self._trail),
             trail_capacity=self._trail_len, trail_seconds=self._trail_len * self.dt,
             vehicles=list(self.road.vehicles), ego=self.vehicle, off_road=self.off_road,
             done=self._done,

@@ -1,0 +1,227 @@
+"""The one closed loop (:class:`prevlane.loop.ClosedLoop`): a step, its checks, and the two
+drivers that share it (:func:`prevlane.sim.simulate` and the highway-env environment)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from prevlane import (
+    ConfigurationError,
+    NonFiniteError,
+    PreviewCBF,
+    PrevlaneRuntimeError,
+    SafetyFilter,
+    ShapeError,
+)
+from prevlane.loop import ClosedLoop, StepRecord
+from prevlane.plants import exoskeleton as exo
+from prevlane.preview import PreviewGrid
+from prevlane.sampled import SampledPreviewCBF
+from prevlane.schedule import PreviewSchedule
+from prevlane.signals import as_signal
+from prevlane.sim import ExactStepper, SimulationConfig, simulate
+
+DT = 0.01
+STEPS = 40
+GRID = PreviewGrid.uniform(0.5, 0.01)
+
+
+class _HeldPreviewCBF(PreviewCBF):
+    """A barrier of another class that declares the control period it was built for."""
+
+    def __init__(self, system, y_max, u_max, period):
+        super().__init__(system, y_max, u_max)
+        self.period = period
+
+
+def _legacy(t, x, preview):
+    return [2.0 * math.sin(3.0 * t) - 5.0 * x[0]]
+
+
+def _parts(dt=DT, steps=STEPS, signal=exo.interaction_torque):
+    system = exo.joint_system()
+    stepper = ExactStepper(system, dt)
+    schedule = PreviewSchedule(as_signal(signal), GRID, 0.0, dt, steps)
+    return system, stepper, schedule
+
+
+def test_simulate_is_the_loop_stepped():
+    """simulate's trajectory is, bit for bit, a ClosedLoop stepped by hand on the same parts."""
+    system, stepper, schedule = _parts()
+    flt = SafetyFilter(SampledPreviewCBF(system, 0.05, 1.2, period=DT))
+    config = SimulationConfig(dt=DT, duration=STEPS * DT, preview_horizon=0.5, preview_step=0.01)
+    traj = simulate(system, [0.01, 0.0], exo.interaction_torque, _legacy, config, flt)
+    loop = ClosedLoop(stepper, schedule, [0.01, 0.0], legacy=_legacy, safety_filter=flt)
+    records = [loop.step() for _ in range(STEPS)]
+    assert loop.done and loop.k == STEPS
+    np.testing.assert_array_equal(traj.x, [records[0].x] + [r.x_next for r in records])
+    np.testing.assert_array_equal(traj.u, [r.u for r in records])
+    np.testing.assert_array_equal(traj.u_legacy, [r.u_legacy for r in records])
+    np.testing.assert_array_equal(traj.h_up, [r.result.h_up for r in records])
+    np.testing.assert_array_equal(traj.t, [r.t for r in records])
+    assert traj.intervened.any()  # the filter acted in this run
+
+
+def test_a_step_records_and_advances():
+    system, stepper, schedule = _parts()
+    loop = ClosedLoop(stepper, schedule, [0.02, -0.1], u_max=0.5)
+    x0 = loop.x
+    record = loop.step([3.0])
+    assert isinstance(record, StepRecord)
+    assert record.k == 0 and record.t == 0.0 and record.x is x0 and record.result is None
+    np.testing.assert_array_equal(record.u_legacy, [3.0])
+    np.testing.assert_array_equal(record.u, [0.5])  # clipped to the bound without a filter
+    d = schedule.at_steps
+    np.testing.assert_array_equal(record.x_next, stepper.step(x0, np.array([0.5]), d[0], d[1]))
+    assert loop.x is record.x_next and loop.k == 1 and loop.t == pytest.approx(DT)
+    np.testing.assert_array_equal(loop.preview.values, schedule.values(1))
+    assert loop.step([-3.0]).u[0] == -0.5
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_rejected_input_names_the_step_and_does_not_advance(bad):
+    system, stepper, schedule = _parts()
+    loop = ClosedLoop(stepper, schedule, [0.0, 0.0])
+    loop.step([0.1])
+    x = loop.x
+    with pytest.raises(NonFiniteError, match=r"^the legacy controller returned a non-finite "
+                                             r"input at t = 0\.01 s \(step 1\)"):  # fmt: skip
+        loop.step([bad])
+    with pytest.raises(ShapeError, match=r"shape \(2,\); it must have shape \(1,\)"):
+        loop.step([0.1, 0.2])
+    with pytest.raises(ShapeError, match=r"returned 'left', not an input of shape \(1,\)"):
+        loop.step("left")
+    assert loop.k == 1 and loop.x is x
+    assert loop.step([0.1]).k == 1
+
+
+def test_without_a_legacy_controller_every_step_needs_an_input():
+    _, stepper, schedule = _parts()
+    loop = ClosedLoop(stepper, schedule, [0.0, 0.0], source="the policy")
+    pattern = r"^the policy gave no input \(None\) at t = 0 s \(step 0\) and the loop has no"
+    with pytest.raises(ShapeError, match=pattern):
+        loop.step()
+    assert loop.k == 0
+
+
+def test_stepping_past_the_last_step_is_an_error():
+    _, stepper, schedule = _parts(steps=2)
+    loop = ClosedLoop(stepper, schedule, [0.0, 0.0], legacy=_legacy)
+    loop.step()
+    loop.step()
+    with pytest.raises(PrevlaneRuntimeError, match="all its 2 steps"):
+        loop.step()
+
+
+def _other_dt_schedule():
+    return PreviewSchedule(as_signal(exo.interaction_torque), GRID, 0.0, 0.02, STEPS)
+
+
+def _two_disturbances():
+    return PreviewSchedule(as_signal(lambda t: np.zeros((np.size(t), 2))), GRID, 0.0, DT, STEPS)
+
+
+@pytest.mark.parametrize(
+    ("change", "error", "pattern"),
+    [
+        ({"schedule": _other_dt_schedule}, ConfigurationError,
+         r"^schedule\.dt \(0\.02 s\) must equal the stepper's control period dt \(0\.01 s\)"),
+        ({"schedule": _two_disturbances}, ShapeError,
+         r"^the disturbance gives 2 value\(s\) per time but Bd has 1 column\(s\)"),
+        ({"schedule": lambda: "a schedule"}, ConfigurationError,
+         r"^schedule must be a prevlane\.schedule\.PreviewSchedule, got str"),
+        ({"x0": [math.nan, 0.0]}, NonFiniteError, r"^x0 must be finite"),
+        ({"x0": [0.0, 0.0, 0.0]}, ShapeError, r"^x0 must have shape \(2,\), got \(3,\)"),
+        ({"legacy": 0.5}, ConfigurationError, r"^legacy must be a callable"),
+        ({"u_max": 0.0}, ConfigurationError, r"^u_max must be > 0"),
+        ({"safety_filter": lambda s: PreviewCBF(s, 0.2, 1.2)}, ConfigurationError,
+         r"^safety_filter must be a SafetyFilter"),
+        ({"safety_filter": lambda s: SafetyFilter(PreviewCBF(exo.joint_system(), 0.2, 1.2))},
+         ConfigurationError, r"^safety_filter must be built on the same LinearSystem"),
+        ({"safety_filter": lambda s: SafetyFilter(_HeldPreviewCBF(s, 0.2, 1.2, period=0.02))},
+         ConfigurationError, r"^_HeldPreviewCBF\.period \(0\.02 s\) must equal the loop's "
+                             r"control period dt \(0\.01 s\)"),
+    ],
+    ids=["schedule-dt", "schedule-disturbances", "schedule-type", "x0-nan", "x0-shape",
+         "legacy-not-callable", "u_max", "barrier-as-filter", "filter-other-system",
+         "filter-period"],
+)  # fmt: skip
+def test_parts_that_do_not_fit_are_rejected_before_any_step(change, error, pattern):
+    system, stepper, schedule = _parts()
+    kwargs = {"x0": [0.0, 0.0]}
+    for key, value in change.items():
+        if key == "schedule":
+            schedule = value()
+        elif key == "safety_filter":
+            kwargs[key] = value(system)
+        else:
+            kwargs[key] = value
+    x0 = kwargs.pop("x0")
+    with pytest.raises(error, match=pattern):
+        ClosedLoop(stepper, schedule, x0, **kwargs)
+
+
+def test_input_bound_defaults_to_the_filters_then_to_none():
+    system, stepper, schedule = _parts()
+    flt = SafetyFilter(PreviewCBF(system, 0.2, 0.7))
+    np.testing.assert_array_equal(ClosedLoop(stepper, schedule, [0, 0], safety_filter=flt).bound,
+                                  [0.7])  # fmt: skip
+    free = ClosedLoop(stepper, schedule, [0, 0])
+    assert np.isinf(free.bound).all() and free.step([1e9]).u[0] == 1e9
+
+
+# -- the environment drives the same loop ------------------------------------------------------
+
+
+def test_env_steps_are_the_loops_steps():
+    """The environment's state after each action is, bit for bit, that of a ClosedLoop on the
+    environment's model and yaw-rate schedule given the same actions."""
+    import prevlane.envs as penvs
+    from roads import RoadCurvatureSignal
+
+    env = penvs.LaneKeepingEnv(config={"duration": 1.0, "u_max": 0.05})
+    env.reset(seed=0, options={"initial_state": [0.3, 0.0, 0.01, 0.0]})
+    schedule = PreviewSchedule(RoadCurvatureSignal(env.road_geometry, env.v0, env.s0), env.grid,
+                               0.0, env.dt, env.n_steps)  # fmt: skip
+    loop = ClosedLoop(ExactStepper(env.system, env.dt), schedule, env.state, u_max=env.u_max)
+    actions = np.random.default_rng(1).uniform(-0.08, 0.08, size=env.n_steps)
+    for action in actions:
+        _, _, terminated, truncated, info = env.step(np.array([action]))
+        record = loop.step([action])
+        np.testing.assert_array_equal(env.state, record.x_next)
+        assert info["u"] == record.u[0]
+        np.testing.assert_array_equal(env.preview.values, loop.preview.values)
+    assert truncated and not terminated and loop.done
+
+
+def test_env_non_finite_action_names_the_step_and_does_not_advance():
+    import prevlane.envs as penvs
+
+    env = penvs.LaneKeepingEnv(config={"duration": 0.5})
+    env.reset(seed=0)
+    env.step(np.array([0.01]))
+    state, t = env.state, env.t
+    with pytest.raises(NonFiniteError, match=r"^the policy returned a non-finite input at "
+                                             r"t = 0\.01 s \(step 1\): \[nan\]"):  # fmt: skip
+        env.step(np.array([math.nan]))
+    np.testing.assert_array_equal(env.state, state)
+    assert env.t == t
+    env.step(np.array([0.0]))  # the episode goes on
+
+
+def test_env_rejects_any_filter_whose_period_is_not_dt():
+    """The loop's period check, not only for SampledPreviewCBF: any barrier (or filter) that
+    declares a period must have been built for the environment's dt."""
+    import prevlane.envs as penvs
+
+    base = penvs.LaneKeepingEnv()
+    held = SafetyFilter(_HeldPreviewCBF(base.system, base.y_max, base.u_max, period=0.02))
+    pattern = r"_HeldPreviewCBF\.period \(0\.02 s\) must equal .* dt \(0\.01 s\)"
+    with pytest.raises(ConfigurationError, match=pattern):
+        base.check_filter(held)
+    with pytest.raises(ConfigurationError, match=pattern):
+        penvs.SafetyFilterWrapper(base, held)
+    base.check_filter(SafetyFilter(_HeldPreviewCBF(base.system, base.y_max, base.u_max, 0.01)))
