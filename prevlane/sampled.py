@@ -34,7 +34,7 @@ method from it (the derivative is exact by the envelope argument,
 ``dH_up/du = -C e^{A T_s'} Gamma_u``, ``T_s'`` the stopping time after the hold); where a
 Newton step lands past the boundary, bisection between that point and the previous iterate
 finds it. The input returned as feasible has always been evaluated and meets both conditions
-to :data:`BOUNDARY_TOL` (``tests/test_sampled_safeguards.py``).
+to :data:`BOUNDARY_TOL` (``tests/core/test_sampled_safeguards.py``).
 
 When no input meets the conditions the filter applies :meth:`SampledPreviewCBF.recovery_input`:
 the input extreme with the larger barrier predicted after one held period, so that the bound at
@@ -44,7 +44,7 @@ Guarantee: at every control instant ``h >= 0`` is kept (forward invariance of th
 set), so ``|y| <= y_max`` at the instants. Between them the output can pass a turning point
 inside a hold; it then exceeds its value at the next instant by at most ``ydot^2 / (2 |yddot|)``
 at the start of that hold, which at the bound (where ``|ydot|`` is of order ``|yddot| tau``) is
-of order ``|yddot| tau^2 / 8`` and in practice far smaller (``tests/test_sampled_cbf.py``
+of order ``|yddot| tau^2 / 8`` and in practice far smaller (``tests/core/test_sampled_cbf.py``
 measures it between samples). The extreme inside the hold is not made a constraint too: at
 the bound it is nearly independent of ``u`` (the turning point comes before the input acts),
 so such a constraint would make the held input oscillate from step to step. As

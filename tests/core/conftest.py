@@ -3,18 +3,10 @@ core tests do not depend on ``prevlane.plants``."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import pytest
 
-# The shared oracles live next to this file (tests/core is not a package); make them importable
-# whatever pytest's import mode is.
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from core_oracles import EXO_A, EXO_B, EXO_BD, EXO_C, lane_matrices  # noqa: E402
-
-from prevlane import LinearSystem  # noqa: E402
+from prevlane import LinearSystem
+from tests.core.core_oracles import EXO_A, EXO_B, EXO_BD, EXO_C, lane_matrices
 
 
 @pytest.fixture(scope="session")

@@ -31,7 +31,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_oracles import (
+from scipy.linalg import expm
+
+from prevlane import (
+    BarrierStatus,
+    Preview,
+    PreviewCBF,
+    PreviewGrid,
+    StopStatus,
+)
+from tests.core.core_oracles import (
     EXO_U_MAX,
     EXO_Y_MAX,
     LK,
@@ -41,15 +50,6 @@ from core_oracles import (
     exo_torque,
     forced_response_integral,
     ode_stop,
-)
-from scipy.linalg import expm
-
-from prevlane import (
-    BarrierStatus,
-    Preview,
-    PreviewCBF,
-    PreviewGrid,
-    StopStatus,
 )
 
 GAMMA = 10.0

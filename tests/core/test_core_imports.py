@@ -87,7 +87,7 @@ def test_layers_import_only_downwards(index: int) -> None:
     layer = LAYERS[index]
     result = _imported_after(_layer_modules(layer))
     above = set(LAYERS[index + 1 :])
-    loaded = {m for m in result["prevlane"] if m == "prevlane.envs" or m.startswith("prevlane.envs.")}
+    loaded = [m for m in result["prevlane"] if m.split(".")[:2] == ["prevlane", "envs"]]
     leaked = sorted(
         ({"prevlane.envs"} & above if loaded else set())
         | {top for top in ("roads", "controllers", "experiments") if top in above}

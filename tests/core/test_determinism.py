@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_oracles import EXO_U_MAX, EXO_Y_MAX, LK_U_MAX, LK_Y_MAX, exo_torque
 
 from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
+from tests.core.core_oracles import EXO_U_MAX, EXO_Y_MAX, LK_U_MAX, LK_Y_MAX, exo_torque
 
 pytestmark = pytest.mark.filterwarnings(
     "ignore:The default value of raise_error:PendingDeprecationWarning"

@@ -15,19 +15,6 @@ import warnings
 
 import numpy as np
 import pytest
-from core_oracles import (
-    EXO_U_MAX,
-    EXO_Y_MAX,
-    LK,
-    LK_U_MAX,
-    LK_Y_MAX,
-    brute_force_qp,
-    exo_torque,
-    expected_recovery,
-    ode_stop,
-    random_rd2_system,
-    sat,
-)
 from scipy.linalg import expm
 
 import prevlane.filter as filter_module
@@ -43,6 +30,19 @@ from prevlane import (
     StandardCBF,
 )
 from prevlane.qp import OsqpProjection
+from tests.core.core_oracles import (
+    EXO_U_MAX,
+    EXO_Y_MAX,
+    LK,
+    LK_U_MAX,
+    LK_Y_MAX,
+    brute_force_qp,
+    exo_torque,
+    expected_recovery,
+    ode_stop,
+    random_rd2_system,
+    sat,
+)
 
 DU_TOL = 1e-6
 

@@ -9,7 +9,8 @@ prevlane), with ``|y|`` also checked at 1 ms sub-steps inside longer periods. At
 preview is the true ``d`` sampled on a 3 s grid (10 ms).
 
 Tolerance: the theory is continuous-time; a sampled-data filter can creep past ``y_max`` while it
-holds the output at the edge (docs/mathematics.md, section 6). Measured here with the random legacy input (seeds 1-5; max |y| - y_max):
+holds the output at the edge (docs/mathematics.md, section 6). Measured here with the random
+legacy input (seeds 1-5; max |y| - y_max):
 exoskeleton 1 ms: -1.6e-3 .. -3.6e-4 rad; lane keeping 10 ms: -1.8e-3 .. -7.2e-4 m for seeds
 1, 2, 3, 5 and +3.2e-3 m (21 infeasible steps) for seed 4; lane keeping 1 ms: -2.3e-3 ..
 -6.9e-4 m. The random legacy input reverses every 50 ms on average, so it rarely holds the output
@@ -23,7 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from core_oracles import (
+
+from prevlane import FilterStatus, LinearSystem, Preview, PreviewCBF, PreviewGrid, SafetyFilter
+from prevlane.sampled import SampledPreviewCBF
+from tests.core.core_oracles import (
     EXO_A,
     EXO_B,
     EXO_BD,
@@ -37,9 +41,6 @@ from core_oracles import (
     foh_matrix,
     lane_matrices,
 )
-
-from prevlane import FilterStatus, LinearSystem, Preview, PreviewCBF, PreviewGrid, SafetyFilter
-from prevlane.sampled import SampledPreviewCBF
 
 GRID = PreviewGrid.uniform(horizon=3.0, step=0.01)
 LEGACY_PERIOD = 0.05
@@ -179,7 +180,8 @@ def test_lane_keeping_closed_loop_stays_safe_1ms(seed, record_property) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason="sampled-data loss of authority at T_s -> 0 of the continuous-time formulation "
-    "(docs/mathematics.md, section 6; treated by prevlane.sampled, see the test at the end): lane keeping, "
+    "(docs/mathematics.md, section 6; treated by prevlane.sampled, see the test at the end): "
+    "lane keeping, "
     "10 ms, seed 4: 5 infeasible steps, max|y| - y_max = +1.1e-3 m (3.2e-3 m with 21 infeasible "
     "steps before the recovery input was fixed)",
 )

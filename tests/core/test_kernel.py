@@ -17,7 +17,6 @@ import sys
 
 import numpy as np
 import pytest
-from core_oracles import random_rd2_system, random_stopping_case
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -26,6 +25,7 @@ from prevlane._kernel_types import PredictionCode, ProjectionCode
 from prevlane.errors import NonFiniteError
 from prevlane.prediction import BrakingPlan
 from prevlane.sampled import SampledPreviewCBF
+from tests.core.core_oracles import random_rd2_system, random_stopping_case
 
 compiled = pytest.mark.skipif(
     prediction.KERNEL != "compiled", reason="compiled kernel disabled (PREVLANE_PURE_PYTHON)"
@@ -476,7 +476,7 @@ def test_sampled_kernel_matches_python(period: float) -> None:
 
 @compiled
 def test_sampled_kernel_on_the_exoskeleton(exo_system: LinearSystem) -> None:
-    from core_oracles import exo_torque
+    from tests.core.core_oracles import exo_torque
 
 
     cbf = SampledPreviewCBF(exo_system, 0.2, 1.1, period=1e-3)

@@ -17,7 +17,11 @@ import math
 
 import numpy as np
 import pytest
-from core_oracles import (
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from prevlane import LinearSystem, Preview, PreviewCBF, PreviewGrid, StopStatus
+from tests.core.core_oracles import (
     EXO_A,
     EXO_B,
     EXO_BD,
@@ -32,10 +36,6 @@ from core_oracles import (
     ode_stop,
     random_stopping_case,
 )
-from hypothesis import HealthCheck, assume, given, settings
-from hypothesis import strategies as st
-
-from prevlane import LinearSystem, Preview, PreviewCBF, PreviewGrid, StopStatus
 
 T_TOL = 1e-8
 Y_TOL = 1e-9

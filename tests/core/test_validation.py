@@ -200,14 +200,14 @@ CASES = [
     (
         "a_max not a number",
         ConfigurationError,
-        r"^a_max must be a number",
+        r"^a_max must be a finite number",
         lambda: StandardCBF(_system(), 0.2, 1.0, "big"),
     ),
     # ---- class-K alpha
     (
         "alpha = -1",
         ClassKError,
-        r"alpha gain gamma must be finite and > 0.*got -1",
+        r"alpha gain gamma must be > 0.*got -1",
         lambda: PreviewCBF(_system(), 0.2, 1.0, alpha=-1),
     ),
     (

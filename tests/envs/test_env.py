@@ -21,9 +21,7 @@ from experiments.lane_keeping import ROAD_DEFAULTS as EXPERIMENT_ROAD_DEFAULTS
 from prevlane.envs.config import ROAD_DEFAULTS, LaneKeepingConfig
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, UnknownKeyError
 from prevlane.plants.bicycle import LateralState
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from envs_helpers import run_episode  # noqa: E402
+from tests.envs.envs_helpers import run_episode  # noqa: E402
 
 ENV_ID = penvs.ENV_ID
 REPO = Path(__file__).resolve().parents[2]
