@@ -51,6 +51,7 @@ def test_rerun_skips_finished_runs(inline_result: Path, small_spec: Path) -> Non
     assert read_results(inline_result).equals(before)
 
 
+@pytest.mark.slow
 def test_dask_equals_in_process_row_for_row(inline_result, small_spec, tmp_path, dask_cluster):
     result = run_sweep(load_spec(small_spec), tmp_path / "dask",
                        scheduler=dask_cluster.scheduler_address, progress=False)  # fmt: skip
