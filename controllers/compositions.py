@@ -96,11 +96,11 @@ class Composition:
         return COMPOSITIONS[self.name]
 
     def simulate(self, x0: Any, disturbance: Any, config: SimulationConfig) -> Trajectory:
-        """The closed loop from ``x0`` with ``disturbance`` (see :func:`prevlane.sim.simulate`)."""
-        return simulate(
-            self.system, x0, disturbance, self.legacy, config, self.safety_filter,
-            u_max=self.u_max,
-        )  # fmt: skip
+        """The closed loop from ``x0`` with ``disturbance`` (see :func:`prevlane.sim.simulate`);
+        the input bound is the filter's, or ``u_max`` without one."""
+        u_max = self.u_max if self.safety_filter is None else None
+        return simulate(self.system, x0, disturbance, self.legacy, config, self.safety_filter,
+                        u_max=u_max)  # fmt: skip
 
     def __repr__(self) -> str:
         extra = "" if self.a_max is None else f", a_max={self.a_max:g}"
@@ -123,6 +123,8 @@ def make_composition(
 ) -> Composition:
     """Build the composition ``name`` (one of :data:`COMPOSITIONS`) on any plant.
 
+    Every argument is checked here (``u_max``, ``f0_max``) or by the filter it goes to; a caller
+    holding checked values (the lane-keeping experiment) may build :class:`Composition` itself.
     The filter comes from :func:`prevlane.factory.make_filter`. For lane keeping, ``params``
     supplies the defaults of ``system``, ``legacy`` and ``y_max``; for another plant (any
     :class:`~prevlane.system.LinearSystem` with a previewed disturbance) pass ``params=None``

@@ -32,15 +32,14 @@ environment's safety-filter wrapper into the ``a_max`` of :func:`prevlane.factor
 
 from __future__ import annotations
 
-import math
-from difflib import get_close_matches
 from typing import Any
 
-from prevlane._validation import finite_float, is_real
+from prevlane._validation import did_you_mean, finite_float, is_real, nonnegative_float
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import BicycleParams
 
 __all__ = [
+    "DEFAULT_F0_BOUND",
     "F0_BOUND_CHOICES",
     "a_max_from_f0",
     "f0_state_bound",
@@ -50,6 +49,8 @@ __all__ = [
 
 #: The named choices of ``f0_bound`` (a number in N is accepted as well).
 F0_BOUND_CHOICES = ("state-bounds", "trajectory")
+#: The default ``f0_bound`` of the experiment, the command line and the sweeps.
+DEFAULT_F0_BOUND = "state-bounds"
 
 
 def parse_f0_bound(value: Any) -> str | float:
@@ -57,6 +58,7 @@ def parse_f0_bound(value: Any) -> str | float:
 
     Strings that parse as numbers (``"12000"``, from a command line) are returned as floats.
     """
+    allowed = f"one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N)"
     if isinstance(value, str):
         key = value.strip().lower().replace("_", "-")
         if key in F0_BOUND_CHOICES:
@@ -64,31 +66,24 @@ def parse_f0_bound(value: Any) -> str | float:
         try:
             value = float(key)
         except ValueError:
-            close = get_close_matches(key, F0_BOUND_CHOICES, n=1, cutoff=0.5)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ConfigurationError(
-                f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), "
-                f"got {value!r}{hint}"
+                f"f0_bound must be {allowed}, got {value!r}{did_you_mean(key, F0_BOUND_CHOICES)}",
+                field="f0_bound",
             ) from None
     if not is_real(value):
         raise ConfigurationError(
-            f"f0_bound must be one of {list(F0_BOUND_CHOICES)} or a number >= 0 (N), got "
-            f"{value!r} ({type(value).__name__})"
+            f"f0_bound must be {allowed}, got {value!r} ({type(value).__name__})",
+            field="f0_bound",
         )
-    number = float(value)
-    if not math.isfinite(number) or number < 0.0:
-        raise ConfigurationError(f"f0_bound as a number must be finite and >= 0 (N), got {number}")
-    return number
+    return nonnegative_float("f0_bound", value, unit="N")
 
 
 def f0_state_bound(params: BicycleParams, nu_max: float, r_max: float, r_d_max: float) -> float:
-    """``(Cf + Cr)/v0 nu_max + |a Cf - b Cr|/v0 r_max + M v0 r_d_max`` (N); bounds >= 0."""
-    bounds = []
-    for name, value in (("nu_max", nu_max), ("r_max", r_max), ("r_d_max", r_d_max)):
-        if not (is_real(value) and math.isfinite(value) and value >= 0.0):
-            raise ConfigurationError(f"{name} must be a finite number >= 0, got {value!r}")
-        bounds.append(float(value))  # python floats: numpy scalars would set the precision
-    nu_max, r_max, r_d_max = bounds
+    """``(Cf + Cr)/v0 nu_max + |a Cf - b Cr|/v0 r_max + M v0 r_d_max`` (N) for the bounds
+    ``nu_max`` (m/s), ``r_max`` (rad/s) and ``r_d_max`` (rad/s), numbers >= 0."""
+    nu_max = nonnegative_float("nu_max", nu_max, unit="m/s")
+    r_max = nonnegative_float("r_max", r_max, unit="rad/s")
+    r_d_max = nonnegative_float("r_d_max", r_d_max, unit="rad/s")
     p = params
     return float(
         (p.Cf + p.Cr) / p.v0 * nu_max
@@ -98,11 +93,10 @@ def f0_state_bound(params: BicycleParams, nu_max: float, r_max: float, r_d_max: 
 
 
 def a_max_from_f0(u_max: float, f0_max: float, params: BicycleParams) -> float:
-    """``a_max = (Cf u_max - F0_max) / M`` (m/s^2) for ``u_max`` (rad) and ``F0_max`` (N);
-    ``<= 0``: the standard CBF is infeasible."""
-    u_max = finite_float("u_max", u_max)
-    f0_max = finite_float("f0_max", f0_max)
-    return float((params.Cf * u_max - f0_max) / params.M)
+    """``a_max = (Cf u_max - F0_max) / M`` (m/s^2) for ``u_max`` (rad) and ``F0_max`` (N), finite
+    numbers checked by the caller (:func:`standard_a_max`, the experiment); ``<= 0``: the
+    standard CBF is infeasible."""
+    return float((params.Cf * float(u_max) - float(f0_max)) / params.M)
 
 
 def standard_a_max(
@@ -115,9 +109,10 @@ def standard_a_max(
 ) -> Any:
     """The ``a_max`` argument of :func:`prevlane.factory.make_filter` for filter ``name``.
 
-    For ``standard``: exactly one of ``a_max`` (m/s^2, returned as given) or ``f0_max`` (N,
-    giving :func:`a_max_from_f0` at ``u_max`` (rad) with ``params``, which it needs). For the
-    other filters None, and neither may be given.
+    For ``standard``: exactly one of ``a_max`` (m/s^2, returned as given: the barrier checks it)
+    or ``f0_max`` (N, checked here, giving :func:`a_max_from_f0` at ``u_max`` (rad, a number > 0
+    checked by the caller) with ``params``, which it needs). For the other filters None, and
+    neither may be given.
     """
     if name != "standard":
         if f0_max is not None or a_max is not None:
@@ -135,4 +130,4 @@ def standard_a_max(
             "f0_max gives a_max = (Cf u_max - F0_max) / M of the lane-keeping model and needs its "
             "params (BicycleParams); for another plant give a_max"
         )
-    return a_max_from_f0(u_max, f0_max, params)
+    return a_max_from_f0(u_max, finite_float("f0_max", f0_max), params)

@@ -25,7 +25,7 @@ from typing import Any
 import control
 import numpy as np
 
-from prevlane._validation import finite_float
+from prevlane._validation import nonnegative_float, positive_float
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.plants.bicycle import BicycleParams, LateralState, statespace
 from prevlane.preview import Preview
@@ -44,7 +44,8 @@ STABILITY_MARGIN = 1e-6
 class LqrWeights:
     """LQR weights: ``Q = diag(q)`` on ``[y, nu, psi, r]`` and the input weight ``r`` (> 0).
 
-    ``q`` holds 4 finite entries >= 0, not all zero. Bad values raise
+    ``q`` holds 4 finite entries >= 0 (``Q`` positive semi-definite), not all zero; ``r > 0``
+    (``R`` positive definite). Bad values raise
     :class:`~prevlane.errors.ConfigurationError` naming the field (``LqrWeights.q`` or
     ``LqrWeights.r``).
     """
@@ -63,18 +64,11 @@ class LqrWeights:
                 f"LqrWeights.q must have {len(LateralState)} entries (diagonal of Q for "
                 f"[y, nu, psi, r]), got {len(self.q)}: {list(self.q)!r}"
             )
-        q = tuple(finite_float(f"LqrWeights.q[{i}]", v) for i, v in enumerate(self.q))
-        negative = [i for i, v in enumerate(q) if v < 0.0]
-        if negative:
-            raise ConfigurationError(
-                f"LqrWeights.q must be >= 0 in every entry (Q positive semi-definite), got "
-                f"{list(q)} (negative at index {negative[0]})"
-            )
+        q = tuple(nonnegative_float(f"LqrWeights.q[{i}]", v) for i, v in enumerate(self.q))
         if not any(q):
-            raise ConfigurationError(f"LqrWeights.q must not be all zero, got {list(q)}")
-        r = finite_float("LqrWeights.r", self.r)
-        if r <= 0.0:
-            raise ConfigurationError(f"LqrWeights.r must be > 0 (R positive definite), got {r}")
+            raise ConfigurationError(f"LqrWeights.q must not be all zero, got {list(q)}",
+                                     field="LqrWeights.q")  # fmt: skip
+        r = positive_float("LqrWeights.r", self.r)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "r", r)
 

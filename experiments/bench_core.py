@@ -43,14 +43,16 @@ from experiments.bench_common import (
     target_lines,
 )
 from experiments.straightforward import prevcbf_step
+from prevlane.classk import DEFAULT_GAMMA
+from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX
+from prevlane.preview import DEFAULT_PREVIEW_HORIZON
+from prevlane.sim import DEFAULT_DT
 
-#: Defaults of the benchmark setup.
-V0 = 20.0
-Y_MAX = 0.6
-U_MAX = 0.18
-GAMMA = 10.0
-HORIZON = 3.0
-DT = 0.01
+#: The benchmark setup: the library's lane-keeping defaults (speed, band, bound, gain, horizon),
+#: with the preview sampled at the control period ``DT`` (s).
+V0, Y_MAX, U_MAX, GAMMA = DEFAULT_V0, DEFAULT_Y_MAX, DEFAULT_U_MAX, DEFAULT_GAMMA
+HORIZON = DEFAULT_PREVIEW_HORIZON
+DT = DEFAULT_DT
 R_MIN, R_MAX = 100.0, 400.0
 WARMUP = 50
 

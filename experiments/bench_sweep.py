@@ -35,6 +35,7 @@ from experiments.bench_common import (
     single_threaded_blas,
     target_lines,
 )
+from prevlane.plants.bicycle import DEFAULT_U_MAX
 
 #: Targets printed with PASS/FAIL.
 TARGET_RATIO = 1.7
@@ -52,8 +53,7 @@ def bench_spec(roads: int, duration: float):
         "road": {"generator": "random", "seeds": {"start": 0, "count": roads},
                  "params": {"length": 320.0, "design_speed": 12.0,
                             "straight_length": [10.0, 40.0]}},
-        "grid": {"v0": 20.0, "u_max": [0.1, 0.18], "filters": ["standard", "prev"],
-                 "dt": 0.01},
+        "grid": {"u_max": [0.1, 0.18], "filters": ["standard", "prev"]},
     })  # fmt: skip
 
 
@@ -136,14 +136,13 @@ def cpu_capacity(processes: int = 2, n: int = 8_000_000) -> float:
     return processes * alone / statistics.mean(together)
 
 
-def episode_benchmark(repeats: int = 7, u_max: float = 0.18) -> dict[str, Any]:
+def episode_benchmark(repeats: int = 7, u_max: float = DEFAULT_U_MAX) -> dict[str, Any]:
     """(b): one 30 s lane-keeping episode at 100 Hz per filter (median of ``repeats``)."""
     from experiments.lane_keeping import LaneKeepingExperiment
 
     experiment = LaneKeepingExperiment(
         road="random", road_seed=0, road_params={"length": 600.0, "design_speed": 14.0},
-        v0=20.0, dt=0.01, duration=30.0, preview_horizon=3.0, preview_step=0.01,
-        u_max_values=(u_max,), filters=("prev",),
+        duration=30.0, u_max_values=(u_max,), filters=("prev",),
     )  # fmt: skip
     out: dict[str, Any] = {"episode_steps": experiment.config().n_steps, "episode_u_max": u_max}
     with single_threaded_blas():

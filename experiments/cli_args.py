@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import json
 import re
+import sys
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from prevlane.errors import ConfigurationError
 
@@ -26,6 +30,26 @@ def default_text(value: object) -> str:
     if isinstance(value, float):
         return f"{value:g}"
     return str(value)
+
+
+def library_default(text: str, value: object) -> str:
+    """The help ``text`` of an option that defaults to "not given" (None), ending with the
+    default the library fills in: ``"speed (m/s) (default: 20)"``."""
+    return f"{text} (default: {default_text(value)})"
+
+
+def defaults_of(parameters: type) -> dict[str, object]:
+    """The default of each field of the dataclass ``parameters`` (an experiment), which the
+    options of a command leave to it."""
+    from dataclasses import fields
+
+    return {f.name: f.default for f in fields(parameters)}
+
+
+def given(**options: object) -> dict[str, object]:
+    """The options given on the command line (not None), as keyword arguments for the library,
+    which fills in the others."""
+    return {name: value for name, value in options.items() if value is not None}
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -97,6 +121,41 @@ def output_file(path: Path, option: str) -> Path:
     return path
 
 
+def run_recorded(experiment: Any, out: Path) -> tuple[list[dict], dict]:
+    """``experiment.run()`` writing records.jsonl in ``out`` as the runs finish (kept if a later
+    run fails) and records.json at the end, with the progress on stderr; returns its records and
+    trajectories."""
+    partial = out / "records.jsonl"
+    partial.write_text("")
+
+    def on_record(record: dict) -> None:
+        with partial.open("a") as fh:
+            fh.write(json.dumps(record) + "\n")
+
+    def progress(done: int, total: int) -> None:
+        print(f"\r  run {done}/{total}", end="", file=sys.stderr, flush=True)
+
+    records, trajectories = experiment.run(progress=progress, on_record=on_record)
+    print(file=sys.stderr)
+    (out / "records.json").write_text(json.dumps(records, indent=1))
+    return records, trajectories
+
+
+def print_results(records: list[dict], out: Path, figures: list[Path], as_json: bool,
+                  *text: str) -> int:  # fmt: skip
+    """The records as JSON (``as_json``), or ``text`` (header, table), the records file and the
+    figures; the exit status 0."""
+    if as_json:
+        print(json.dumps(records))
+        return 0
+    for block in text:
+        print(block)
+    print(f"records: {out / 'records.json'}")
+    for path in figures:
+        print(f"figure:  {path}")
+    return 0
+
+
 def road_param(text: str) -> tuple[str, object]:
     """``KEY=VALUE`` of ``--road-param``; the value is a float when it reads as one."""
     if "=" not in text:
@@ -150,15 +209,62 @@ def add_road_arguments(
     return road
 
 
+def add_float_options(
+    parser: argparse.ArgumentParser,
+    defaults: Mapping[str, object],
+    options: Iterable[tuple[str, str, str]],
+) -> None:
+    """An option taking one float for each ``(option, field, help)``, not given by default; its
+    help ends with ``defaults[field]``, the library's default."""
+    for option, name, what in options:
+        parser.add_argument(option, type=float, default=None,
+                            help=library_default(what, defaults[name]))  # fmt: skip
+
+
+def add_run_arguments(
+    parser: argparse.ArgumentParser,
+    defaults: Mapping[str, object],
+    filters: Sequence[str],
+    bounds_help: str,
+    filters_help: str,
+) -> None:
+    """``--u-max`` (one set of runs per bound) and ``--filters`` of the experiment commands; not
+    given: the experiment's ``defaults["u_max_values"]`` and ``defaults["filters"]``."""
+    parser.add_argument("--u-max", type=float, nargs="+", default=None,
+                        help=library_default(bounds_help, defaults["u_max_values"]))
+    parser.add_argument("--filters", nargs="+", choices=filters, default=None, metavar="NAME",
+                        help=library_default(filters_help, defaults["filters"]))  # fmt: skip
+
+
+def run_options(args: argparse.Namespace) -> dict[str, object]:
+    """``u_max_values`` and ``filters`` of :func:`add_run_arguments`, where given."""
+    return given(
+        u_max_values=None if args.u_max is None else tuple(args.u_max),
+        filters=None if args.filters is None else tuple(args.filters),
+    )
+
+
 def add_barrier_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--alpha`` and ``--f0-bound``, the barrier settings of the lane-keeping commands."""
+    """``--alpha`` and ``--f0-bound``, the barrier settings of the lane-keeping commands (not
+    given: the experiment's defaults)."""
+    from controllers.f0_bound import DEFAULT_F0_BOUND
     from prevlane.classk import DEFAULT_GAMMA
 
-    parser.add_argument(
-        "--alpha", type=float, default=DEFAULT_GAMMA, help="gain gamma of alpha(h) = gamma h (1/s)"
-    )
+    parser.add_argument("--alpha", type=float, default=None,
+                        help=library_default("gain gamma of alpha(h) = gamma h (1/s)",
+                                             DEFAULT_GAMMA))  # fmt: skip
     parser.add_argument(
         "--f0-bound",
-        default="state-bounds",
-        help="standard CBF bound on |F0|: state-bounds, trajectory or a number (N)",
-    )
+        default=None,
+        help=library_default("standard CBF bound on |F0|: state-bounds, trajectory or a number "
+                             "(N)", DEFAULT_F0_BOUND),
+    )  # fmt: skip
+
+
+def road_options(args: argparse.Namespace) -> dict[str, object]:
+    """The road keys of the ``road`` group (:func:`add_road_arguments`) that were given."""
+    return given(
+        road=args.road, road_seed=args.seed,
+        road_params=dict(args.road_param) if args.road_param else None,
+        road_file=None if args.road_file is None else str(args.road_file),
+    )  # fmt: skip

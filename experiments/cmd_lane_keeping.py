@@ -8,20 +8,29 @@ and four figures to --out.
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
-from experiments.cli_args import add_barrier_arguments, add_road_arguments, output_directory
+from experiments.cli_args import (
+    add_barrier_arguments,
+    add_float_options,
+    add_road_arguments,
+    add_run_arguments,
+    defaults_of,
+    given,
+    library_default,
+    output_directory,
+    print_results,
+    road_options,
+    run_options,
+    run_recorded,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from dataclasses import fields
-
     from controllers.lqr import LqrWeights
     from experiments.lane_keeping import FILTERS, MAX_DURATION, LaneKeepingExperiment
 
-    default = {f.name: f.default for f in fields(LaneKeepingExperiment)}
+    default = defaults_of(LaneKeepingExperiment)  # what the options left unset (None) become
     lqr = LqrWeights()
     parser = subparsers.add_parser(
         "lane-keeping",
@@ -30,46 +39,34 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=__doc__,
     )
     add_road_arguments(parser)
-    parser.add_argument("--v0", type=float, default=default["v0"], help="speed (m/s)")
-    parser.add_argument(
-        "--u-max",
-        type=float,
-        nargs="+",
-        default=list(default["u_max_values"]),
-        help="steering bounds (rad), one set of runs each; as in the paper's Fig. 3",
-    )
-    parser.add_argument(
-        "--filters",
-        nargs="+",
-        choices=FILTERS,
-        default=list(default["filters"]),
-        metavar="NAME",
-        help="compositions to run for each bound: none (the LQR alone), standard (standard "
-        "CBF), prev (sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
-    )
+    add_float_options(parser, default, [("--v0", "v0", "speed (m/s)")])
+    add_run_arguments(
+        parser, default, FILTERS,
+        "steering bounds (rad), one set of runs each; as in the paper's Fig. 3",
+        "compositions to run for each bound: none (the LQR alone), standard (standard CBF), prev "
+        "(sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
+    )  # fmt: skip
     add_barrier_arguments(parser)
-    parser.add_argument("--dt", type=float, default=default["dt"], help="control period (s)")
+    add_float_options(parser, default, [("--dt", "dt", "control period (s)")])
     parser.add_argument(
         "--duration",
         type=float,
         default=None,
         help=f"simulated time (s) (default: the road's length / v0, at most {MAX_DURATION:g} s)",
     )
-    parser.add_argument(
-        "--preview-horizon", type=float, default=default["preview_horizon"], help="preview (s)"
-    )
-    parser.add_argument(
-        "--preview-step", type=float, default=default["preview_step"], help="preview step (s)"
-    )
+    add_float_options(parser, default, [
+        ("--preview-horizon", "preview_horizon", "preview (s)"),
+        ("--preview-step", "preview_step", "preview step (s)"),
+    ])  # fmt: skip
     parser.add_argument(
         "--lqr-q",
         type=float,
         nargs=4,
-        default=list(lqr.q),
+        default=None,
         metavar=("Q_Y", "Q_NU", "Q_PSI", "Q_R"),
-        help="diagonal of the LQR weight Q for [y, nu, psi, r]",
+        help=library_default("diagonal of the LQR weight Q for [y, nu, psi, r]", lqr.q),
     )
-    parser.add_argument("--lqr-r", type=float, default=lqr.r, help="LQR input weight R")
+    add_float_options(parser, {"r": lqr.r}, [("--lqr-r", "r", "LQR input weight R")])
     for name, what in (("nu", "|nu| bound (m/s)"), ("r", "|r| bound (rad/s)")):
         parser.add_argument(
             f"--{name}-max",
@@ -117,41 +114,19 @@ def run(args: argparse.Namespace) -> int:
     from experiments.lane_keeping import LaneKeepingExperiment
     from experiments.tables import lane_keeping_table
 
-    experiment = LaneKeepingExperiment(
-        road=args.road, road_seed=args.seed,
-        road_params=dict(args.road_param) if args.road_param else None,
-        road_file=None if args.road_file is None else str(args.road_file),
-        v0=args.v0, u_max_values=tuple(args.u_max), filters=tuple(args.filters),
-        alpha=args.alpha, dt=args.dt, duration=args.duration,
+    lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
+    experiment = LaneKeepingExperiment(**road_options(args), **run_options(args), **given(
+        v0=args.v0, alpha=args.alpha, dt=args.dt, duration=args.duration,
         preview_horizon=args.preview_horizon, preview_step=args.preview_step,
-        lqr=LqrWeights(q=tuple(args.lqr_q), r=args.lqr_r),
-        f0_bound=args.f0_bound, nu_max=args.nu_max, r_max=args.r_max,
-    )  # fmt: skip
+        lqr=LqrWeights(**lqr) if lqr else None, f0_bound=args.f0_bound, nu_max=args.nu_max,
+        r_max=args.r_max,
+    ))  # fmt: skip
     out = output_directory(args.out)
-    partial = out / "records.jsonl"
-    partial.write_text("")
-
-    def on_record(record: dict) -> None:
-        with partial.open("a") as fh:  # results are kept as they come
-            fh.write(json.dumps(record) + "\n")
-
-    def progress(done: int, total: int) -> None:
-        print(f"\r  run {done}/{total}", end="", file=sys.stderr, flush=True)
-
-    records, trajectories = experiment.run(progress=progress, on_record=on_record)
-    print(file=sys.stderr)
-    (out / "records.json").write_text(json.dumps(records, indent=1))
+    records, trajectories = run_recorded(experiment, out)
     figures = []
     if not args.no_figures:
         from experiments.lane_figures import all_figures
 
         figures = all_figures(experiment, records, trajectories, out)
-    if args.json:
-        print(json.dumps(records))
-        return 0
-    print(header(experiment))
-    print(lane_keeping_table(records))
-    print(f"records: {out / 'records.json'}")
-    for path in figures:
-        print(f"figure:  {path}")
-    return 0
+    return print_results(records, out, figures, args.json, header(experiment),
+                         lane_keeping_table(records))  # fmt: skip

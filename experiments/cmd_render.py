@@ -22,7 +22,13 @@ import math
 import sys
 from pathlib import Path
 
-from experiments.cli_args import add_barrier_arguments, add_road_arguments
+from experiments.cli_args import (
+    add_barrier_arguments,
+    add_road_arguments,
+    given,
+    library_default,
+    road_options,
+)
 
 #: Default ``--out``: next to the records of ``prevlane lane-keeping`` (its default ``--out``).
 DEFAULT_OUT = Path("results/lane-keeping/lane-keeping.mp4")
@@ -47,6 +53,10 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0
+    from prevlane.sim import DEFAULT_DT
+
+    # options not given stay None: the experiment and the environment fill in their defaults
     parser = subparsers.add_parser(
         "render",
         help="offscreen mp4 of the highway-env lane-keeping scene (LQR alone / with filters)",
@@ -58,13 +68,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     road.add_argument(
         "--traffic",
         type=int,
-        default=0,
-        help="IDM vehicles on the other lanes (needs --lanes >= 2), default 0",
+        default=None,
+        help="IDM vehicles on the other lanes (needs --lanes >= 2) (default: none)",
     )
-    parser.add_argument("--v0", type=float, default=20.0, help="speed (m/s), default 20")
-    parser.add_argument(
-        "--u-max", type=float, default=0.18, help="steering bound (rad), default 0.18"
-    )
+    parser.add_argument("--v0", type=float, default=None,
+                        help=library_default("speed (m/s)", DEFAULT_V0))  # fmt: skip
+    parser.add_argument("--u-max", type=float, default=None,
+                        help=library_default("steering bound (rad)", DEFAULT_U_MAX))  # fmt: skip
     parser.add_argument(
         "--filters",
         nargs="+",
@@ -73,12 +83,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
     add_barrier_arguments(parser)
-    parser.add_argument("--dt", type=float, default=0.01, help="control period (s), default 0.01")
+    parser.add_argument("--dt", type=float, default=None,
+                        help=library_default("control period (s)", DEFAULT_DT))  # fmt: skip
     parser.add_argument(
         "--duration",
         type=float,
         default=None,
-        help="simulated time and video length (s), default: the road's length / v0",
+        help="simulated time and video length (s) (default: the road's length / v0)",
     )
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
     parser.add_argument(
@@ -111,22 +122,19 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from experiments.lane_keeping import LaneKeepingExperiment
-    from prevlane.classk import DEFAULT_GAMMA
     from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
+    from prevlane.plants.bicycle import DEFAULT_U_MAX
 
     filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
     check_mp4_path(args.out, "--out")
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
-    experiment = LaneKeepingExperiment(
-        road=args.road, road_seed=args.seed,
-        road_params=dict(args.road_param) if args.road_param else None,
-        road_file=None if args.road_file is None else str(args.road_file),
-        v0=args.v0, u_max_values=(args.u_max,), filters=tuple(filters),
-        alpha=DEFAULT_GAMMA if args.alpha is None else args.alpha, dt=args.dt,
-        duration=args.duration, f0_bound=args.f0_bound,
-    )  # fmt: skip
+    experiment = LaneKeepingExperiment(**road_options(args), **given(
+        v0=args.v0, u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
+        filters=tuple(filters), alpha=args.alpha, dt=args.dt, duration=args.duration,
+        f0_bound=args.f0_bound,
+    ))  # fmt: skip
     results = render_videos(experiment, filters, args)
     y_max = experiment.params.y_max
     for result in results:
@@ -156,11 +164,11 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
     def panel(name: str, panel_width: int) -> Panel:
         config = {
             "road": experiment.road_geometry, "v0": experiment.v0, "u_max": u_max,
-            "dt": experiment.dt, "duration": duration, "lanes": args.lanes,
-            "traffic": args.traffic, "screen_width": panel_width, "screen_height": height,
-            "label": LABELS[name],
+            "dt": experiment.dt, "duration": duration, "screen_width": panel_width,
+            "screen_height": height, "label": LABELS[name],
             "preview_horizon": experiment.preview_horizon,
             "preview_step": experiment.preview_step,
+            **given(lanes=args.lanes, traffic=args.traffic),
         }  # fmt: skip
         env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
         if name == "standard":

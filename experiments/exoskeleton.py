@@ -9,21 +9,23 @@ records carry the metrics of docs/metrics.md plus the run's parameters. The stan
 
 from __future__ import annotations
 
-import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from difflib import get_close_matches
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from experiments.metrics import empty_metrics, trajectory_metrics
-from prevlane._validation import is_real, positive_float, real_float
+from experiments.records import run_pairs
+from prevlane._validation import bounds, names, nonnegative_float, positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
+from prevlane.factory import check_filter_name
 from prevlane.filter import SafetyFilter
 from prevlane.plants import exoskeleton as exo
 from prevlane.prevcbf import PreviewCBF
+from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.signals import Signal, as_signal
 from prevlane.sim import SimulationConfig, Trajectory, simulate
 from prevlane.standard import StandardCBF
@@ -36,16 +38,6 @@ PAPER_U_MAX = (1.0, 1.05, 1.1, 1.115, 1.2, 1.5, 1.8, 2.0, 3.0)
 #: exoskeleton filter is the continuous-time Prev-CBF, whose overshoot in a sampled loop grows
 #: with the period; 1 ms keeps it within the tolerance the paper's claims are checked at.
 EXOSKELETON_DT = 1e-3
-
-
-def _nonnegative(name: str, value: Any, unit: str, or_none: bool = False) -> float:
-    """``value`` (a real number) as a finite float >= 0, else a ConfigurationError naming
-    ``name``, its ``unit`` and (``or_none``) that None is allowed too."""
-    allowed = f">= 0 ({unit})" + (" or None" if or_none else "")
-    number = real_float(name, value, f"a number {allowed}")
-    if not (math.isfinite(number) and number >= 0.0):
-        raise ConfigurationError(f"{name} must be finite and {allowed}, got {number}")
-    return number
 
 
 @dataclass(frozen=True)
@@ -72,8 +64,8 @@ class ExoskeletonExperiment:
     alpha: float = DEFAULT_GAMMA
     dt: float = EXOSKELETON_DT
     duration: float = 20.0
-    preview_horizon: float = 3.0
-    preview_step: float = 0.01
+    preview_horizon: float = DEFAULT_PREVIEW_HORIZON
+    preview_step: float = DEFAULT_PREVIEW_STEP
     params: exo.ExoskeletonParams = field(default_factory=exo.ExoskeletonParams)
     edot_max: float | None = exo.EDOT_MAX
     tau_amplitude: float = exo.TAU_AMPLITUDE
@@ -82,50 +74,35 @@ class ExoskeletonExperiment:
     interaction: Any = None
 
     def __post_init__(self) -> None:
-        values = self.u_max_values
-        if is_real(values):
-            values = (values,)
-        if isinstance(values, str) or not hasattr(values, "__iter__"):
-            raise ConfigurationError(
-                f"u_max_values must be a sequence of torque bounds > 0 (N m), got {values!r}"
-            )
-        values = tuple(values)
-        if not values:
-            raise ConfigurationError("u_max_values must hold at least one bound (N m)")
-        object.__setattr__(self, "u_max_values", tuple(positive_float("u_max", u) for u in values))
-        filters = self.filters
-        if not isinstance(filters, str) and hasattr(filters, "__iter__"):
-            filters = tuple(filters)
-        if not isinstance(filters, tuple) or not filters:
-            raise ConfigurationError(
-                f"filters must be a non-empty sequence of names among {FILTERS}, "
-                f"got {self.filters!r}"
-            )
-        unknown = [f for f in filters if f not in FILTERS]
-        if unknown:
-            hints = []
-            for name in unknown:
-                close = get_close_matches(str(name), FILTERS, n=1)
-                hints.append(f"{name!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-            raise ConfigurationError(f"filters must be among {FILTERS}, got {', '.join(hints)}")
-        object.__setattr__(self, "filters", filters)
-        object.__setattr__(self, "alpha", positive_float("alpha", self.alpha))
+        set_ = object.__setattr__
+        values = bounds("u_max_values", self.u_max_values, "u_max", "torque bounds > 0 (N m)")
+        set_(self, "u_max_values", values)
+        set_(self, "filters", names("filters", self.filters, FILTERS,
+                                    lambda name: check_filter_name(name, FILTERS)))  # fmt: skip
+        set_(self, "alpha", positive_float("alpha", self.alpha))
         if not isinstance(self.params, exo.ExoskeletonParams):
-            raise ConfigurationError(f"params must be an ExoskeletonParams, got {self.params!r}")
+            raise ConfigurationError(f"params must be an ExoskeletonParams, got {self.params!r}",
+                                     field="params")  # fmt: skip
         if self.edot_max is not None:
-            edot_max = _nonnegative("edot_max", self.edot_max, "rad/s", or_none=True)
-            object.__setattr__(self, "edot_max", edot_max)
-        tau_amplitude = _nonnegative("tau_amplitude", self.tau_amplitude, "N m")
-        object.__setattr__(self, "tau_amplitude", tau_amplitude)
+            set_(self, "edot_max", nonnegative_float("edot_max", self.edot_max, unit="rad/s",
+                                                     or_none=True))  # fmt: skip
+        set_(self, "tau_amplitude", nonnegative_float("tau_amplitude", self.tau_amplitude,
+                                                      unit="N m"))  # fmt: skip
         if self.interaction is not None:
             try:
                 _ = self.signal
             except ConfigurationError as exc:
                 raise type(exc)(f"interaction: {exc}") from exc
-        # validates dt, duration and the preview grid
-        self.config()
+        timing = self.config()  # checks dt, duration and the preview grid
+        for name in ("dt", "duration", "preview_horizon", "preview_step"):
+            set_(self, name, getattr(timing, name))
 
     def config(self) -> SimulationConfig:
+        """The timing of every run (built, and so checked, once)."""
+        return self._timing
+
+    @cached_property
+    def _timing(self) -> SimulationConfig:
         return SimulationConfig(self.dt, self.duration, self.preview_horizon, self.preview_step)
 
     @cached_property
@@ -193,10 +170,10 @@ class ExoskeletonExperiment:
         return self._simulate("none", 1.0)
 
     def _simulate(self, name: str, u_max: float) -> Trajectory:
-        flt = self.make_filter(name, u_max)
+        flt = self.make_filter(name, u_max)  # the barrier checks u_max; without one, the loop
         return simulate(
             self.system, np.zeros(2), self.signal, lambda t, x, p: np.zeros(1),
-            self.config(), flt, u_max=u_max,
+            self.config(), flt, u_max=u_max if flt is None else None,
         )  # fmt: skip
 
     def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
@@ -229,16 +206,11 @@ class ExoskeletonExperiment:
         return record, traj
 
     def run(
-        self, progress=None
+        self,
+        progress: Callable[[int, int], None] | None = None,
+        on_record: Callable[[dict[str, Any]], None] | None = None,
     ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
-        """Every (u_max, filter) pair; ``progress(done, total)`` is called after each run."""
-        records, trajectories = [], {}
+        """Every (u_max, filter) pair; ``on_record(record)`` and ``progress(done, total)`` are
+        called after each run."""
         pairs = [(u, f) for u in self.u_max_values for f in self.filters]
-        for i, (u_max, name) in enumerate(pairs):
-            record, traj = self.run_one(name, u_max)
-            records.append(record)
-            if traj is not None:
-                trajectories[(name, u_max)] = traj
-            if progress is not None:
-                progress(i + 1, len(pairs))
-        return records, trajectories
+        return run_pairs(pairs, self.run_one, progress, on_record)

@@ -45,32 +45,38 @@ more than ``u_max``, no controller can follow it within the bound: running the e
 
 from __future__ import annotations
 
-import inspect
-import math
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from difflib import get_close_matches
 from functools import cached_property
-from pathlib import Path
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from controllers.compositions import Composition, check_composition_name, make_composition
-from controllers.f0_bound import a_max_from_f0, f0_state_bound, parse_f0_bound
+from controllers.compositions import Composition, check_composition_name
+from controllers.f0_bound import DEFAULT_F0_BOUND, a_max_from_f0, f0_state_bound, parse_f0_bound
 from controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
 from experiments.metrics import empty_metrics, first_time, trajectory_metrics
-from prevlane._validation import finite_float, is_real, positive_float
+from experiments.records import run_pairs
+from prevlane._validation import (
+    bounds,
+    finite_float,
+    names,
+    nonnegative_float,
+    positive_float,
+    reject_unknown_keys,
+)
 from prevlane.classk import DEFAULT_GAMMA
-from prevlane.errors import ConfigurationError, UnknownKeyError
+from prevlane.errors import ConfigurationError
+from prevlane.factory import make_filter
 from prevlane.plants import bicycle
-from prevlane.plants.bicycle import BicycleParams, LateralState
+from prevlane.plants.bicycle import DEFAULT_V0, BicycleParams, LateralState
+from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
-from roads import ROAD_GENERATORS, Road, load_road, make_road
-from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
+from roads import ROAD_GENERATORS, Road, RoadSource
+from roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS, drive_time
+from roads.generators import takes_seed
 from roads.preview import RoadCurvatureSignal
 
 __all__ = [
@@ -95,8 +101,6 @@ DEFAULT_FILTERS = ("none", "standard", "prev")
 #: The input bounds (rad) of the paper's Fig. 3.
 PAPER_U_MAX = (0.1, 0.18, 0.5)
 
-#: Upper limit (s) of the default duration ``road.length / v0``.
-MAX_DURATION = 120.0
 #: ``departure_time`` is the first time ``|y| > y_max + DEPARTURE_TOL`` (m): unlike the metric
 #: ``first_violation_time`` (``|y| > y_max``) it ignores rounding at the edge (a filter holding
 #: the car at ``y_max`` may read ``y_max + 1e-16``).
@@ -128,24 +132,13 @@ def steady_state_on_curve(params: BicycleParams, kappa: float) -> tuple[np.ndarr
     return solution[:n], float(solution[n])
 
 
-def _road_key(road: str) -> str:
-    """The canonical generator name (as :func:`roads.make_road` matches it)."""
-    return road.strip().lower().replace("_", "-")
-
-
-def _takes_seed(road: str) -> bool:
-    """Whether the road generator ``road`` is random (takes a seed); unknown names: True (the
-    generator lookup reports them)."""
-    generator = ROAD_GENERATORS.get(_road_key(road))
-    return generator is None or "seed" in inspect.signature(generator).parameters
-
-
 @dataclass(frozen=True)
 class LaneKeepingExperiment:
     """Parameters of the lane-keeping comparison (SI units; see the module docstring).
 
-    Road: ``road`` (generator name of :data:`roads.ROAD_GENERATORS`; None: :data:`DEFAULT_ROAD`)
-    with ``road_seed`` (random roads) and ``road_params`` (None: :data:`ROAD_DEFAULTS`), or
+    Road (a :class:`roads.RoadSource`, shared with the environment's configuration): ``road``
+    (generator name of :data:`roads.ROAD_GENERATORS`; None: :data:`DEFAULT_ROAD`) with
+    ``road_seed`` (random roads only) and ``road_params`` (None: :data:`ROAD_DEFAULTS`), or
     ``road_file`` (a JSON road file; then ``road``, ``road_seed`` and ``road_params`` must be
     left unset). ``u_max_values``: steering bounds (rad). ``filters``: composition names.
     ``alpha``: gain of ``alpha(h) = gamma h`` (1/s). ``dt``: control period (s). ``duration``:
@@ -155,8 +148,9 @@ class LaneKeepingExperiment:
     ``nu_max`` (m/s), ``r_max`` (rad/s): the state bounds of ``"state-bounds"`` (None: the
     largest ``|nu|``, ``|r|`` of the LQR-alone run on the road).
 
-    Every parameter is checked at construction (before any run); a bad one raises
-    :class:`~prevlane.errors.ConfigurationError` naming it: ``v0 >= V0_MIN``; ``dt``,
+    Every parameter is checked once, at construction (before any run), here or by what it
+    builds; a bad one raises :class:`~prevlane.errors.ConfigurationError` naming it: the road
+    keys by :class:`roads.RoadSource` and the generator; ``v0 >= V0_MIN``; ``dt``,
     ``duration``, ``preview_horizon``, ``preview_step`` as :class:`prevlane.sim.SimulationConfig`
     (finite and > 0, the step dividing the horizon, the horizon exceeding ``dt``, the duration at
     least ``dt``); ``road_seed`` only for a random road; ``lqr`` must give a stabilising gain
@@ -169,96 +163,66 @@ class LaneKeepingExperiment:
     road_seed: int | None = None
     road_params: Mapping[str, Any] | None = None
     road_file: str | None = None
-    v0: float = 20.0
+    v0: float = DEFAULT_V0
     u_max_values: tuple[float, ...] = PAPER_U_MAX
     filters: tuple[str, ...] = DEFAULT_FILTERS
     alpha: float = DEFAULT_GAMMA
     dt: float = DEFAULT_DT
     duration: float | None = None
-    preview_horizon: float = 3.0
-    preview_step: float = 0.01
+    preview_horizon: float = DEFAULT_PREVIEW_HORIZON
+    preview_step: float = DEFAULT_PREVIEW_STEP
     lqr: LqrWeights = field(default_factory=LqrWeights)
-    f0_bound: str | float = "state-bounds"
+    f0_bound: str | float = DEFAULT_F0_BOUND
     nu_max: float | None = None
     r_max: float | None = None
 
     def __post_init__(self) -> None:
-        if self.road_file is not None:
-            if self.road_seed is not None:
-                raise ConfigurationError(
-                    f"road_seed ({self.road_seed!r}) does not apply to a road file "
-                    f"(road_file={self.road_file!r}): a road file is not random"
-                )
-            if self.road is not None or self.road_params:
-                raise ConfigurationError(
-                    f"give either road_file or road/road_params, not both (got "
-                    f"road_file={self.road_file!r}, road={self.road!r}, "
-                    f"road_params={self.road_params!r})"
-                )
-            object.__setattr__(self, "road_file", str(self.road_file))
-        elif self.road is None:
-            object.__setattr__(self, "road", DEFAULT_ROAD)
-        if (
-            self.road_file is None
-            and self.road_seed is not None
-            and isinstance(self.road, str)
-            and not _takes_seed(self.road)
-        ):
+        set_ = object.__setattr__
+        if isinstance(self.road, Road):
             raise ConfigurationError(
-                f"road_seed ({self.road_seed!r}) does not apply to road {self.road!r}, which is "
-                f"not random; leave road_seed unset (random roads: "
-                f"{[n for n in ROAD_GENERATORS if _takes_seed(n)]})"
+                "road must be a generator name; give a Road as a road file (roads.save_road), so "
+                "that the records can name it",
+                field="road",
             )
-        if self.road_params is not None:
-            if not isinstance(self.road_params, Mapping):
-                raise ConfigurationError(
-                    f"road_params must be a mapping of generator parameters, got "
-                    f"{self.road_params!r}"
-                )
-            object.__setattr__(self, "road_params", MappingProxyType(dict(self.road_params)))
+        source = RoadSource(self.road, self.road_seed, self.road_params, self.road_file)
+        if source.road_seed is not None and not source.random:
+            raise ConfigurationError(
+                f"road_seed ({source.road_seed!r}) does not apply to road {source.road!r}, which "
+                f"is not random; leave road_seed unset (random roads: "
+                f"{[n for n in ROAD_GENERATORS if takes_seed(n)]})",
+                field="road_seed",
+            )
+        set_(self, "_road_source", source)
+        for name in ("road", "road_seed", "road_params", "road_file"):
+            set_(self, name, getattr(source, name))
         v0 = positive_float("v0", self.v0)
         if v0 < V0_MIN:
             raise ConfigurationError(
                 f"v0 must be >= {V0_MIN:g} m/s for the linear bicycle model (its slip angles "
-                f"divide by v0), got {v0:g} m/s"
+                f"divide by v0), got {v0:g} m/s",
+                field="v0",
             )
-        object.__setattr__(self, "v0", v0)
-        values = self.u_max_values
-        if is_real(values):
-            values = (values,)
-        if isinstance(values, str) or not hasattr(values, "__iter__"):
-            raise ConfigurationError(
-                f"u_max_values must be a sequence of steering bounds > 0 (rad), got {values!r}"
-            )
-        values = tuple(values)
-        if not values:
-            raise ConfigurationError("u_max_values must hold at least one bound (rad)")
-        object.__setattr__(self, "u_max_values", tuple(positive_float("u_max", u) for u in values))
-        if isinstance(self.filters, str) or not self.filters:
-            raise ConfigurationError(
-                f"filters must be a non-empty sequence of names among {FILTERS}, "
-                f"got {self.filters!r}"
-            )
-        object.__setattr__(self, "filters", tuple(check_composition_name(f) for f in self.filters))
-        object.__setattr__(self, "alpha", positive_float("alpha", self.alpha))
-        if self.duration is not None:
-            object.__setattr__(self, "duration", positive_float("duration", self.duration))
+        set_(self, "v0", v0)
+        values = bounds("u_max_values", self.u_max_values, "u_max", "steering bounds > 0 (rad)")
+        set_(self, "u_max_values", values)
+        set_(self, "filters", names("filters", self.filters, FILTERS, check_composition_name))
+        set_(self, "alpha", positive_float("alpha", self.alpha))
         if not isinstance(self.lqr, LqrWeights):
-            raise ConfigurationError(f"lqr must be an LqrWeights, got {self.lqr!r}")
-        object.__setattr__(self, "f0_bound", parse_f0_bound(self.f0_bound))
-        for name in ("nu_max", "r_max"):
-            value = getattr(self, name)
-            if value is not None:
-                if not is_real(value):
-                    raise ConfigurationError(f"{name} must be a number >= 0 or None, got {value!r}")
-                if not (math.isfinite(value) and value >= 0.0):
-                    raise ConfigurationError(f"{name} must be finite and >= 0, got {value}")
-                object.__setattr__(self, name, float(value))
-        # Build what can fail now, so that bad parameters are reported at construction.
+            raise ConfigurationError(f"lqr must be an LqrWeights, got {self.lqr!r}", field="lqr")
+        set_(self, "f0_bound", parse_f0_bound(self.f0_bound))
+        for name, unit in (("nu_max", "m/s"), ("r_max", "rad/s")):
+            if getattr(self, name) is not None:
+                set_(self, name, nonnegative_float(name, getattr(self, name), unit=unit,
+                                                   or_none=True))  # fmt: skip
+        # Build what checks the other parameters, so that they are reported at construction: the
+        # road (its generator checks road_params), the LQR gain and the timing (SimulationConfig).
         _ = self.road_geometry
-        _ = self.params
         _ = self.gain
-        self.config()
+        timing = self.config()
+        for name in ("dt", "preview_horizon", "preview_step"):
+            set_(self, name, getattr(timing, name))
+        if self.duration is not None:
+            set_(self, "duration", timing.duration)
 
     # -- construction from a mapping ------------------------------------------------------------
 
@@ -268,17 +232,8 @@ class LaneKeepingExperiment:
 
         Unknown keys are rejected with the list of valid ones.
         """
-        valid = list(cls.__dataclass_fields__)
-        unknown = [k for k in data if k not in valid]
-        if unknown:
-            hints = []
-            for key in unknown:
-                close = get_close_matches(str(key), valid, n=1)
-                hints.append(f"{key!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-            raise UnknownKeyError(
-                f"LaneKeepingExperiment has no field(s) {', '.join(hints)}; valid fields are "
-                f"{valid}"
-            )
+        reject_unknown_keys("LaneKeepingExperiment", data, cls.__dataclass_fields__,
+                            what="field")  # fmt: skip
         kwargs = dict(data)
         if isinstance(kwargs.get("lqr"), Mapping):
             kwargs["lqr"] = LqrWeights(**kwargs["lqr"])
@@ -289,33 +244,25 @@ class LaneKeepingExperiment:
 
     # -- derived objects ------------------------------------------------------------------------
 
+    @property
+    def road_source(self) -> RoadSource:
+        """The road keys as one :class:`roads.RoadSource` (it builds the road)."""
+        return self._road_source  # type: ignore[attr-defined]
+
     @cached_property
     def road_geometry(self) -> Road:
         """The :class:`roads.Road` driven (generated or loaded)."""
-        if self.road_file is not None:
-            return load_road(self.road_file)
-        params = self.road_kwargs
-        return make_road(self.road, seed=self.road_seed, **params)
+        return self.road_source.build()
 
     @property
     def road_kwargs(self) -> dict[str, Any]:
         """Generator parameters passed to :func:`roads.make_road` (empty for a road file)."""
-        if self.road_file is not None:
-            return {}
-        if self.road_params is not None:
-            return dict(self.road_params)
-        return dict(ROAD_DEFAULTS.get(_road_key(self.road), {}))
+        return self.road_source.kwargs
 
     @property
     def road_label(self) -> str:
         """Short description of the road for headers and records."""
-        if self.road_file is not None:
-            name = self.road_geometry.name or Path(self.road_file).name
-            return f"file {self.road_file} ({name})"
-        seed = "" if self.road_seed is None else f", seed {self.road_seed}"
-        params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                           for k, v in self.road_kwargs.items())  # fmt: skip
-        return f"{self.road}{seed}" + (f" ({params})" if params else "")
+        return self.road_source.label(self.road_geometry)
 
     @cached_property
     def params(self) -> BicycleParams:
@@ -344,9 +291,14 @@ class LaneKeepingExperiment:
         """``duration``, or ``min(road.length / v0, MAX_DURATION)`` (s)."""
         if self.duration is not None:
             return self.duration
-        return min(self.road_geometry.length / self.v0, MAX_DURATION)
+        return drive_time(self.road_geometry.length, self.v0)
 
     def config(self) -> SimulationConfig:
+        """The timing of every run (built, and so checked, once)."""
+        return self._timing
+
+    @cached_property
+    def _timing(self) -> SimulationConfig:
         return SimulationConfig(
             self.dt, self.derived_duration, self.preview_horizon, self.preview_step
         )
@@ -405,19 +357,21 @@ class LaneKeepingExperiment:
     # -- runs -----------------------------------------------------------------------------------
 
     def composition(self, name: str, u_max: float) -> Composition:
-        extra: dict[str, Any] = {}
-        if name == "standard":
-            extra["f0_max"] = self.f0_max
-        elif name == "prev":
-            extra["period"] = self.dt
-        return make_composition(
-            name, self.system, self.params, u_max, legacy=self.legacy, alpha=self.alpha, **extra
-        )
+        """The composition ``name`` (:data:`FILTERS`) at the steering bound ``u_max`` (rad)."""
+        return self._composition(check_composition_name(name), positive_float("u_max", u_max))
+
+    def _composition(self, name: str, u_max: float) -> Composition:
+        """:meth:`composition` of a checked name and bound; the filter checks the experiment's
+        own (checked) parameters again, as the core does for every barrier."""
+        a_max = self.a_max(u_max) if name == "standard" else None
+        safety_filter = make_filter(name, self.system, self.params.y_max, u_max,
+                                    alpha=self.alpha, period=self.dt, a_max=a_max)  # fmt: skip
+        return Composition(name, self.system, self.legacy, safety_filter, u_max, a_max)
 
     def run_trajectory(self, name: str, u_max: float) -> Trajectory:
         if name == "none" and float(np.max(np.abs(self.reference.u_legacy))) <= u_max:
             return self.reference  # never saturated: the same run
-        return self.composition(name, u_max).simulate(
+        return self._composition(name, u_max).simulate(
             np.zeros(len(LateralState)), self.disturbance, self.config()
         )
 
@@ -510,15 +464,4 @@ class LaneKeepingExperiment:
         called after each run. Warns once (:class:`BeyondInputBoundWarning`, naming every
         ``u_max`` concerned) if the road needs more steering than some ``u_max``."""
         self._warn_beyond_input_bound(self.u_max_values)
-        records, trajectories = [], {}
-        pairs = self.pairs()
-        for i, (u_max, name) in enumerate(pairs):
-            record, traj = self._run_one(name, u_max)
-            records.append(record)
-            if traj is not None:
-                trajectories[(name, u_max)] = traj
-            if on_record is not None:
-                on_record(record)
-            if progress is not None:
-                progress(i + 1, len(pairs))
-        return records, trajectories
+        return run_pairs(self.pairs(), self._run_one, progress, on_record)

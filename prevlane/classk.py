@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from prevlane._validation import _describe, is_real
+from prevlane._validation import _describe, is_real, positive_float
 from prevlane.errors import ClassKError
 
 #: Default gain of ``alpha(h) = gamma * h`` (1/s). Larger values let the filter act later and
@@ -24,17 +24,7 @@ class LinearClassK:
     gamma: float = DEFAULT_GAMMA
 
     def __post_init__(self) -> None:
-        gamma = self.gamma
-        if not is_real(gamma):
-            raise ClassKError(
-                f"alpha gain gamma must be a number > 0 (int or float), got {_describe(gamma)} "
-                f"({type(gamma).__name__})"
-            )
-        gamma = float(gamma)
-        if not math.isfinite(gamma) or gamma <= 0.0:
-            raise ClassKError(
-                f"alpha gain gamma must be finite and > 0 for a class-K function, got {gamma}"
-            )
+        gamma = positive_float("alpha gain gamma", self.gamma, unit="1/s", error=ClassKError)
         object.__setattr__(self, "gamma", gamma)
 
     def __call__(self, h: float) -> float:
@@ -54,7 +44,7 @@ def as_class_k(alpha: float | Callable[[float], float] | None) -> Callable[[floa
     if isinstance(alpha, LinearClassK):
         return alpha
     if is_real(alpha):
-        return LinearClassK(float(alpha))  # type: ignore[arg-type]
+        return LinearClassK(alpha)  # type: ignore[arg-type]
     if not callable(alpha):
         raise ClassKError(
             f"alpha must be a gain > 0 (int or float) or a class-K callable alpha(h), got "

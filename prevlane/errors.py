@@ -15,7 +15,15 @@ class PrevlaneError(Exception):
 
 
 class ConfigurationError(PrevlaneError, ValueError):
-    """A parameter has a value that is not allowed."""
+    """A parameter has a value that is not allowed.
+
+    ``field`` names the parameter (for example ``"u_max"``, ``"config['dt']"`` or
+    ``"start.heading"``), or is ``None`` when the problem is not tied to one.
+    """
+
+    def __init__(self, message: str = "", field: str | None = None) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 class ShapeError(ConfigurationError):

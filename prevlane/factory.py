@@ -24,13 +24,12 @@ disturbance; what is plant-specific comes in as numbers: the output bound ``y_ma
 from __future__ import annotations
 
 from collections.abc import Mapping
-from difflib import get_close_matches
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from prevlane._validation import finite_float
+from prevlane._validation import did_you_mean
 from prevlane.barrier import BarrierBase
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
@@ -78,10 +77,9 @@ def check_filter_name(name: Any, names: tuple[str, ...] = FILTER_NAMES, also: st
     the list of valid names (e.g. ``" or a prevlane.SafetyFilter"``)."""
     if isinstance(name, str) and name in names:
         return name
-    close = get_close_matches(str(name), list(names), n=1, cutoff=0.5)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
     raise UnknownFilterError(
-        f"unknown filter {name!r}{hint}; valid names are {list(names)}{also}"
+        f"unknown filter {name!r}{did_you_mean(name, names)}; valid names are {list(names)}{also}",
+        field="filter",
     )
 
 
@@ -125,7 +123,7 @@ def make_filter(
     if name == "standard":
         if a_max is None:
             raise ConfigurationError("the standard CBF needs a_max (units of y / s^2)")
-        barrier = StandardCBF(system, y_max, u_max, finite_float("a_max", a_max), alpha)
+        barrier = StandardCBF(system, y_max, u_max, a_max, alpha)
     elif name == "prev":
         if period is None:
             raise ConfigurationError(

@@ -17,6 +17,12 @@ import numpy as np
 from prevlane._validation import _describe, positive_float
 from prevlane.errors import NonFiniteError, PreviewError, PreviewTooShortError, ShapeError
 
+#: Default preview horizon ``T_p`` (s) of the experiments, the environment and the sweeps: the
+#: paper's 3 s.
+DEFAULT_PREVIEW_HORIZON = 3.0
+#: Default step (s) of their uniform preview grid.
+DEFAULT_PREVIEW_STEP = 0.01
+
 
 @dataclass(frozen=True, eq=False)
 class PreviewGrid:

@@ -29,9 +29,10 @@ import math
 
 import numpy as np
 
+from prevlane._validation import finite_float
 from prevlane.barrier import BarrierBase, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
-from prevlane.errors import ConfigurationError, NonFiniteError
+from prevlane.errors import NonFiniteError
 from prevlane.prediction import StopStatus
 from prevlane.preview import Preview
 from prevlane.system import LinearSystem
@@ -51,13 +52,7 @@ class StandardCBF(BarrierBase):
         alpha: object = DEFAULT_GAMMA,
     ) -> None:
         super().__init__(system, y_max, u_max, alpha)
-        try:
-            a_max = float(a_max)
-        except (TypeError, ValueError) as exc:
-            raise ConfigurationError(f"a_max must be a number, got {a_max!r}") from exc
-        if not math.isfinite(a_max):
-            raise ConfigurationError(f"a_max must be finite, got {a_max}")
-        self.a_max = a_max
+        self.a_max = finite_float("a_max", a_max)
         c, a, bd = system.C[0], system.A, system.Bd
         self._ca2 = c @ a @ a
         self._cabd = c @ a @ bd

@@ -35,6 +35,7 @@ from roads.geometry import Road
 from roads.io import ROAD_FILE_KEYS, load_road, road_from_dict, road_to_dict, save_road
 from roads.preview import RoadCurvatureSignal, curvature_preview, curvature_preview_values
 from roads.profile import CurvatureProfile
+from roads.source import RoadSource
 
 __all__ = [
     "DEFAULT_E_MAX",
@@ -49,6 +50,7 @@ __all__ = [
     "RoadError",
     "RoadFileError",
     "RoadParameterError",
+    "RoadSource",
     "UnknownGeneratorError",
     "UnknownParameterError",
     "arc",

@@ -1,5 +1,5 @@
-"""Default roads of the lane-keeping experiment and scene (shared by ``experiments`` and
-``prevlane.envs``)."""
+"""Default roads and run length of the lane-keeping experiment and scene (shared by
+``experiments`` and ``prevlane.envs``)."""
 
 from __future__ import annotations
 
@@ -25,3 +25,12 @@ ROAD_DEFAULTS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         "straight": MappingProxyType({"length": 200.0}),
     }
 )  # fmt: skip
+
+#: Upper limit (s) of the default duration of a lane-keeping run (:func:`drive_time`).
+MAX_DURATION = 120.0
+
+
+def drive_time(length: float, v0: float) -> float:
+    """The default duration (s) of a lane-keeping run: the time to drive a road of ``length``
+    (m) at ``v0`` (m/s), at most :data:`MAX_DURATION`."""
+    return min(length / v0, MAX_DURATION)

@@ -25,10 +25,6 @@ class RoadError(ConfigurationError):
     ``"start.heading"`` or ``"radius"``), or is ``None`` when the problem is not tied to one.
     """
 
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
-
 
 class ProfileError(RoadError):
     """A curvature profile (knots ``s``, curvatures ``kappa``) is malformed."""

@@ -24,13 +24,13 @@ from __future__ import annotations
 import inspect
 import math
 from collections.abc import Callable, Mapping
-from difflib import get_close_matches
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from roads._checks import describe, float_range, nonnegative_float, positive_float
+from prevlane._validation import did_you_mean, reject_unknown_keys
+from roads._checks import describe, nonnegative_float, number_pair, positive_float
 from roads.errors import RoadParameterError, UnknownGeneratorError, UnknownParameterError
 from roads.geometry import Road
 from roads.profile import CurvatureProfile
@@ -43,12 +43,14 @@ __all__ = [
     "ROAD_GENERATORS",
     "SeedLike",
     "arc",
+    "generator_name",
     "make_road",
     "max_curvature_rate",
     "min_radius",
     "random_road",
     "s_curve",
     "straight",
+    "takes_seed",
 ]
 
 SeedLike = int | np.random.Generator | np.random.SeedSequence
@@ -382,10 +384,10 @@ def random_road(
     rng = _rng(seed)
     r_min = min_radius(design_speed, e_max, f_max)
     rate_max = max_curvature_rate(design_speed, j_max)
-    st_lo, st_hi = float_range("straight_length", straight_length, minimum=0.0)
-    de_lo, de_hi = float_range("deflection", deflection, minimum=0.0, maximum=math.pi)
-    rf_lo, rf_hi = float_range("radius_factor", radius_factor, minimum=1.0, strict=False)
-    tf_lo, tf_hi = float_range("transition_factor", transition_factor, minimum=1.0, strict=False)
+    st_lo, st_hi = number_pair("straight_length", straight_length, minimum=0.0)
+    de_lo, de_hi = number_pair("deflection", deflection, minimum=0.0, maximum=math.pi)
+    rf_lo, rf_hi = number_pair("radius_factor", radius_factor, minimum=1.0, strict=False)
+    tf_lo, tf_hi = number_pair("transition_factor", transition_factor, minimum=1.0, strict=False)
 
     builder = _Builder(0.0)
     while True:
@@ -422,8 +424,30 @@ ROAD_GENERATORS: Mapping[str, Callable[..., Road]] = MappingProxyType(
 )
 
 
-def _canonical(name: str) -> str:
-    return name.strip().lower().replace("_", "-")
+def generator_name(name: object) -> str:
+    """The name under which ``name`` is registered in :data:`ROAD_GENERATORS`, matched
+    case-insensitively with ``_`` read as ``-`` (``'S_Curve'`` is ``'s-curve'``); else
+    :class:`~roads.errors.UnknownGeneratorError` with the closest names."""
+    if not isinstance(name, str):
+        raise UnknownGeneratorError(
+            f"road generator name must be a string, got {describe(name)}; "
+            f"valid names are {sorted(ROAD_GENERATORS)}",
+            field="generator",
+        )
+    key = name.strip().lower().replace("_", "-")
+    if key not in ROAD_GENERATORS:
+        raise UnknownGeneratorError(
+            f"unknown road generator {name!r}{did_you_mean(key, ROAD_GENERATORS, n=2)}; valid "
+            f"names are {sorted(ROAD_GENERATORS)}",
+            field="generator",
+        )
+    return key
+
+
+def takes_seed(name: str) -> bool:
+    """Whether the generator registered as ``name`` (:func:`generator_name`) is random: it
+    takes a ``seed`` and needs one."""
+    return "seed" in inspect.signature(ROAD_GENERATORS[generator_name(name)]).parameters
 
 
 def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) -> Road:
@@ -435,35 +459,12 @@ def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) ->
     (``'random'``, where it is required) and ignored by the deterministic ones. ``params`` are the
     generator's keyword parameters; unknown ones are rejected with the list of valid ones.
     """
-    if not isinstance(generator, str):
-        raise UnknownGeneratorError(
-            f"road generator name must be a string, got {describe(generator)}; "
-            f"valid names are {sorted(ROAD_GENERATORS)}",
-            field="generator",
-        )
-    key = _canonical(generator)
-    if key not in ROAD_GENERATORS:
-        close = get_close_matches(key, list(ROAD_GENERATORS), n=2, cutoff=0.5)
-        hint = f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else ""
-        raise UnknownGeneratorError(
-            f"unknown road generator {generator!r}{hint}; valid names are "
-            f"{sorted(ROAD_GENERATORS)}",
-            field="generator",
-        )
+    key = generator_name(generator)
     build = ROAD_GENERATORS[key]
     signature = inspect.signature(build)
     valid = [p for p in signature.parameters if p != "seed"]
-    unknown = [p for p in params if p not in valid]
-    if unknown:
-        hints = []
-        for p in unknown:
-            close = get_close_matches(p, valid, n=1)
-            hints.append(f"{p!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-        raise UnknownParameterError(
-            f"road generator {key!r} has no parameter(s) {', '.join(hints)}; "
-            f"valid parameters are {valid}",
-            field=unknown[0],
-        )
+    reject_unknown_keys(f"road generator {key!r}", params, valid, what="parameter",
+                        error=UnknownParameterError)  # fmt: skip
     if "seed" in signature.parameters:
         if seed is None:
             raise RoadParameterError(

@@ -19,17 +19,15 @@ and :func:`load_road` of :func:`save_road` give back an equal road. Errors are
 from __future__ import annotations
 
 import json
-import math
-import numbers
 import os
 from collections.abc import Mapping
-from difflib import get_close_matches
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from prevlane._validation import is_real
+from prevlane._validation import finite_float, reject_unknown_keys
 from roads._checks import describe
 from roads.errors import RoadError, RoadFileError
 from roads.geometry import Road
@@ -59,32 +57,8 @@ def road_to_dict(road: Road) -> dict[str, Any]:
     return data
 
 
-def _unknown(where: str, given: Mapping[str, Any], valid: tuple[str, ...], prefix: str) -> None:
-    unknown = [k for k in given if k not in valid]
-    if not unknown:
-        return
-    hints = []
-    for key in unknown:
-        close = get_close_matches(str(key), valid, n=1)
-        hints.append(
-            f"'{prefix}{key}'" + (f" (did you mean '{prefix}{close[0]}'?)" if close else "")
-        )
-    raise RoadFileError(
-        f"unknown key(s) {', '.join(hints)}; valid keys of {where} are {list(valid)}",
-        field=f"{prefix}{unknown[0]}",
-    )
-
-
-def _number(field: str, value: Any) -> float:
-    if not is_real(value):
-        raise RoadFileError(
-            f"{field} must be a number, got {describe(value)} ({type(value).__name__})",
-            field=field,
-        )
-    number = float(value)
-    if not math.isfinite(number):
-        raise RoadFileError(f"{field} must be finite, got {number}", field=field)
-    return number
+#: An entry of the knots or curvatures (the profile takes arrays, which may hold bools).
+_number = partial(finite_float, error=RoadFileError)
 
 
 def _numbers(field: str, value: Any) -> list[float]:
@@ -104,7 +78,7 @@ def road_from_dict(data: Mapping[str, Any]) -> Road:
             f"a road must be a JSON object (mapping) with keys {list(ROAD_FILE_KEYS)}, "
             f"got {type(data).__name__}"
         )
-    _unknown("a road", data, ROAD_FILE_KEYS, "")
+    reject_unknown_keys("a road", data, ROAD_FILE_KEYS, error=RoadFileError)
     for key in ("s", "kappa"):
         if key not in data:
             raise RoadFileError(f"road is missing the required field {key!r}", field=key)
@@ -124,29 +98,16 @@ def road_from_dict(data: Mapping[str, Any]) -> Road:
                 f"start must be an object with keys {list(_START_KEYS)}, got {describe(start)}",
                 field="start",
             )
-        _unknown("start", start, _START_KEYS, "start.")
+        reject_unknown_keys("start", start, _START_KEYS, prefix="start.", error=RoadFileError)
         for key, option in zip(_START_KEYS, ("x0", "y0", "heading0"), strict=True):
             if key not in start:
                 raise RoadFileError(
                     f"start is missing the field 'start.{key}' (start needs {list(_START_KEYS)})",
                     field=f"start.{key}",
                 )
-            options[option] = _number(f"start.{key}", start[key])
-    if "lane_width" in data:
-        options["lane_width"] = _number("lane_width", data["lane_width"])
-    if "n_lanes" in data:
-        n_lanes = data["n_lanes"]
-        if isinstance(n_lanes, bool) or not isinstance(n_lanes, numbers.Integral):
-            raise RoadFileError(
-                f"n_lanes must be an integer >= 1, got {describe(n_lanes)}", field="n_lanes"
-            )
-        options["n_lanes"] = int(n_lanes)
-    if "name" in data:
-        if not isinstance(data["name"], str):
-            raise RoadFileError(
-                f"name must be a string, got {describe(data['name'])}", field="name"
-            )
-        options["name"] = data["name"]
+            options[option] = start[key]
+    # lane_width, n_lanes and name as they are: the Road checks them (errors name the field)
+    options.update({key: data[key] for key in ("lane_width", "n_lanes", "name") if key in data})
     try:
         return Road(CurvatureProfile(s, kappa), **options)
     except RoadError as exc:

@@ -36,14 +36,15 @@ its name as written in the spec and the SHA-256 of its content, not by its absol
 
 Everything is checked when the spec is loaded, before any run starts. Keys that are not
 recognised raise :class:`UnknownSpecKeyError` naming the key path, the closest valid key and the
-valid ones; the structure and the types of the values are checked here. Then the experiment of
-every group of runs (one road, speed, period, horizon, alpha and options table with all its
-``u_max`` and filters) is built, not run, by :func:`~.worker.build_experiment`, the function the
-workers execute the runs with: every parameter of every run (road generator parameters, the
-preview grid, ...) is checked by the experiment itself, and a rejected one raises
-:class:`SpecError` naming its TOML key(s) and value(s), with the experiment's message saying what
-is allowed. Numbers may be any real number type (numpy integer and floating scalars too, through
-:func:`parse_spec`), not ``bool``.
+valid ones; the structure and the types of the values are checked here (a number only as far as
+the run ids need it: finite). Then the experiment of every group of runs (one road, speed,
+period, horizon, alpha and options table with all its ``u_max`` and filters) is built, not run,
+by :func:`~.worker.build_experiment`, the function the workers execute the runs with: every
+parameter of every run (its range, road generator parameters, the preview grid, ...) is checked
+by the experiment itself, and a rejected one raises :class:`SpecError` naming its TOML key(s)
+and value(s), with the experiment's message saying what is allowed. Numbers may be any real
+number type (numpy integer and floating scalars too, through :func:`parse_spec`, read as
+:mod:`prevlane._validation` reads them), not ``bool``.
 """
 
 from __future__ import annotations
@@ -57,19 +58,19 @@ import numbers
 import re
 import tomllib
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
-from difflib import get_close_matches
+from dataclasses import dataclass, field, fields
 from functools import cached_property
 from itertools import product
 from pathlib import Path
 from typing import Any
 
-from prevlane._validation import is_real
+from prevlane._validation import did_you_mean, finite_float, integer, reject_unknown_keys
 from prevlane.errors import ConfigurationError, UnknownKeyError
+from roads.defaults import DEFAULT_ROAD
 
 __all__ = [
     "PLANTS",
-    "RoadSource",
+    "RoadTable",
     "Run",
     "SpecError",
     "SweepSpec",
@@ -93,6 +94,8 @@ OPTION_KEYS = {
     "lane-keeping": ("f0_bound", "lqr", "nu_max", "r_max"),
     "exoskeleton": ("edot_max", "tau_amplitude"),
 }
+#: The experiment's field of each grid key whose name differs.
+_GRID_FIELDS = {"u_max": "u_max_values"}
 SEED_RANGE_KEYS = ("start", "count")
 LQR_KEYS = ("q", "r")
 #: Upper limit of runs in one spec (a guard against a typo such as count = 1e9).
@@ -111,33 +114,18 @@ class UnknownSpecKeyError(SpecError, UnknownKeyError):
 
 
 def _check_keys(where: str, data: Mapping[str, Any], valid: Sequence[str]) -> None:
-    unknown = [k for k in data if k not in valid]
-    if not unknown:
-        return
-    hints = []
-    for key in unknown:
-        close = get_close_matches(str(key), list(valid), n=1, cutoff=0.5)
-        hints.append(f"{_path(where, key)!r}" + (f" (did you mean {close[0]!r}?)" if close else ""))
-    place = f"table [{where}]" if where else "the top level"
-    raise UnknownSpecKeyError(
-        f"unknown key(s) {', '.join(hints)} in {place} of the sweep spec; valid keys are "
-        f"{list(valid)}"
-    )
+    place = f"table [{where}] of the sweep spec" if where else "the sweep spec"
+    reject_unknown_keys(place, data, valid, prefix=f"{where}." if where else "",
+                        error=UnknownSpecKeyError)  # fmt: skip
 
 
 def _path(where: str, key: str) -> str:
     return f"{where}.{key}" if where else str(key)
 
 
-def _number(where: str, value: Any, *, positive: bool = True) -> float:
-    """``value`` (any real number, see :func:`prevlane._validation.is_real`) as a float."""
-    if not is_real(value):
-        raise SpecError(f"{where} must be a number{' > 0' if positive else ''}, got {value!r}")
-    number = float(value)
-    if not math.isfinite(number) or (positive and number <= 0.0) or number < 0.0:
-        allowed = "finite and > 0" if positive else "finite and >= 0"
-        raise SpecError(f"{where} must be {allowed}, got {value!r}")
-    return number
+def _number(where: str, value: Any) -> float:
+    """``value`` as the finite float of the run ids (the experiment checks what is allowed)."""
+    return finite_float(where, value, error=SpecError)
 
 
 def _values(where: str, value: Any) -> list[Any]:
@@ -207,8 +195,8 @@ def run_id_of(params: Mapping[str, Any]) -> str:
 
 
 @dataclass(frozen=True)
-class RoadSource:
-    """One road source: a generator with seeds and parameters, or road files.
+class RoadTable:
+    """One ``[[road]]`` table: a generator with seeds and parameters, or road files.
 
     ``seeds``: the seeds of a random generator (``(None,)`` for a deterministic one).
     ``params``: generator parameters (None: :data:`experiments.lane_keeping.ROAD_DEFAULTS`).
@@ -281,7 +269,7 @@ class SweepSpec:
 
     name: str
     plant: str
-    roads: tuple[RoadSource, ...]
+    roads: tuple[RoadTable, ...]
     v0: tuple[float, ...]
     u_max: tuple[float, ...]
     filters: tuple[str, ...]
@@ -354,9 +342,8 @@ def parse_spec(
     _check_keys("", data, TOP_KEYS)
     plant = data.get("plant")
     if plant not in PLANTS:
-        close = get_close_matches(str(plant), PLANTS, n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise SpecError(f"plant must be one of {list(PLANTS)}, got {plant!r}{hint}")
+        raise SpecError(f"plant must be one of {list(PLANTS)}, got {plant!r}"
+                        f"{did_you_mean(plant, PLANTS)}")  # fmt: skip
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise SpecError(f"name must be a non-empty string, got {name!r}")
@@ -365,49 +352,42 @@ def parse_spec(
         raise SpecError(f"description must be a string, got {description!r}")
 
     if plant == "lane-keeping":
-        from experiments.lane_keeping import FILTERS, PAPER_U_MAX
-
-        defaults = {"v0": [20.0], "u_max": list(PAPER_U_MAX), "dt": [0.01],
-                    "filters": ["none", "standard", "prev"]}  # fmt: skip
+        from experiments.lane_keeping import FILTERS
+        from experiments.lane_keeping import LaneKeepingExperiment as Experiment
     else:
-        from experiments.exoskeleton import FILTERS, PAPER_U_MAX
+        from experiments.exoskeleton import FILTERS
+        from experiments.exoskeleton import ExoskeletonExperiment as Experiment
+    from prevlane.factory import check_filter_name
 
-        defaults = {"u_max": list(PAPER_U_MAX), "dt": [1e-3], "filters": list(FILTERS)}
-    from prevlane.classk import DEFAULT_GAMMA
-
-    defaults.update(alpha=[DEFAULT_GAMMA], preview_horizon=[3.0])
+    # the experiment's defaults, filled in so that a default written out gives the same run
+    default = {f.name: f.default for f in fields(Experiment)}
 
     grid = _table("grid", data.get("grid", {}))
     _check_keys("grid", grid, GRID_KEYS[plant])
     axes: dict[str, tuple[Any, ...]] = {}
     for key in GRID_KEYS[plant]:
-        values = _values(f"grid.{key}", grid.get(key, defaults[key]))
+        fallback = default[_GRID_FIELDS.get(key, key)]
+        fallback = list(fallback) if isinstance(fallback, tuple) else [fallback]
+        values = _values(f"grid.{key}", grid.get(key, fallback))
         if key == "filters":
-            for v in values:
-                if v not in FILTERS:
-                    close = get_close_matches(str(v), FILTERS, n=1, cutoff=0.5)
-                    hint = f" (did you mean {close[0]!r}?)" if close else ""
-                    raise SpecError(
-                        f"grid.filters: unknown filter {v!r}{hint}; valid filters for {plant} "
-                        f"are {list(FILTERS)}"
-                    )
-            axes[key] = tuple(values)
+            try:
+                axes[key] = tuple(check_filter_name(v, FILTERS) for v in values)
+            except ConfigurationError as exc:
+                raise SpecError(f"grid.filters: {exc}") from None
         else:
             axes[key] = tuple(_number(f"grid.{key}", v) for v in values)
             if len(set(axes[key])) != len(axes[key]):
                 raise SpecError(f"grid.{key} lists a value twice: {values!r}")
 
-    if "duration" in data:
-        duration: float | None = _number("duration", data["duration"])
-    else:
-        duration = None if plant == "lane-keeping" else 20.0
-    preview_step = _number("preview_step", data.get("preview_step", 0.01))
+    duration = (_number("duration", data["duration"]) if "duration" in data
+                else default["duration"])  # fmt: skip
+    preview_step = _number("preview_step", data.get("preview_step", default["preview_step"]))
 
     if plant == "lane-keeping":
         sources = tuple(
-            _road_source(f"road[{i}]", table, Path(base_dir))
+            _road_table(f"road[{i}]", table, Path(base_dir))
             for i, table in enumerate(_tables("road", data["road"]))
-        ) if "road" in data else (RoadSource(generator="s-curve"),)  # fmt: skip
+        ) if "road" in data else (RoadTable(generator=DEFAULT_ROAD),)  # fmt: skip
     else:
         if "road" in data:
             raise SpecError("road applies to plant = 'lane-keeping' only (the exoskeleton has "
@@ -434,8 +414,9 @@ def parse_spec(
     return spec
 
 
-def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSource:
-    from roads import ROAD_GENERATORS
+def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTable:
+    from roads import ROAD_GENERATORS, UnknownGeneratorError
+    from roads.generators import generator_name
 
     _check_keys(where, table, ROAD_KEYS)
     if ("files" in table) == ("generator" in table):
@@ -472,15 +453,12 @@ def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSo
                 found.append((shown, str(p.resolve()), sha))
         if len({f[0] for f in found}) != len(found):
             raise SpecError(f"{where}.files lists the same road file twice")
-        return RoadSource(files=tuple(found))
+        return RoadTable(files=tuple(found))
 
-    generator = table["generator"]
-    key = generator.strip().lower().replace("_", "-") if isinstance(generator, str) else None
-    if key not in ROAD_GENERATORS:
-        close = get_close_matches(str(key), list(ROAD_GENERATORS), n=1, cutoff=0.5)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise SpecError(f"{where}.generator: unknown road generator {generator!r}{hint}; valid "
-                        f"generators are {sorted(ROAD_GENERATORS)}")  # fmt: skip
+    try:
+        key = generator_name(table["generator"])
+    except UnknownGeneratorError as exc:
+        raise SpecError(f"{where}.generator: {exc}") from None
     signature = inspect.signature(ROAD_GENERATORS[key])
     random = "seed" in signature.parameters
     params = None
@@ -499,24 +477,20 @@ def _road_source(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadSo
             raise SpecError(f"{where}.seeds: road generator {key!r} is deterministic and takes "
                             "no seeds")  # fmt: skip
         seeds = (None,)
-    return RoadSource(generator=key, seeds=seeds, params=params)
+    return RoadTable(generator=key, seeds=seeds, params=params)
 
 
 def _seeds(where: str, value: Any) -> tuple[int, ...]:
     def seed(v: Any, name: str) -> int:
-        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 0:
-            raise SpecError(f"{name} must be an int >= 0, got {v!r}")
-        return int(v)
+        return integer(name, v, minimum=0, error=SpecError)
 
     if isinstance(value, Mapping):
         _check_keys(where, value, SEED_RANGE_KEYS)
         start = seed(value.get("start", 0), f"{where}.start")
         if "count" not in value:
             raise SpecError(f"{where} needs count (number of seeds), got {dict(value)!r}")
-        count = value["count"]
-        if isinstance(count, bool) or not isinstance(count, numbers.Integral) or count < 1:
-            raise SpecError(f"{where}.count must be an int >= 1, got {count!r}")
-        return tuple(range(start, start + int(count)))
+        count = integer(f"{where}.count", value["count"], minimum=1, error=SpecError)
+        return tuple(range(start, start + count))
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return (seed(value, where),)
     if not isinstance(value, list) or not value:
@@ -532,11 +506,11 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
     """Plant options with defaults filled in (so the run id ignores how they were written)."""
     _check_keys(where, table, OPTION_KEYS[plant])
     if plant == "lane-keeping":
-        from controllers.f0_bound import parse_f0_bound
+        from controllers.f0_bound import DEFAULT_F0_BOUND, parse_f0_bound
         from controllers.lqr import LqrWeights
 
         try:
-            f0_bound = parse_f0_bound(table.get("f0_bound", "state-bounds"))
+            f0_bound = parse_f0_bound(table.get("f0_bound", DEFAULT_F0_BOUND))
         except ConfigurationError as exc:
             raise SpecError(f"{where}.f0_bound: {exc}") from None
         lqr = _table(f"{where}.lqr", table.get("lqr", {}))
@@ -551,18 +525,14 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
             "lqr": {"q": [float(v) for v in weights.q], "r": float(weights.r)},
         }
         for key in ("nu_max", "r_max"):
-            out[key] = (_number(f"{where}.{key}", table[key], positive=False)
-                        if key in table else None)  # fmt: skip
+            out[key] = _number(f"{where}.{key}", table[key]) if key in table else None
         return out
     from prevlane.plants import exoskeleton as exo
 
     edot = table.get("edot_max", exo.EDOT_MAX)
-    edot_max = None if edot == "derived" else _number(f"{where}.edot_max", edot, positive=False)
-    return {
-        "edot_max": edot_max,
-        "tau_amplitude": _number(f"{where}.tau_amplitude",
-                                 table.get("tau_amplitude", exo.TAU_AMPLITUDE), positive=False),
-    }  # fmt: skip
+    edot_max = None if edot == "derived" else _number(f"{where}.edot_max", edot)
+    tau = table.get("tau_amplitude", exo.TAU_AMPLITUDE)
+    return {"edot_max": edot_max, "tau_amplitude": _number(f"{where}.tau_amplitude", tau)}
 
 
 # -- every run checked by its experiment -----------------------------------------------------------

@@ -5,15 +5,15 @@
 both ways, the two are merged and a keyword wins over the same key in ``config``. Unknown keys are
 rejected with the list of valid ones (and a "did you mean"), bad values with a message naming the
 key. Numbers may be Python or numpy numbers (a numpy float narrower than float64 is taken at the
-decimal value it prints as: ``np.float32(0.01)`` is 0.01, not 0.009999999776); bool is not a
-number here. All quantities are SI.
+decimal value it prints as: ``np.float32(0.01)`` is 0.01, not 0.009999999776; the rule of
+:mod:`prevlane._validation`); bool is not a number here. All quantities are SI.
 
 Scenario
 --------
 ``road``            generator name (:data:`roads.ROAD_GENERATORS`, default ``"s-curve"``) or a
                     :class:`roads.Road` instance.
-``road_seed``       seed of a ``"random"`` road; None: a new road is drawn from the episode
-                    seed at every ``reset``.
+``road_seed``       seed of a ``"random"`` road (the other generators ignore it); None: a new
+                    road is drawn from the episode seed at every ``reset``.
 ``road_params``     generator parameters (None: :data:`ROAD_DEFAULTS`, the lane-keeping
                     experiment's defaults).
 ``road_file``       a JSON road file (then ``road`` must be left at its default and
@@ -26,7 +26,9 @@ Scenario
                     ``a``, ``b``, ``Cf``, ``Cr``), or None.
 ``dt``              control period = simulation period (s), 0.01.
 ``duration``        episode length (s); None: ``min(road.length / v0, 120)``.
-``preview_horizon`` / ``preview_step``: the preview grid (s), 3 and 0.01.
+``preview_horizon`` / ``preview_step``: the preview grid (s), 3 and 0.01. The timing is checked
+                    as :class:`prevlane.sim.SimulationConfig` checks it (the step dividing the
+                    horizon, the horizon exceeding ``dt``, a given duration at least ``dt``).
 ``initial_state``   ``[y, nu, psi, r]`` at reset (None: zeros).
 ``initial_offset``  if > 0, ``y`` at reset is drawn uniformly from ``[-initial_offset,
                     initial_offset]`` (m) with the episode's seed (added to ``initial_state``).
@@ -48,25 +50,27 @@ the ego (None: 30 % of the shorter side's span);
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from types import MappingProxyType
 from typing import Any
 
-import numpy as np
-
-from prevlane._validation import reject_unknown_keys
+from prevlane._validation import (
+    finite_float,
+    integer,
+    nonnegative_float,
+    number_pair,
+    positive_float,
+    reject_unknown_keys,
+)
 from prevlane.errors import ConfigurationError
-from prevlane.plants.bicycle import BicycleParams
-from roads import Road
-from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
+from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX, BicycleParams
+from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
+from prevlane.sim import DEFAULT_DT, SimulationConfig
+from roads import Road, RoadSource
+from roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS
 
 __all__ = ["DEFAULT_ROAD", "MAX_DURATION", "ROAD_DEFAULTS", "LaneKeepingConfig"]
-
-
-#: Upper limit (s) of the default duration ``road.length / v0``.
-MAX_DURATION = 120.0
 
 _VEHICLE_KEYS = ("M", "Iz", "a", "b", "Cf", "Cr")
 
@@ -75,66 +79,35 @@ def _key(name: str) -> str:
     return f"config[{name!r}]"
 
 
-def real_number(
-    label: str, value: Any, *, minimum: float | None = None, strict: bool = True
-) -> float:
-    """``value`` (a Python or numpy real number, not bool) as a finite float, ``> minimum`` (or
-    ``>= minimum`` if not ``strict``); ``label`` names it in the error.
-
-    A numpy float narrower than float64 is taken at the shortest decimal that it prints as, the
-    value its author wrote: widened bit for bit, ``np.float32(0.01)`` would be 0.009999999776,
-    which no longer divides a 3 s preview horizon, and ``np.float32(0.18)`` would exceed a
-    0.18 rad bound.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ConfigurationError(f"{label} must be a number, got {value!r}")
-    if isinstance(value, np.floating) and value.dtype.itemsize < 8:
-        number = float(str(value))
-    else:
-        number = float(value)
-    if not math.isfinite(number):
-        raise ConfigurationError(f"{label} must be finite, got {number}")
-    if minimum is not None and (number <= minimum if strict else number < minimum):
-        relation = ">" if strict else ">="
-        raise ConfigurationError(f"{label} must be {relation} {minimum:g}, got {number:g}")
-    return number
-
-
-def _number(name: str, value: Any, *, minimum: float | None = None, strict: bool = True) -> float:
-    return real_number(_key(name), value, minimum=minimum, strict=strict)
-
-
-def _integer(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ConfigurationError(f"{_key(name)} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ConfigurationError(f"{_key(name)} must be >= {minimum}, got {value}")
-    return int(value)
-
-
 def _boolean(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
-        raise ConfigurationError(f"{_key(name)} must be true or false, got {value!r}")
+        raise ConfigurationError(f"{_key(name)} must be true or false, got {value!r}",
+                                 field=_key(name))  # fmt: skip
     return value
 
 
 @dataclass(frozen=True)
 class LaneKeepingConfig:
-    """Validated configuration (see the module docstring for every key)."""
+    """Validated configuration (see the module docstring for every key).
+
+    Each key is checked once, by what uses it: the road keys by a :class:`roads.RoadSource`,
+    ``v0``, ``y_max`` and ``vehicle`` by :class:`~prevlane.plants.bicycle.BicycleParams`, the
+    timing by :class:`prevlane.sim.SimulationConfig`, the rest here.
+    """
 
     road: str | Road = DEFAULT_ROAD
     road_seed: int | None = None
     road_params: Mapping[str, Any] | None = None
     road_file: str | None = None
     lanes: int | None = None
-    v0: float = 20.0
-    u_max: float = 0.18
-    y_max: float = 0.6
+    v0: float = DEFAULT_V0
+    u_max: float = DEFAULT_U_MAX
+    y_max: float = DEFAULT_Y_MAX
     vehicle: Mapping[str, float] | None = None
-    dt: float = 0.01
+    dt: float = DEFAULT_DT
     duration: float | None = None
-    preview_horizon: float = 3.0
-    preview_step: float = 0.01
+    preview_horizon: float = DEFAULT_PREVIEW_HORIZON
+    preview_step: float = DEFAULT_PREVIEW_STEP
     initial_state: tuple[float, float, float, float] | None = None
     initial_offset: float = 0.0
     off_road_penalty: float = 10.0
@@ -151,77 +124,39 @@ class LaneKeepingConfig:
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
-        road = self.road
-        if isinstance(road, Road):
-            if self.road_seed is not None or self.road_params is not None or self.road_file:
-                raise ConfigurationError(
-                    "config['road'] is a Road instance: leave road_seed, road_params and "
-                    "road_file unset"
-                )
-        elif isinstance(road, str):
-            from roads import ROAD_GENERATORS
-
-            key = road.strip().lower().replace("_", "-")
-            if key not in ROAD_GENERATORS:
-                from difflib import get_close_matches
-
-                close = get_close_matches(key, list(ROAD_GENERATORS), n=1, cutoff=0.5)
-                hint = f" (did you mean {close[0]!r}?)" if close else ""
-                raise ConfigurationError(
-                    f"{_key('road')} must be one of {sorted(ROAD_GENERATORS)} or a roads.Road, "
-                    f"got {road!r}{hint}"
-                )
-            set_(self, "road", key)
-        else:
-            raise ConfigurationError(
-                f"{_key('road')} must be a generator name or a roads.Road, got {road!r}"
-            )
-        if self.road_file is not None:
-            if not isinstance(self.road_file, str | bytes) and not hasattr(
-                self.road_file, "__fspath__"
-            ):
-                raise ConfigurationError(f"{_key('road_file')} must be a path, got "
-                                         f"{self.road_file!r}")  # fmt: skip
-            if self.road != DEFAULT_ROAD or self.road_seed is not None or self.road_params:
-                raise ConfigurationError(
-                    "give either config['road_file'] or road/road_seed/road_params, not both"
-                )
-            set_(self, "road_file", str(self.road_file))
-        if self.road_seed is not None:
-            set_(self, "road_seed", _integer("road_seed", self.road_seed, 0))
-        if self.road_params is not None:
-            if not isinstance(self.road_params, Mapping):
-                raise ConfigurationError(
-                    f"{_key('road_params')} must be a mapping of generator parameters, got "
-                    f"{self.road_params!r}"
-                )
-            set_(self, "road_params", MappingProxyType(dict(self.road_params)))
+        # with a road file, road stays at its default (the key cannot be left out of a config)
+        road = None if self.road_file is not None and self.road == DEFAULT_ROAD else self.road
+        source = RoadSource(road, self.road_seed, self.road_params, self.road_file)
+        set_(self, "_road_source", source)
+        set_(self, "road", DEFAULT_ROAD if source.road is None else source.road)
+        for name in ("road_seed", "road_params", "road_file"):
+            set_(self, name, getattr(source, name))
         if self.lanes is not None:
-            set_(self, "lanes", _integer("lanes", self.lanes, 1))
-        for name in ("v0", "u_max", "y_max", "dt", "preview_horizon", "preview_step"):
-            set_(self, name, _number(name, getattr(self, name), minimum=0.0))
-        if self.duration is not None:
-            set_(self, "duration", _number("duration", self.duration, minimum=0.0))
-        if self.preview_step > self.preview_horizon:
-            raise ConfigurationError(
-                f"config['preview_step'] ({self.preview_step} s) must not exceed "
-                f"config['preview_horizon'] ({self.preview_horizon} s)"
-            )
-        if self.preview_horizon <= self.dt:
-            raise ConfigurationError(
-                f"config['preview_horizon'] ({self.preview_horizon} s) must exceed config['dt'] "
-                f"({self.dt} s)"
-            )
+            set_(self, "lanes", integer(_key("lanes"), self.lanes, minimum=1))
         if self.vehicle is not None:
             if not isinstance(self.vehicle, Mapping):
                 raise ConfigurationError(
                     f"{_key('vehicle')} must be a mapping of {list(_VEHICLE_KEYS)}, got "
-                    f"{self.vehicle!r}"
+                    f"{self.vehicle!r}",
+                    field=_key("vehicle"),
                 )
-            reject_unknown_keys("config['vehicle']", self.vehicle, set(_VEHICLE_KEYS))
-            set_(self, "vehicle", MappingProxyType(
-                {k: _number(f"vehicle.{k}", v, minimum=0.0) for k, v in self.vehicle.items()}
-            ))  # fmt: skip
+            reject_unknown_keys(_key("vehicle"), self.vehicle, _VEHICLE_KEYS)
+        params = BicycleParams(v0=self.v0, y_max=self.y_max, **(self.vehicle or {}))
+        set_(self, "_params", params)
+        set_(self, "v0", params.v0)
+        set_(self, "y_max", params.y_max)
+        if self.vehicle is not None:
+            set_(self, "vehicle", MappingProxyType({k: getattr(params, k) for k in self.vehicle}))
+        set_(self, "u_max", positive_float(_key("u_max"), self.u_max))
+        # the timing of a run; a duration left to the road (None) is its drive time
+        timing = SimulationConfig(
+            self.dt, self.dt if self.duration is None else self.duration, self.preview_horizon,
+            self.preview_step,
+        )  # fmt: skip
+        for name in ("dt", "preview_horizon", "preview_step"):
+            set_(self, name, getattr(timing, name))
+        if self.duration is not None:
+            set_(self, "duration", timing.duration)
         if self.initial_state is not None:
             try:
                 values = tuple(self.initial_state)
@@ -230,57 +165,39 @@ class LaneKeepingConfig:
             if len(values) != 4:
                 raise ConfigurationError(
                     f"{_key('initial_state')} must be 4 numbers [y, nu, psi, r], got "
-                    f"{self.initial_state!r}"
+                    f"{self.initial_state!r}",
+                    field=_key("initial_state"),
                 )
             set_(self, "initial_state", tuple(
-                _number(f"initial_state[{i}]", v) for i, v in enumerate(values)
+                finite_float(_key(f"initial_state[{i}]"), v) for i, v in enumerate(values)
             ))  # fmt: skip
-        set_(
-            self,
-            "initial_offset",
-            _number("initial_offset", self.initial_offset, minimum=0.0, strict=False),
-        )
-        set_(
-            self,
-            "off_road_penalty",
-            _number("off_road_penalty", self.off_road_penalty, minimum=0.0, strict=False),
-        )
-        set_(self, "traffic", _integer("traffic", self.traffic, 0))
-        try:
-            lo, hi = self.traffic_speed
-        except (TypeError, ValueError):
-            raise ConfigurationError(
-                f"{_key('traffic_speed')} must be two numbers (lo, hi), fractions of v0, got "
-                f"{self.traffic_speed!r}"
-            ) from None
-        lo = _number("traffic_speed", lo, minimum=0.0)
-        hi = _number("traffic_speed", hi, minimum=0.0)
-        if hi < lo:
-            raise ConfigurationError(f"{_key('traffic_speed')} must have lo <= hi, got {(lo, hi)}")
-        set_(self, "traffic_speed", (lo, hi))
+        for name in ("initial_offset", "off_road_penalty", "trail"):
+            set_(self, name, nonnegative_float(_key(name), getattr(self, name)))
+        set_(self, "traffic", integer(_key("traffic"), self.traffic, minimum=0))
+        set_(self, "traffic_speed", number_pair(_key("traffic_speed"), self.traffic_speed,
+                                                minimum=0.0))  # fmt: skip
         for name in ("screen_width", "screen_height"):
-            value = _integer(name, getattr(self, name), 16)
+            value = integer(_key(name), getattr(self, name), minimum=16)
             if value % 2:
                 raise ConfigurationError(
-                    f"{_key(name)} must be even (H.264 video uses 4:2:0 chroma), got {value}"
+                    f"{_key(name)} must be even (H.264 video uses 4:2:0 chroma), got {value}",
+                    field=_key(name),
                 )
             set_(self, name, value)
         if self.scaling is not None:
-            set_(self, "scaling", _number("scaling", self.scaling, minimum=0.0))
+            set_(self, "scaling", positive_float(_key("scaling"), self.scaling))
         if self.camera_lead is not None:
-            set_(self, "camera_lead", _number("camera_lead", self.camera_lead))
-        set_(self, "trail", _number("trail", self.trail, minimum=0.0, strict=False))
+            set_(self, "camera_lead", finite_float(_key("camera_lead"), self.camera_lead))
         set_(self, "overlays", _boolean("overlays", self.overlays))
         set_(self, "hud", _boolean("hud", self.hud))
         if self.label is not None and not isinstance(self.label, str):
             raise ConfigurationError(f"{_key('label')} must be a string or None, got "
-                                     f"{self.label!r}")  # fmt: skip
-        # What can fail now should fail now.
-        self.params()
+                                     f"{self.label!r}", field=_key("label"))  # fmt: skip
         if self.traffic and self.lanes is not None and self.lanes < 2:
             raise ConfigurationError(
                 f"config['traffic'] = {self.traffic} needs config['lanes'] >= 2 (traffic drives "
-                f"on the other lanes), got lanes = {self.lanes}"
+                f"on the other lanes), got lanes = {self.lanes}",
+                field=_key("traffic"),
             )
 
     # -- construction ----------------------------------------------------------------------------
@@ -324,21 +241,21 @@ class LaneKeepingConfig:
 
     # -- derived ---------------------------------------------------------------------------------
 
+    @property
+    def road_source(self) -> RoadSource:
+        """The road keys as one :class:`roads.RoadSource` (it builds the road)."""
+        return self._road_source  # type: ignore[attr-defined]
+
     def params(self) -> BicycleParams:
         """The vehicle parameters (:class:`~prevlane.plants.bicycle.BicycleParams`)."""
-        extra = dict(self.vehicle) if self.vehicle else {}
-        return BicycleParams(v0=self.v0, y_max=self.y_max, **extra)
+        return self._params  # type: ignore[attr-defined]
 
     @property
     def road_kwargs(self) -> dict[str, Any]:
         """Generator parameters passed to :func:`roads.make_road` (empty for a file or Road)."""
-        if isinstance(self.road, Road) or self.road_file is not None:
-            return {}
-        if self.road_params is not None:
-            return dict(self.road_params)
-        return dict(ROAD_DEFAULTS.get(self.road, {}))
+        return self.road_source.kwargs
 
     @property
     def road_varies(self) -> bool:
         """True if a new road is drawn at each reset (a random road without ``road_seed``)."""
-        return self.road == "random" and self.road_seed is None and self.road_file is None
+        return self.road_source.varies

@@ -34,8 +34,8 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.f0_bound import standard_a_max
+from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
-from prevlane.envs.config import real_number
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.factory import FILTER_LABELS, check_filter_name, filter_name_of, make_filter
 from prevlane.filter import FilterResult, SafetyFilter
@@ -95,20 +95,14 @@ class SafetyFilterWrapper(gym.Wrapper):
             self._use(filter)
             return
         name = check_filter_name(filter, WRAPPER_FILTERS, " or a prevlane.SafetyFilter")
-        bound = base.u_max if u_max is None else real_number("u_max", u_max)
-        if not 0.0 < bound <= base.u_max * (1.0 + 1e-12):
-            raise ConfigurationError(
-                f"u_max must be in (0, {base.u_max:g}] (rad; at most the environment's bound), "
-                f"got {u_max!r}"
-            )
-        if name == "standard":  # numpy numbers at the value they print as, like the config's
-            a_max = None if a_max is None else real_number("a_max", a_max)
-            f0_max = None if f0_max is None else real_number("f0_max", f0_max)
+        bound = base.u_max if u_max is None else positive_float("u_max", u_max)
         a_max = standard_a_max(name, bound, base.params, a_max=a_max, f0_max=f0_max)
-        self._use(make_filter(
+        safety_filter = make_filter(
             name, base.system, base.y_max, bound, alpha=DEFAULT_GAMMA if alpha is None else alpha,
             period=base.dt, a_max=a_max, solver=solver,
-        ))  # fmt: skip
+        )  # fmt: skip
+        base.check_filter(safety_filter)  # its u_max within the action bound
+        self._use(safety_filter)
 
     def _use(self, safety_filter: SafetyFilter) -> None:
         barrier = safety_filter.barrier

@@ -34,6 +34,15 @@ import numpy as np
 from prevlane._validation import positive_float
 from prevlane.system import LinearSystem
 
+#: Default speed (m/s) of the model and of every lane-keeping run (the experiment, the environment,
+#: the sweeps, the benchmarks): 72 km/h; the paper gives none.
+DEFAULT_V0 = 20.0
+#: Default half-width (m) of the admissible lateral band ``|y| <= y_max``.
+DEFAULT_Y_MAX = 0.6
+#: Default steering bound (rad) of a single lane-keeping run (the environment, ``prevlane render``,
+#: the benchmarks): the middle one of the paper's Fig. 3 bounds.
+DEFAULT_U_MAX = 0.18
+
 
 class LateralState(IntEnum):
     """Indices of the lateral state ``[y, nu, psi, r]``."""
@@ -69,8 +78,8 @@ class BicycleParams:
     b: float = 1.59
     Cf: float = 98800.0
     Cr: float = 133000.0
-    v0: float = 20.0
-    y_max: float = 0.6
+    v0: float = DEFAULT_V0
+    y_max: float = DEFAULT_Y_MAX
 
     def __post_init__(self) -> None:
         for field in fields(self):

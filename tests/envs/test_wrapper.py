@@ -184,5 +184,5 @@ def test_wrapper_numbers() -> None:
     for bad in (True, "0.1"):
         with pytest.raises(ConfigurationError, match="u_max must be a number"):
             penvs.SafetyFilterWrapper(env, "prev", u_max=bad)
-    with pytest.raises(ConfigurationError, match="f0_max must be a number"):
+    with pytest.raises(ConfigurationError, match="f0_max must be a finite number"):
         penvs.SafetyFilterWrapper(env, "standard", f0_max="1000")

@@ -78,16 +78,17 @@ def test_broken_toml_file_names_the_key(tmp_path: Path) -> None:
     [
         ({"plant": "lane-kepping"}, r"plant must be one of .*did you mean 'lane-keeping'"),
         ({**lane(), "grid": {"filters": ["prev", "prevv"]}}, r"unknown filter 'prevv'"),
-        ({**lane(), "grid": {"u_max": [0.1, -0.2]}}, r"grid.u_max must be finite and > 0"),
+        ({**lane(), "grid": {"u_max": [0.1, -0.2]}},
+         r"grid.u_max = \[0.1, -0.2\]: u_max must be > 0, got -0.2"),
         ({**lane(), "grid": {"u_max": [0.1, 0.1]}}, r"twice"),
-        ({**lane(), "grid": {"v0": "fast"}}, r"grid.v0 must be a number"),
+        ({**lane(), "grid": {"v0": "fast"}}, r"grid.v0 must be a finite number"),
         ({**lane(), "road": {"generator": "randm", "seeds": [1]}},
          r"unknown road generator 'randm' \(did you mean 'random'\?\)"),
         ({**lane(), "road": {"generator": "random"}}, r"is random and needs seeds"),
         ({**lane(), "road": {"generator": "arc", "seeds": [1]}}, r"deterministic"),
-        ({**lane(), "road": {"generator": "random", "seeds": [1, -2]}}, r"int >= 0"),
+        ({**lane(), "road": {"generator": "random", "seeds": [1, -2]}}, r"integer >= 0"),
         ({**lane(), "road": {"generator": "random", "seeds": {"start": 0, "count": 0}}},
-         r"count must be an int >= 1"),
+         r"count must be an integer >= 1"),
         ({**lane(), "road": {"files": ["missing.json"]}}, r"missing.json.*No such file"),
         ({**lane(), "road": {"files": ["none/*.json"]}}, r"matches no file"),
         ({**lane(), "road": {"files": ["a.json"], "generator": "arc"}}, r"either generator"),
@@ -254,5 +255,5 @@ def test_numpy_numbers_are_taken_for_floats_and_ints() -> None:
     ))  # fmt: skip
     assert [r.run_id for r in numpy.runs()] == [r.run_id for r in plain.runs()]
     for value in (True, "20", None):
-        with pytest.raises(SpecError, match=r"^grid.v0 must be a number"):
+        with pytest.raises(SpecError, match=r"^grid.v0 must be a finite number"):
             parse_spec(lane(grid={"v0": value}))
