@@ -7,21 +7,27 @@
   :func:`make_composition`, with the filters of :func:`prevlane.factory.make_filter`.
 """
 
-from controllers.compositions import (
+from prevlane.controllers.compositions import (
     COMPOSITIONS,
     Composition,
     UnknownCompositionError,
     check_composition_name,
     make_composition,
 )
-from controllers.f0_bound import (
+from prevlane.controllers.f0_bound import (
     F0_BOUND_CHOICES,
     a_max_from_f0,
     f0_state_bound,
     parse_f0_bound,
     standard_a_max,
 )
-from controllers.lqr import DEFAULT_Q, DEFAULT_R, LaneKeepingLQR, LqrWeights, lane_keeping_lqr
+from prevlane.controllers.lqr import (
+    DEFAULT_Q,
+    DEFAULT_R,
+    LaneKeepingLQR,
+    LqrWeights,
+    lane_keeping_lqr,
+)
 
 __all__ = [
     "COMPOSITIONS",

@@ -31,8 +31,9 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-from controllers.f0_bound import standard_a_max
-from controllers.lqr import LaneKeepingLQR, LqrWeights
+from prevlane.controllers.f0_bound import standard_a_max
+from prevlane.controllers.lqr import LaneKeepingLQR, LqrWeights
+
 from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError

@@ -34,15 +34,15 @@ import time
 from typing import Any
 
 import numpy as np
-
-from experiments.bench_common import (
+from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
     single_threaded_blas,
     target_lines,
 )
-from experiments.straightforward import prevcbf_step
+from prevlane.experiments.straightforward import prevcbf_step
+
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON

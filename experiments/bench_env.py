@@ -28,8 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from experiments.bench_common import (
+from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
@@ -60,7 +59,7 @@ def _make(config: dict[str, Any] | None = None, render: bool = False, wrapper: s
 
 
 def _lqr(env):
-    from controllers.lqr import LaneKeepingLQR
+    from prevlane.controllers.lqr import LaneKeepingLQR
 
     base = env.unwrapped
     legacy = LaneKeepingLQR.from_params(base.params)
@@ -262,7 +261,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m experiments.bench_env`` (the same as ``prevlane bench env``)."""
-    from experiments.cli import main as cli_main
+    from prevlane.experiments.cli import main as cli_main
 
     return cli_main(["bench", "env", *(sys.argv[1:] if argv is None else argv)])
 

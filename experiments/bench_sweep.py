@@ -28,13 +28,14 @@ import tempfile
 import time
 from typing import Any
 
-from experiments.bench_common import (
+from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
     single_threaded_blas,
     target_lines,
 )
+
 from prevlane.plants.bicycle import DEFAULT_U_MAX
 
 #: Targets printed with PASS/FAIL.
@@ -46,7 +47,7 @@ COMMAND_GROUP = "bench"
 
 def bench_spec(roads: int, duration: float):
     """The sweep of (a): ``roads`` random roads x u_max (0.1, 0.18) x (standard, prev)."""
-    from experiments.sweep.spec import parse_spec
+    from prevlane.experiments.sweep.spec import parse_spec
 
     return parse_spec({
         "name": "bench", "plant": "lane-keeping", "duration": duration,
@@ -67,10 +68,9 @@ def throughput_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: 
     """
     import dask
     from distributed import Client, LocalCluster
-
-    from experiments.sweep import TIMING_COLUMNS, read_results, run_sweep
-    from experiments.sweep.runner import LOCAL_CLUSTER_CONFIG
-    from experiments.sweep.worker import clear_cache
+    from prevlane.experiments.sweep import TIMING_COLUMNS, read_results, run_sweep
+    from prevlane.experiments.sweep.runner import LOCAL_CLUSTER_CONFIG
+    from prevlane.experiments.sweep.worker import clear_cache
 
     spec = bench_spec(roads, duration)
     out: dict[str, Any] = {"runs": spec.n_runs, "episode_duration_s": duration,
@@ -138,7 +138,7 @@ def cpu_capacity(processes: int = 2, n: int = 8_000_000) -> float:
 
 def episode_benchmark(repeats: int = 7, u_max: float = DEFAULT_U_MAX) -> dict[str, Any]:
     """(b): one 30 s lane-keeping episode at 100 Hz per filter (median of ``repeats``)."""
-    from experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     experiment = LaneKeepingExperiment(
         road="random", road_seed=0, road_params={"length": 600.0, "design_speed": 14.0},

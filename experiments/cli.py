@@ -34,10 +34,10 @@ from collections.abc import Sequence
 
 #: Modules that register subcommands (see the module docstring).
 COMMAND_MODULES: list[str] = [
-    "experiments.bench_core",
-    "experiments.cmd_exoskeleton",
-    "experiments.bench_env",
-    "experiments.bench_sweep",
+    "prevlane.experiments.bench_core",
+    "prevlane.experiments.cmd_exoskeleton",
+    "prevlane.experiments.bench_env",
+    "prevlane.experiments.bench_sweep",
 ]
 
 #: Command groups: name -> help text.
@@ -48,10 +48,10 @@ GROUPS: dict[str, str] = {
 
 def command_modules() -> list[str]:
     """:data:`COMMAND_MODULES` followed by the discovered ``experiments.cmd_*`` modules."""
-    import experiments
+    import prevlane.experiments as experiments
 
     found = sorted(
-        f"experiments.{info.name}"
+        f"prevlane.experiments.{info.name}"
         for info in pkgutil.iter_modules(experiments.__path__)
         if info.name.startswith("cmd_")
     )
@@ -60,7 +60,7 @@ def command_modules() -> list[str]:
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every registered subcommand."""
-    from experiments.cli_args import HelpFormatter
+    from prevlane.experiments.cli_args import HelpFormatter
 
     parser = argparse.ArgumentParser(
         prog="prevlane",
@@ -103,8 +103,9 @@ class _VersionAction(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         from importlib.metadata import version
 
-        from prevlane.prediction import KERNEL_DESCRIPTION
+        from prevlane.prediction import KERNEL_DESCRIPTION, check_environment
 
+        check_environment()
         print(f"prevlane {version('prevlane')}\nkernel: {KERNEL_DESCRIPTION}")
         parser.exit()
 

@@ -175,8 +175,8 @@ def add_road_arguments(
 ) -> argparse._ArgumentGroup:
     """The ``road`` group (``--road``, ``--seed``, ``--road-param``, ``--road-file``) of the
     lane-keeping commands; returned so that a command can add its own road options."""
-    from roads import ROAD_GENERATORS
-    from roads.defaults import DEFAULT_ROAD
+    from prevlane.roads import ROAD_GENERATORS
+    from prevlane.roads.defaults import DEFAULT_ROAD
 
     road = parser.add_argument_group("road")
     road.add_argument(
@@ -247,7 +247,8 @@ def run_options(args: argparse.Namespace) -> dict[str, object]:
 def add_barrier_arguments(parser: argparse.ArgumentParser) -> None:
     """``--alpha`` and ``--f0-bound``, the barrier settings of the lane-keeping commands (not
     given: the experiment's defaults)."""
-    from controllers.f0_bound import DEFAULT_F0_BOUND
+    from prevlane.controllers.f0_bound import DEFAULT_F0_BOUND
+
     from prevlane.classk import DEFAULT_GAMMA
 
     parser.add_argument("--alpha", type=float, default=None,

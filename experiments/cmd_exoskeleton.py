@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.cli_args import (
+from prevlane.experiments.cli_args import (
     add_float_options,
     add_run_arguments,
     defaults_of,
@@ -18,7 +18,7 @@ from experiments.cli_args import (
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from experiments.exoskeleton import FILTERS, ExoskeletonExperiment
+    from prevlane.experiments.exoskeleton import FILTERS, ExoskeletonExperiment
 
     default = defaults_of(ExoskeletonExperiment)  # what the options left unset (None) become
     parser = subparsers.add_parser(
@@ -50,9 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.exo_figures import figure_interventions, figure_trajectories
-    from experiments.exoskeleton import ExoskeletonExperiment
-    from experiments.tables import exoskeleton_table
+    from prevlane.experiments.exo_figures import figure_interventions, figure_trajectories
+    from prevlane.experiments.exoskeleton import ExoskeletonExperiment
+    from prevlane.experiments.tables import exoskeleton_table
 
     experiment = ExoskeletonExperiment(**run_options(args), **given(
         alpha=args.alpha, dt=args.dt, duration=args.duration,

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.cli_args import (
+from prevlane.experiments.cli_args import (
     add_barrier_arguments,
     add_float_options,
     add_road_arguments,
@@ -27,8 +27,8 @@ from experiments.cli_args import (
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from controllers.lqr import LqrWeights
-    from experiments.lane_keeping import FILTERS, MAX_DURATION, LaneKeepingExperiment
+    from prevlane.controllers.lqr import LqrWeights
+    from prevlane.experiments.lane_keeping import FILTERS, MAX_DURATION, LaneKeepingExperiment
 
     default = defaults_of(LaneKeepingExperiment)  # what the options left unset (None) become
     lqr = LqrWeights()
@@ -110,9 +110,9 @@ def header(experiment) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from controllers.lqr import LqrWeights
-    from experiments.lane_keeping import LaneKeepingExperiment
-    from experiments.tables import lane_keeping_table
+    from prevlane.controllers.lqr import LqrWeights
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.experiments.tables import lane_keeping_table
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
     experiment = LaneKeepingExperiment(**road_options(args), **run_options(args), **given(
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     records, trajectories = run_recorded(experiment, out)
     figures = []
     if not args.no_figures:
-        from experiments.lane_figures import all_figures
+        from prevlane.experiments.lane_figures import all_figures
 
         figures = all_figures(experiment, records, trajectories, out)
     return print_results(records, out, figures, args.json, header(experiment),

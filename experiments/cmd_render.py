@@ -22,7 +22,7 @@ import math
 import sys
 from pathlib import Path
 
-from experiments.cli_args import (
+from prevlane.experiments.cli_args import (
     add_barrier_arguments,
     add_road_arguments,
     given,
@@ -120,8 +120,8 @@ def run(args: argparse.Namespace) -> int:
     :class:`prevlane.errors.ConfigurationError` before anything is simulated (the ``prevlane``
     entry point prints them as one line, exit status 2)."""
     import numpy as np
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
-    from experiments.lane_keeping import LaneKeepingExperiment
     from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
     from prevlane.plants.bicycle import DEFAULT_U_MAX

@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from experiments.cli_args import output_file
+from prevlane.experiments.cli_args import output_file
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -39,8 +39,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.sweep.report import build_report
-    from experiments.sweep.store import read_results
+    from prevlane.experiments.sweep.report import build_report
+    from prevlane.experiments.sweep.store import read_results
+
     from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 
     if not (args.dir / "runs").is_dir():
@@ -51,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     if args.csv is not None:
         output_file(args.csv, "--csv")
     if args.video:
-        from experiments.sweep.report import render_run_videos
+        from prevlane.experiments.sweep.report import render_run_videos
 
         try:
             for path in render_run_videos(args.dir, args.video, fps=args.fps):

@@ -61,14 +61,15 @@ def _error(exc: Exception) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from experiments.sweep.runner import DEFAULT_BATCH_SIZE, plan, run_sweep
-    from experiments.sweep.spec import load_spec
-    from experiments.sweep.store import SweepLockedError
+    from prevlane.experiments.sweep.runner import DEFAULT_BATCH_SIZE, plan, run_sweep
+    from prevlane.experiments.sweep.spec import load_spec
+    from prevlane.experiments.sweep.store import SweepLockedError
+
     from prevlane.errors import ConfigurationError
 
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(message)s"))
-    sweep_log = logging.getLogger("experiments.sweep")
+    sweep_log = logging.getLogger("prevlane.experiments.sweep")
     sweep_log.addHandler(handler)
     sweep_log.setLevel(logging.INFO)
     try:

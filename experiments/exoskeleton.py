@@ -15,9 +15,9 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
+from prevlane.experiments.metrics import empty_metrics, trajectory_metrics
+from prevlane.experiments.records import run_pairs
 
-from experiments.metrics import empty_metrics, trajectory_metrics
-from experiments.records import run_pairs
 from prevlane._validation import bounds, names, nonnegative_float, positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError

@@ -18,9 +18,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from prevlane.roads import Road  # noqa: E402
 
 from prevlane.sim import Trajectory  # noqa: E402
-from roads import Road  # noqa: E402
 
 STYLE = {
     "none": {"color": "0.35", "ls": "-", "lw": 1.4, "label": "LQR alone"},

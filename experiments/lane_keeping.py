@@ -52,12 +52,21 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
+from prevlane.controllers.compositions import Composition, check_composition_name
+from prevlane.controllers.f0_bound import (
+    DEFAULT_F0_BOUND,
+    a_max_from_f0,
+    f0_state_bound,
+    parse_f0_bound,
+)
+from prevlane.controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
+from prevlane.experiments.metrics import empty_metrics, first_time, trajectory_metrics
+from prevlane.experiments.records import run_pairs
+from prevlane.roads import ROAD_GENERATORS, Road, RoadSource
+from prevlane.roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS, drive_time
+from prevlane.roads.generators import takes_seed
+from prevlane.roads.preview import RoadCurvatureSignal
 
-from controllers.compositions import Composition, check_composition_name
-from controllers.f0_bound import DEFAULT_F0_BOUND, a_max_from_f0, f0_state_bound, parse_f0_bound
-from controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
-from experiments.metrics import empty_metrics, first_time, trajectory_metrics
-from experiments.records import run_pairs
 from prevlane._validation import (
     bounds,
     finite_float,
@@ -74,10 +83,6 @@ from prevlane.plants.bicycle import DEFAULT_V0, BicycleParams, LateralState
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
-from roads import ROAD_GENERATORS, Road, RoadSource
-from roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS, drive_time
-from roads.generators import takes_seed
-from roads.preview import RoadCurvatureSignal
 
 __all__ = [
     "DEFAULT_FILTERS",

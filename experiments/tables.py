@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-from experiments.lane_keeping import DEPARTURE_TOL
-from experiments.metrics import SAFE_TOL
+from prevlane.experiments.lane_keeping import DEPARTURE_TOL
+from prevlane.experiments.metrics import SAFE_TOL
+
 from prevlane.filter import INTERVENTION_TOL
 
 Column = tuple[str, str] | tuple[str, str, str]

@@ -90,7 +90,10 @@ try:  # the compiled kernel (setup.py); optional, the pure-Python path below is 
 except ImportError as exc:  # a build without a C compiler (setup.py marks it optional)
     _kernel = None
     _missing = f"prevlane._kernel is not built: {exc}"
-_forced = pure_python_requested()
+try:  # a bad value is reported where it can be one line (the first plan, --version), not here
+    _forced, _environment_error = pure_python_requested(), None
+except ConfigurationError as exc:
+    _forced, _environment_error = False, exc
 if _forced:
     _kernel = None
 #: Why the pure-Python path is used, or None when the compiled kernel is.
@@ -105,6 +108,14 @@ KERNEL = "python" if _kernel is None else "compiled"
 KERNEL_DESCRIPTION = "compiled" if _kernel is not None else f"pure-Python ({KERNEL_REASON})"
 # the pure-Python path is announced at its first use when it was not asked for
 _warn_pending = _missing is not None and not _forced
+
+
+def check_environment() -> None:
+    """Raise :class:`ConfigurationError` if :data:`PURE_PYTHON_VARIABLE` holds a value that is
+    neither a yes nor a no. Importing prevlane never fails on it (a command line could not report
+    it as one line then); the first braking plan and ``prevlane --version`` call this."""
+    if _environment_error is not None:
+        raise ConfigurationError(str(_environment_error))
 
 
 def _warn_missing_kernel() -> None:
@@ -263,6 +274,7 @@ class BrakingPlan:
         self._first_rows = np.vstack([first.rows, first.taylor.reshape(-1, first.rows.shape[1])])
         self._build_response_table()
         self._c_response = self.system.C[0] @ self.response  # c_T at T_s = 0 (q,)
+        check_environment()
         if _kernel is None:
             self._kernel = None
             _warn_missing_kernel()

@@ -9,7 +9,7 @@ numpy/scipy only. A road is a reference line given by a piecewise-linear curvatu
 >>> preview = curvature_preview(road, s_ego=100.0, v0=20.0, grid=PreviewGrid.uniform(2.0, 0.1))
 """
 
-from roads.errors import (
+from prevlane.roads.errors import (
     ProfileError,
     RoadError,
     RoadFileError,
@@ -17,7 +17,7 @@ from roads.errors import (
     UnknownGeneratorError,
     UnknownParameterError,
 )
-from roads.generators import (
+from prevlane.roads.generators import (
     DEFAULT_E_MAX,
     DEFAULT_F_MAX,
     DEFAULT_J_MAX,
@@ -31,11 +31,11 @@ from roads.generators import (
     s_curve,
     straight,
 )
-from roads.geometry import Road
-from roads.io import ROAD_FILE_KEYS, load_road, road_from_dict, road_to_dict, save_road
-from roads.preview import RoadCurvatureSignal, curvature_preview, curvature_preview_values
-from roads.profile import CurvatureProfile
-from roads.source import RoadSource
+from prevlane.roads.geometry import Road
+from prevlane.roads.io import ROAD_FILE_KEYS, load_road, road_from_dict, road_to_dict, save_road
+from prevlane.roads.preview import RoadCurvatureSignal, curvature_preview, curvature_preview_values
+from prevlane.roads.profile import CurvatureProfile
+from prevlane.roads.source import RoadSource
 
 __all__ = [
     "DEFAULT_E_MAX",

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from functools import partial
 
+from prevlane.roads.errors import RoadParameterError
+
 from prevlane import _validation
 from prevlane._validation import _describe as describe
-from roads.errors import RoadParameterError
 
 __all__ = [
     "describe",

@@ -28,12 +28,12 @@ from types import MappingProxyType
 from typing import Any
 
 import numpy as np
+from prevlane.roads._checks import describe, nonnegative_float, number_pair, positive_float
+from prevlane.roads.errors import RoadParameterError, UnknownGeneratorError, UnknownParameterError
+from prevlane.roads.geometry import Road
+from prevlane.roads.profile import CurvatureProfile
 
 from prevlane._validation import did_you_mean, reject_unknown_keys
-from roads._checks import describe, nonnegative_float, number_pair, positive_float
-from roads.errors import RoadParameterError, UnknownGeneratorError, UnknownParameterError
-from roads.geometry import Road
-from roads.profile import CurvatureProfile
 
 __all__ = [
     "DEFAULT_E_MAX",

@@ -27,10 +27,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from roads._checks import finite_float, positive_float, positive_int
-from roads.errors import RoadParameterError
-from roads.profile import CurvatureProfile
+from prevlane.roads._checks import finite_float, positive_float, positive_int
+from prevlane.roads.errors import RoadParameterError
+from prevlane.roads.profile import CurvatureProfile
 
 __all__ = ["MAX_CELL_LENGTH", "MAX_CELL_TURN", "Road"]
 

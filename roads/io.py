@@ -26,12 +26,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from prevlane.roads._checks import describe
+from prevlane.roads.errors import RoadError, RoadFileError
+from prevlane.roads.geometry import Road
+from prevlane.roads.profile import CurvatureProfile
 
 from prevlane._validation import finite_float, reject_unknown_keys
-from roads._checks import describe
-from roads.errors import RoadError, RoadFileError
-from roads.geometry import Road
-from roads.profile import CurvatureProfile
 
 __all__ = ["ROAD_FILE_KEYS", "load_road", "road_from_dict", "road_to_dict", "save_road"]
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+from prevlane.roads._checks import finite_float, nonnegative_float
 
 from prevlane.preview import Preview, PreviewGrid
-from roads._checks import finite_float, nonnegative_float
 
 __all__ = ["RoadCurvatureSignal", "curvature_preview", "curvature_preview_values"]
 

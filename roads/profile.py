@@ -17,9 +17,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from roads._checks import describe
-from roads.errors import ProfileError
+from prevlane.roads._checks import describe
+from prevlane.roads.errors import ProfileError
 
 __all__ = ["CurvatureProfile"]
 

@@ -19,12 +19,13 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from prevlane.roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
+from prevlane.roads.generators import ROAD_GENERATORS, generator_name, make_road, takes_seed
+from prevlane.roads.geometry import Road
+from prevlane.roads.io import load_road
+
 from prevlane._validation import _describe, integer
 from prevlane.errors import ConfigurationError
-from roads.defaults import DEFAULT_ROAD, ROAD_DEFAULTS
-from roads.generators import ROAD_GENERATORS, generator_name, make_road, takes_seed
-from roads.geometry import Road
-from roads.io import load_road
 
 __all__ = ["RoadSource"]
 

@@ -12,8 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from experiments import cli, cli_args
+from prevlane.experiments import cli, cli_args
 
 
 def _core_available() -> bool:
@@ -147,7 +146,7 @@ def _cli(argv: list[str], pure_python: str | None) -> subprocess.CompletedProces
     env = {k: v for k, v in os.environ.items() if k != "PREVLANE_PURE_PYTHON"}
     if pure_python is not None:
         env["PREVLANE_PURE_PYTHON"] = pure_python
-    return subprocess.run([sys.executable, "-m", "experiments.cli", *argv], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "prevlane.experiments.cli", *argv], capture_output=True,
                           text=True, env=env, timeout=120)  # fmt: skip
 
 

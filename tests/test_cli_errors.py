@@ -13,8 +13,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
-
-from experiments import cli
+from prevlane.experiments import cli
 
 
 def _one_error_line(err: str, prog: str) -> str:
@@ -108,7 +107,7 @@ PLUGIN = '''
 import argparse
 
 from prevlane.errors import ConfigurationError
-from roads.errors import RoadParameterError
+from prevlane.roads.errors import RoadParameterError
 
 
 def add_parser(subparsers):

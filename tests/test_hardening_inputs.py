@@ -12,12 +12,13 @@ import json
 
 import numpy as np
 import pytest
+from prevlane.controllers.compositions import make_composition
+from prevlane.controllers.f0_bound import f0_state_bound, parse_f0_bound
+from prevlane.controllers.lqr import LqrWeights
+from prevlane.experiments.exoskeleton import ExoskeletonExperiment
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+from prevlane.roads import make_road, road_from_dict
 
-from controllers.compositions import make_composition
-from controllers.f0_bound import f0_state_bound, parse_f0_bound
-from controllers.lqr import LqrWeights
-from experiments.exoskeleton import ExoskeletonExperiment
-from experiments.lane_keeping import LaneKeepingExperiment
 from prevlane import PreviewCBF, PreviewGrid
 from prevlane.classk import LinearClassK, as_class_k
 from prevlane.errors import ConfigurationError
@@ -27,7 +28,6 @@ from prevlane.sampled import SampledPreviewCBF
 from prevlane.schedule import PreviewSchedule
 from prevlane.signals import as_signal
 from prevlane.sim import SimulationConfig, simulate
-from roads import make_road, road_from_dict
 
 NUMBER_TYPES = (int, float, np.int64, np.int32, np.uint16, np.float16, np.float32, np.float64)
 NOT_NUMBERS = (True, np.bool_(True), 10 + 0j, np.complex128(10), "10")
@@ -161,7 +161,7 @@ def test_numpy_parameters_give_json_ready_records():
 def test_exoskeleton_records_have_the_same_keys_and_the_table_a_legend():
     """At u_max = 1 N m the standard CBF has no authority (not simulated); every record still has
     every key, and the table says why."""
-    from experiments.tables import exoskeleton_table
+    from prevlane.experiments.tables import exoskeleton_table
 
     experiment = ExoskeletonExperiment(u_max_values=(1.0, 1.5), duration=2.0, dt=2e-3)
     records, _ = experiment.run()

@@ -7,10 +7,10 @@ import warnings
 
 import numpy as np
 import pytest
+from prevlane.experiments.lane_keeping import BeyondInputBoundWarning
+from prevlane.experiments.sweep.spec import parse_spec
+from prevlane.experiments.sweep.worker import build_experiment
 
-from experiments.lane_keeping import BeyondInputBoundWarning
-from experiments.sweep.spec import parse_spec
-from experiments.sweep.worker import build_experiment
 from prevlane import sim
 from prevlane.errors import ConfigurationError
 from prevlane.sim import SimulationConfig

@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from prevlane.controllers.lqr import LqrWeights
+from prevlane.experiments import cli
+from prevlane.experiments.exoskeleton import ExoskeletonExperiment
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+from prevlane.experiments.sweep.spec import parse_spec
+from prevlane.roads import CurvatureProfile, Road, RoadParameterError, RoadSource, make_road
 
-from controllers.lqr import LqrWeights
-from experiments import cli
-from experiments.exoskeleton import ExoskeletonExperiment
-from experiments.lane_keeping import LaneKeepingExperiment
-from experiments.sweep.spec import parse_spec
 from prevlane import _validation
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
@@ -23,7 +24,6 @@ from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.sim import DEFAULT_DT, SimulationConfig
 from prevlane.standard import StandardCBF
-from roads import CurvatureProfile, Road, RoadParameterError, RoadSource, make_road
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("prevlane", "roads", "controllers", "experiments")

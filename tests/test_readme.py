@@ -26,7 +26,7 @@ def test_ci_runs_the_readme_test_command():
 
 
 def test_readme_commands_exist():
-    from experiments.cli import build_parser
+    from prevlane.experiments.cli import build_parser
 
     choices = build_parser()._subparsers._group_actions[0].choices
     code = re.findall(r"```sh\n(.*?)```", README, flags=re.S) + re.findall(r"`([^`\n]+)`", README)

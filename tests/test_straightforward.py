@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.experiments.straightforward import prevcbf_step
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from experiments.straightforward import prevcbf_step
 from prevlane.plants import exoskeleton as exo
 
 P = exo.ExoskeletonParams()

@@ -10,8 +10,8 @@
 Command line: ``prevlane sweep SPEC --out DIR`` and ``prevlane report DIR``.
 """
 
-from experiments.sweep.runner import SweepResult, make_batches, run_sweep
-from experiments.sweep.spec import (
+from prevlane.experiments.sweep.runner import SweepResult, make_batches, run_sweep
+from prevlane.experiments.sweep.spec import (
     Run,
     SpecError,
     SweepSpec,
@@ -20,8 +20,8 @@ from experiments.sweep.spec import (
     parse_spec,
     run_id_of,
 )
-from experiments.sweep.store import ResultStore, read_results, read_status
-from experiments.sweep.worker import TIMING_COLUMNS
+from prevlane.experiments.sweep.store import ResultStore, read_results, read_status
+from prevlane.experiments.sweep.worker import TIMING_COLUMNS
 
 __all__ = [
     "TIMING_COLUMNS",

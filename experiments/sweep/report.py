@@ -32,8 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from experiments.sweep.store import read_results
+from prevlane.experiments.sweep.store import read_results
 
 __all__ = ["CONDITION_COLUMNS", "MAX_PANELS", "Report", "build_report", "summary_table"]
 
@@ -388,10 +387,10 @@ def render_run_videos(out_dir: str | Path, run_ids: Sequence[str], *, fps: float
     """
     import argparse
 
-    from experiments.sweep.worker import build_experiment, run_from_row
+    from prevlane.experiments.sweep.worker import build_experiment, run_from_row
 
     try:
-        from experiments.cmd_render import render_videos
+        from prevlane.experiments.cmd_render import render_videos
     except ImportError as exc:  # pragma: no cover - depends on the installation
         raise RuntimeError(f"prevlane render is not available: {exc}") from None
     out = Path(out_dir)

@@ -39,15 +39,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from experiments.sweep.spec import Run, SweepSpec
-from experiments.sweep.store import ResultStore, read_status
-from experiments.sweep.worker import (
+from prevlane.experiments.sweep.spec import Run, SweepSpec
+from prevlane.experiments.sweep.store import ResultStore, read_status
+from prevlane.experiments.sweep.worker import (
     execute_batch,
     execute_run,
     exit_with_parent,
     one_blas_thread,
     parameter_columns,
 )
+
 from prevlane.errors import ConfigurationError
 
 __all__ = ["DEFAULT_BATCH_SIZE", "SweepResult", "make_batches", "run_sweep"]
@@ -67,7 +68,7 @@ LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.memory.monitor-interval": "1s",
 }
 #: Modules imported by the fork server of the process pool (see :class:`_Pool`).
-POOL_PRELOAD = ("experiments.sweep.worker", "experiments.lane_keeping", "experiments.exoskeleton")
+POOL_PRELOAD = ("prevlane.experiments.sweep.worker", "prevlane.experiments.lane_keeping", "prevlane.experiments.exoskeleton")
 #: Part files written before they are merged into one during a sweep.
 COMPACT_EVERY = 256
 
@@ -188,7 +189,7 @@ class _Pool(AbstractContextManager):
                                         initializer=exit_with_parent)  # fmt: skip
 
     def start(self) -> None:
-        from experiments.sweep.worker import warm_up
+        from prevlane.experiments.sweep.worker import warm_up
 
         for future in [self.pool.submit(warm_up) for _ in range(self.workers)]:
             future.result()
@@ -236,7 +237,7 @@ class _Dask(AbstractContextManager):
 
     def start(self) -> None:
         """Import the plant modules on every worker (fails early if they cannot)."""
-        from experiments.sweep.worker import warm_up
+        from prevlane.experiments.sweep.worker import warm_up
 
         self.client.run(warm_up)
         self.n_workers = max(1, sum(self.client.nthreads().values()))

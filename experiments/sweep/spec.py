@@ -64,9 +64,10 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
+from prevlane.roads.defaults import DEFAULT_ROAD
+
 from prevlane._validation import did_you_mean, finite_float, integer, reject_unknown_keys
 from prevlane.errors import ConfigurationError, UnknownKeyError
-from roads.defaults import DEFAULT_ROAD
 
 __all__ = [
     "PLANTS",
@@ -352,11 +353,11 @@ def parse_spec(
         raise SpecError(f"description must be a string, got {description!r}")
 
     if plant == "lane-keeping":
-        from experiments.lane_keeping import FILTERS
-        from experiments.lane_keeping import LaneKeepingExperiment as Experiment
+        from prevlane.experiments.lane_keeping import FILTERS
+        from prevlane.experiments.lane_keeping import LaneKeepingExperiment as Experiment
     else:
-        from experiments.exoskeleton import FILTERS
-        from experiments.exoskeleton import ExoskeletonExperiment as Experiment
+        from prevlane.experiments.exoskeleton import FILTERS
+        from prevlane.experiments.exoskeleton import ExoskeletonExperiment as Experiment
     from prevlane.factory import check_filter_name
 
     # the experiment's defaults, filled in so that a default written out gives the same run
@@ -415,8 +416,8 @@ def parse_spec(
 
 
 def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTable:
-    from roads import ROAD_GENERATORS, UnknownGeneratorError
-    from roads.generators import generator_name
+    from prevlane.roads import ROAD_GENERATORS, UnknownGeneratorError
+    from prevlane.roads.generators import generator_name
 
     _check_keys(where, table, ROAD_KEYS)
     if ("files" in table) == ("generator" in table):
@@ -506,8 +507,8 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
     """Plant options with defaults filled in (so the run id ignores how they were written)."""
     _check_keys(where, table, OPTION_KEYS[plant])
     if plant == "lane-keeping":
-        from controllers.f0_bound import DEFAULT_F0_BOUND, parse_f0_bound
-        from controllers.lqr import LqrWeights
+        from prevlane.controllers.f0_bound import DEFAULT_F0_BOUND, parse_f0_bound
+        from prevlane.controllers.lqr import LqrWeights
 
         try:
             f0_bound = parse_f0_bound(table.get("f0_bound", DEFAULT_F0_BOUND))
@@ -541,7 +542,7 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
 def _check_runs(spec: SweepSpec) -> None:
     """Build (not run) the experiment of every group of runs, as the workers will; a parameter
     the experiment rejects raises :class:`SpecError` naming its TOML key(s)."""
-    from experiments.sweep.worker import build_experiment
+    from prevlane.experiments.sweep.worker import build_experiment
 
     for k, i, group in spec.groups():
         try:
@@ -572,7 +573,7 @@ def _located(spec: SweepSpec, k: int, i: int | None, group: list[Run],
     (:class:`roads.RoadError`) names the road too. A message that names none of them gets every
     parameter of the group.
     """
-    from roads.errors import RoadError
+    from prevlane.roads.errors import RoadError
 
     p = group[0].params
     road: dict[str, str] = {}

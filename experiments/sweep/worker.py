@@ -25,7 +25,8 @@ from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from experiments.sweep.spec import Run
+from prevlane.experiments.sweep.spec import Run
+
 from prevlane.errors import PrevlaneRuntimeError
 
 __all__ = [
@@ -153,7 +154,7 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
     u_max_values = tuple(dict.fromkeys(r.params["u_max"] for r in runs))
     filters = tuple(dict.fromkeys(r.params["filter"] for r in runs))
     if p["plant"] == "lane-keeping":
-        from experiments.lane_keeping import LaneKeepingExperiment
+        from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
         data: dict[str, Any] = {
             "v0": p["v0"], "u_max_values": u_max_values, "filters": filters,
@@ -170,7 +171,8 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
             data.update(road=p["road"], road_seed=p["road_seed"], road_params=p["road_params"])
         return LaneKeepingExperiment.from_dict(data)
     if p["plant"] == "exoskeleton":
-        from experiments.exoskeleton import ExoskeletonExperiment
+        from prevlane.experiments.exoskeleton import ExoskeletonExperiment
+
         from prevlane.plants.exoskeleton import TAU_AMPLITUDE
 
         return ExoskeletonExperiment(
@@ -266,7 +268,7 @@ def exit_with_parent() -> None:
 
 def warm_up() -> str:
     """Import the plant modules (a few seconds for python-control); returns the worker name."""
-    import experiments.exoskeleton  # noqa: F401
-    import experiments.lane_keeping  # noqa: F401
+    import prevlane.experiments.exoskeleton  # noqa: F401
+    import prevlane.experiments.lane_keeping  # noqa: F401
 
     return _worker_name()

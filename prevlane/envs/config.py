@@ -66,9 +66,9 @@ from prevlane._validation import (
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX, BicycleParams
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
+from prevlane.roads import Road, RoadSource
+from prevlane.roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS
 from prevlane.sim import DEFAULT_DT, SimulationConfig
-from roads import Road, RoadSource
-from roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS
 
 __all__ = ["DEFAULT_ROAD", "MAX_DURATION", "ROAD_DEFAULTS", "LaneKeepingConfig"]
 

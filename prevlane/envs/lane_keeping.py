@@ -85,9 +85,9 @@ from prevlane.filter import SafetyFilter
 from prevlane.loop import ClosedLoop, check_filter_period
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
+from prevlane.roads import Road, RoadCurvatureSignal, load_road, make_road
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
-from roads import Road, RoadCurvatureSignal, load_road, make_road
 
 __all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
 

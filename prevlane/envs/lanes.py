@@ -30,7 +30,7 @@ from highway_env.road.road import RoadNetwork
 from highway_env.utils import get_class_path
 
 from prevlane.errors import ConfigurationError
-from roads import Road, road_from_dict, road_to_dict
+from prevlane.roads import Road, road_from_dict, road_to_dict
 
 __all__ = [
     "END",

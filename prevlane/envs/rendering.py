@@ -36,7 +36,7 @@ from highway_env.road.graphics import WorldSurface
 from highway_env.vehicle.graphics import VehicleGraphics
 
 from prevlane.errors import ConfigurationError
-from roads import Road
+from prevlane.roads import Road
 
 if TYPE_CHECKING:
     from prevlane.envs.lane_keeping import SceneState

@@ -33,9 +33,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from controllers.f0_bound import standard_a_max
 from prevlane._validation import positive_float
 from prevlane.classk import DEFAULT_GAMMA
+from prevlane.controllers.f0_bound import standard_a_max
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.factory import FILTER_LABELS, check_filter_name, filter_name_of, make_filter
 from prevlane.filter import FilterResult, SafetyFilter

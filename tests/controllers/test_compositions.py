@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from controllers import (
+from prevlane.controllers import (
     COMPOSITIONS,
     F0_BOUND_CHOICES,
     UnknownCompositionError,
@@ -14,6 +13,7 @@ from controllers import (
     make_composition,
     parse_f0_bound,
 )
+
 from prevlane import PreviewCBF, StandardCBF
 from prevlane.errors import ConfigurationError
 from prevlane.plants import exoskeleton as exo

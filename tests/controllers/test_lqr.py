@@ -9,8 +9,14 @@ import pytest
 import scipy.linalg
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.controllers.lqr import (
+    DEFAULT_Q,
+    DEFAULT_R,
+    LaneKeepingLQR,
+    LqrWeights,
+    lane_keeping_lqr,
+)
 
-from controllers.lqr import DEFAULT_Q, DEFAULT_R, LaneKeepingLQR, LqrWeights, lane_keeping_lqr
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import BicycleParams
 from prevlane.preview import Preview, PreviewGrid

@@ -17,9 +17,20 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 FORBIDDEN = ("gymnasium", "highway_env", "pygame")
 
+#: The layers (docs/architecture.md), lowest first; a module may import only from its own layer
+#: and the layers before it. All but the core are subpackages of prevlane.
+LAYERS = ("prevlane core", "prevlane.roads", "prevlane.controllers", "prevlane.envs",
+          "prevlane.experiments")  # fmt: skip
+
+
+def _layer_of(module: str) -> str:
+    parts = module.split(".")
+    return ".".join(parts[:2]) if len(parts) > 1 and ".".join(parts[:2]) in LAYERS else LAYERS[0]
+
+
 def _core_modules() -> list[str]:
-    """Every module of the ``prevlane`` package outside ``prevlane.envs`` (found, not listed,
-    so that a new core module is checked too)."""
+    """Every module of the ``prevlane`` core (found, not listed, so that a new core module is
+    checked too)."""
     import pkgutil
 
     import prevlane
@@ -27,7 +38,7 @@ def _core_modules() -> list[str]:
     names = ["prevlane"] + [
         info.name for info in pkgutil.walk_packages(prevlane.__path__, "prevlane.")
     ]
-    return sorted(n for n in names if n != "prevlane.envs" and not n.startswith("prevlane.envs."))
+    return sorted(n for n in names if _layer_of(n) == LAYERS[0])
 
 
 CORE_MODULES = _core_modules()
@@ -66,16 +77,11 @@ def test_plants_do_not_import_gui_or_gym_packages(module: str) -> None:
     assert [name for name in FORBIDDEN if name in result["tops"]] == []
 
 
-#: The layers (docs/architecture.md), lowest first; a module may import only from its own layer
-#: and the layers before it.
-LAYERS = ("prevlane core", "roads", "controllers", "prevlane.envs", "experiments")
-
-
 def _layer_modules(layer: str) -> list[str]:
     import importlib
     import pkgutil
 
-    if layer == "prevlane core":
+    if layer == LAYERS[0]:
         return CORE_MODULES
     package = importlib.import_module(layer)
     return [layer] + [info.name for info in pkgutil.walk_packages(package.__path__, layer + ".")]
@@ -86,11 +92,5 @@ def test_layers_import_only_downwards(index: int) -> None:
     """Importing a layer loads none of the layers above it."""
     layer = LAYERS[index]
     result = _imported_after(_layer_modules(layer))
-    above = set(LAYERS[index + 1 :])
-    loaded = [m for m in result["prevlane"] if m.split(".")[:2] == ["prevlane", "envs"]]
-    leaked = sorted(
-        ({"prevlane.envs"} & above if loaded else set())
-        | {top for top in ("roads", "controllers", "experiments") if top in above}
-        & set(result["tops"])
-    )
+    leaked = sorted({_layer_of(m) for m in result["prevlane"]} & set(LAYERS[index + 1 :]))
     assert leaked == [], f"{layer} imports the layer(s) above it: {leaked}"

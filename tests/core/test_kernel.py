@@ -84,7 +84,15 @@ def test_pure_python_variable(value: str | None, kernel: str) -> None:
 
 
 def test_pure_python_variable_rejects_other_values() -> None:
-    proc = _python("import prevlane", "maybe")
+    """Importing prevlane works (a command line reports the value as one line); the first
+    braking plan refuses it."""
+    assert _python("import prevlane", "maybe").returncode == 0
+    proc = _python(
+        "import prevlane; from prevlane.plants import exoskeleton as exo\n"
+        "prevlane.PreviewCBF(exo.joint_system(), 0.2, 1.1).evaluate([0.0, 0.1], prevlane.Preview("
+        "prevlane.PreviewGrid.uniform(1.0, 0.1), [0.0] * 11))",
+        "maybe",
+    )
     assert proc.returncode != 0
     last = proc.stderr.strip().splitlines()[-1]
     assert "PREVLANE_PURE_PYTHON" in last and "'maybe'" in last, proc.stderr
@@ -98,7 +106,7 @@ import sys, warnings
 sys.modules["prevlane._kernel"] = None  # makes `from prevlane import _kernel` raise ImportError
 warnings.simplefilter("always")
 with warnings.catch_warnings(record=True) as at_import:
-    from experiments.cli import build_parser
+    from prevlane.experiments.cli import build_parser
     build_parser()
     import numpy as np
     from prevlane import LinearSystem, PreviewGrid, prediction
@@ -214,7 +222,8 @@ def test_kernel_matches_python_on_random_systems(
 
 @compiled
 def test_kernel_matches_python_on_the_lane_keeping_benchmark_cases() -> None:
-    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane.experiments.bench_core import DT, HORIZON, make_cases
+
     from prevlane.plants import bicycle
 
     cases = make_cases(400, seed=3)
@@ -461,7 +470,8 @@ def test_sampled_kernel_matches_python(period: float) -> None:
     """Lane keeping near the edges with curves entering the preview; a period on the preview
     grid (0.01 s) and one between its samples (0.015 s: the shifted preview starts with an
     interpolated sample)."""
-    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane.experiments.bench_core import DT, HORIZON, make_cases
+
     from prevlane.plants import bicycle
 
     cases = make_cases(300, seed=8)
@@ -507,7 +517,8 @@ def test_threads_sharing_plans_get_the_sequential_results() -> None:
     thread gives."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from experiments.bench_core import DT, HORIZON, make_cases
+    from prevlane.experiments.bench_core import DT, HORIZON, make_cases
+
     from prevlane import SafetyFilter
     from prevlane.plants import bicycle
 

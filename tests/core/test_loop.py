@@ -179,8 +179,9 @@ def test_input_bound_defaults_to_the_filters_then_to_none():
 def test_env_steps_are_the_loops_steps():
     """The environment's state after each action is, bit for bit, that of a ClosedLoop on the
     environment's model and yaw-rate schedule given the same actions."""
+    from prevlane.roads import RoadCurvatureSignal
+
     import prevlane.envs as penvs
-    from roads import RoadCurvatureSignal
 
     env = penvs.LaneKeepingEnv(config={"duration": 1.0, "u_max": 0.05})
     env.reset(seed=0, options={"initial_state": [0.3, 0.0, 0.01, 0.0]})

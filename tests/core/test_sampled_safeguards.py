@@ -55,7 +55,7 @@ def test_reliability_sweep_case_b1_ok_inputs_meet_their_condition():
     bound, a Newton step landed past the boundary of a non-concave ``H_up``; the tangent row then
     admitted an input with ``H_up`` 9.4e-9 m below its target, reported ``ok``, and ``h`` went
     negative before the first flag."""
-    from experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     exp = LaneKeepingExperiment(
         road="arc",

@@ -144,7 +144,7 @@ def test_a_barrier_passed_as_the_filter_is_named():
 
 def test_default_control_period_is_the_experiments():
     """One default dt, 10 ms, for the library and the lane-keeping experiment."""
-    from experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     assert DEFAULT_DT == 0.01
     assert SimulationConfig().dt == DEFAULT_DT

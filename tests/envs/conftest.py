@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 import pytest
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
 import prevlane.envs  # noqa: F401  (registers prevlane/LaneKeeping-v0)
-from experiments.lane_keeping import LaneKeepingExperiment
 
 
 @pytest.fixture(scope="session")

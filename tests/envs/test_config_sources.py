@@ -8,15 +8,15 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+from prevlane.roads import RoadSource
 
 import prevlane.envs as penvs
-from experiments.lane_keeping import LaneKeepingExperiment
 from prevlane.envs.config import LaneKeepingConfig
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX, BicycleParams
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.sim import DEFAULT_DT, SimulationConfig
-from roads import RoadSource
 
 
 def _message(build) -> str:

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
+from prevlane.controllers.compositions import COMPOSITIONS
+from prevlane.experiments.lane_keeping import ROAD_DEFAULTS as EXPERIMENT_ROAD_DEFAULTS
 
 import prevlane.envs as penvs
-from controllers.compositions import COMPOSITIONS
-from experiments.lane_keeping import ROAD_DEFAULTS as EXPERIMENT_ROAD_DEFAULTS
 from prevlane.envs.config import ROAD_DEFAULTS, LaneKeepingConfig
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, UnknownKeyError
 from prevlane.plants.bicycle import LateralState
@@ -139,7 +139,7 @@ def test_road_defaults_match_the_experiment() -> None:
         k: dict(v) for k, v in EXPERIMENT_ROAD_DEFAULTS.items()
     }
     env = penvs.LaneKeepingEnv()
-    from experiments.lane_keeping import LaneKeepingExperiment
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     assert env.road_geometry == LaneKeepingExperiment().road_geometry
     assert env.n_steps == LaneKeepingExperiment().config().n_steps
@@ -353,7 +353,7 @@ def test_bad_road_parameters_are_reported() -> None:
 
 
 def test_road_file(tmp_path) -> None:
-    from roads import arc, save_road
+    from prevlane.roads import arc, save_road
 
     path = save_road(
         arc(radius=60.0, angle=1.0, transition_length=20.0, lead_in=20.0), tmp_path / "r.json"

@@ -9,6 +9,7 @@ import pytest
 from highway_env.road.lane import lane_from_config
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.roads import CurvatureProfile, Road, make_road
 
 from prevlane.envs.lanes import (
     END,
@@ -19,7 +20,6 @@ from prevlane.envs.lanes import (
     road_network,
     to_world,
 )
-from roads import CurvatureProfile, Road, make_road
 
 S_CURVE = make_road("s-curve", radius=80.0, angle=1.0, transition_length=40.0, lead_in=40.0,
                     lead_out=100.0, n_lanes=3)  # fmt: skip

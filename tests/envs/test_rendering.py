@@ -14,10 +14,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from prevlane.roads import make_road
 
 import prevlane.envs as penvs
 from prevlane.envs import rendering
-from roads import make_road
 
 REPO = Path(__file__).resolve().parents[2]
 ROAD_COLOURS = {rendering.ASPHALT, rendering.PREVIEW, rendering.PREVIEW_TICK, rendering.MARKING,
@@ -184,7 +184,7 @@ def test_both_branches_of_a_hairpin_are_drawn() -> None:
     the plane is drawn too (highway-env's stock lane drawing can drop one of them)."""
     import math
 
-    from roads import CurvatureProfile, Road
+    from prevlane.roads import CurvatureProfile, Road
 
     radius, straight = 12.0, 60.0
     arc = math.pi * radius - 8.0

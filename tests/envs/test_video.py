@@ -10,9 +10,9 @@ import imageio.v3 as iio
 import imageio_ffmpeg
 import numpy as np
 import pytest
+from prevlane.experiments import bench_env, cli
 
 import prevlane.envs as penvs
-from experiments import bench_env, cli
 from prevlane.envs.video import Panel, VideoWriter, record
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 
@@ -165,8 +165,8 @@ def test_bench_env_small(capsys) -> None:
 
 
 @pytest.mark.skipif(
-    "experiments.bench_env" not in cli.command_modules(),
-    reason="experiments.bench_env is not listed in experiments.cli.COMMAND_MODULES yet",
+    "prevlane.experiments.bench_env" not in cli.command_modules(),
+    reason="prevlane.experiments.bench_env is not listed in experiments.cli.COMMAND_MODULES yet",
 )
 def test_bench_env_is_a_bench_subcommand(capsys) -> None:
     assert cli.main(["bench"]) == 2

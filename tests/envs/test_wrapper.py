@@ -9,9 +9,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from prevlane.controllers.compositions import make_composition
 
 import prevlane.envs as penvs
-from controllers.compositions import make_composition
 from prevlane import INTERVENTION_TOL, PreviewCBF, SafetyFilter
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import lateral_system

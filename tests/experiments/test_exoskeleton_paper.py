@@ -8,11 +8,11 @@ import math
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from prevlane.experiments.cli import main
+from prevlane.experiments.exoskeleton import PAPER_U_MAX, ExoskeletonExperiment
+from prevlane.experiments.metrics import METRIC_NAMES
 from scipy.integrate import solve_ivp
 
-from experiments.cli import main
-from experiments.exoskeleton import PAPER_U_MAX, ExoskeletonExperiment
-from experiments.metrics import METRIC_NAMES
 from prevlane.errors import ConfigurationError
 from prevlane.plants import exoskeleton as exo
 

@@ -14,11 +14,9 @@ import warnings
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
-from scipy.integrate import solve_ivp
-
-from controllers.lqr import LqrWeights
-from experiments.cli import main
-from experiments.lane_keeping import (
+from prevlane.controllers.lqr import LqrWeights
+from prevlane.experiments.cli import main
+from prevlane.experiments.lane_keeping import (
     DEFAULT_ROAD,
     FILTERS,
     PAPER_U_MAX,
@@ -28,12 +26,14 @@ from experiments.lane_keeping import (
     LaneKeepingExperiment,
     steady_state_on_curve,
 )
-from experiments.metrics import METRIC_NAMES
-from experiments.tables import LANE_KEEPING_COLUMNS, lane_keeping_table
+from prevlane.experiments.metrics import METRIC_NAMES
+from prevlane.experiments.tables import LANE_KEEPING_COLUMNS, lane_keeping_table
+from prevlane.roads import RoadError, RoadFileError, arc, save_road
+from scipy.integrate import solve_ivp
+
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import BicycleParams, LateralState, lateral_system
 from prevlane.sim import SimulationConfig, simulate
-from roads import RoadError, RoadFileError, arc, save_road
 
 Y_MAX = 0.6
 TOL = 1e-4

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from prevlane.experiments.metrics import METRIC_NAMES, trajectory_metrics
 
-from experiments.metrics import METRIC_NAMES, trajectory_metrics
 from prevlane.sim import Trajectory
 
 

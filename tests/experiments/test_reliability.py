@@ -15,8 +15,8 @@ import warnings
 
 import numpy as np
 import pytest
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
-from experiments.lane_keeping import LaneKeepingExperiment
 from prevlane import Preview
 from prevlane.sim import ExactStepper
 

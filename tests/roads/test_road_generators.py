@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from roads import (
+from prevlane.roads import (
     ROAD_GENERATORS,
     Road,
     RoadError,

@@ -9,10 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.roads import CurvatureProfile, Road, RoadParameterError, random_road, s_curve
 from scipy.integrate import solve_ivp
 from scipy.special import fresnel
-
-from roads import CurvatureProfile, Road, RoadParameterError, random_road, s_curve
 
 
 def _circle(kappa, s, lateral, x0, y0, h0):

@@ -6,8 +6,7 @@ import json
 
 import numpy as np
 import pytest
-
-from roads import (
+from prevlane.roads import (
     ROAD_FILE_KEYS,
     CurvatureProfile,
     Road,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-import roads
+import prevlane.roads as roads
 
 
 def test_public_api_is_exported():

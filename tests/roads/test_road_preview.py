@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.roads import RoadParameterError, arc, curvature_preview, curvature_preview_values
 
 from prevlane.preview import Preview, PreviewGrid
-from roads import RoadParameterError, arc, curvature_preview, curvature_preview_values
 
 RADIUS, LT, LEAD_IN, ARC_LEN = 100.0, 40.0, 50.0, 80.0
 ROAD = arc(RADIUS, length=2 * LT + ARC_LEN, transition_length=LT, lead_in=LEAD_IN, lead_out=70.0)

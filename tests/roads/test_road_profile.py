@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from prevlane.roads import CurvatureProfile, ProfileError, RoadError
 from scipy.integrate import quad
-
-from roads import CurvatureProfile, ProfileError, RoadError
 
 # kappa: 0 -> 0.1 (clothoid), 0.1 (arc), 0.1 -> -0.05 (clothoid)
 KNOTS = [0.0, 10.0, 30.0, 40.0]

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
-from experiments.sweep import TIMING_COLUMNS, SweepSpec, load_spec, read_results
+from prevlane.experiments.sweep import TIMING_COLUMNS, SweepSpec, load_spec, read_results
 
 #: 2 random roads x 2 input bounds x 2 filters, 5 s each (8 runs, about a second in process).
 #: At u_max = 0.08 the standard CBF has no authority on these roads (a_max <= 0): its runs are
@@ -41,8 +40,8 @@ def load_with_missing_road(folder: Path) -> tuple[SweepSpec, Path]:
     read it): ``(spec, road file)``. A spec is checked whole when it loads, so a run can only
     fail afterwards, for a reason like this one. The experiments cached in this process are
     cleared (one of an earlier test may hold the same road)."""
-    from experiments.sweep.worker import clear_cache
-    from roads import make_road, save_road
+    from prevlane.experiments.sweep.worker import clear_cache
+    from prevlane.roads import make_road, save_road
 
     road = folder / "missing.json"
     save_road(make_road("arc", radius=100.0, angle=0.5), road)

@@ -16,10 +16,9 @@ from pathlib import Path
 import pandas as pd
 import psutil
 import pytest
-
-from experiments import cli
-from experiments.sweep import load_spec, read_results, run_sweep
-from experiments.sweep.store import STOP_AT_ENV
+from prevlane.experiments import cli
+from prevlane.experiments.sweep import load_spec, read_results, run_sweep
+from prevlane.experiments.sweep.store import STOP_AT_ENV
 
 from .conftest import comparable, write_spec
 
@@ -57,7 +56,7 @@ def tmp_files(out: Path) -> list[Path]:
 
 
 def sweep_command(spec_path: Path, out: Path, *options: str) -> list[str]:
-    return [sys.executable, "-m", "experiments.cli", "sweep", str(spec_path), "--out", str(out),
+    return [sys.executable, "-m", "prevlane.experiments.cli", "sweep", str(spec_path), "--out", str(out),
             "--no-progress", *options]  # fmt: skip
 
 
@@ -134,8 +133,8 @@ def resume(command: list[str]) -> str:
 #: A driver that holds the lock of ``sys.argv[1]``, starts the sweep's process pool and waits.
 POOL_DRIVER = """
 import os, sys, time
-from experiments.sweep.runner import _Pool
-from experiments.sweep.store import ResultStore
+from prevlane.experiments.sweep.runner import _Pool
+from prevlane.experiments.sweep.store import ResultStore
 store = ResultStore(sys.argv[1])
 store.lock()
 pool = _Pool(2)
@@ -145,7 +144,7 @@ time.sleep(600)
 
 
 def test_pool_workers_end_with_their_driver(tmp_path: Path) -> None:
-    from experiments.sweep.store import ResultStore, SweepLockedError
+    from prevlane.experiments.sweep.store import ResultStore, SweepLockedError
 
     out = tmp_path / "out"
     holders: list[int] = []

@@ -7,9 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-
-from experiments import cli
-from experiments.sweep import load_spec, read_results, run_sweep
+from prevlane.experiments import cli
+from prevlane.experiments.sweep import load_spec, read_results, run_sweep
 
 from .conftest import SMALL_SPEC, load_with_missing_road, write_spec
 

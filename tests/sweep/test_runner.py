@@ -7,10 +7,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
-from experiments import cli
-from experiments.sweep import load_spec, make_batches, read_results, run_sweep
-from experiments.sweep.worker import clear_cache
+from prevlane.experiments import cli
+from prevlane.experiments.sweep import load_spec, make_batches, read_results, run_sweep
+from prevlane.experiments.sweep.worker import clear_cache
 
 from .conftest import SMALL_SPEC, comparable, load_with_missing_road, write_spec
 
@@ -94,7 +93,7 @@ def test_failing_runs_are_recorded_and_can_be_retried(tmp_path: Path, capsys) ->
     assert ok["error"].isna().all()
     # the road file back (same content: the same run ids): failed runs count as done, and
     # --retry-failed runs them again
-    from roads import make_road, save_road
+    from prevlane.roads import make_road, save_road
 
     save_road(make_road("arc", radius=100.0, angle=0.5), road)
     command = ["sweep", str(tmp_path / "spec.toml"), "--out", str(out), "--no-progress"]
@@ -157,7 +156,7 @@ def test_exoskeleton_sweep(tmp_path: Path) -> None:
 
 
 def test_a_stored_row_rebuilds_its_experiment(inline_result: Path) -> None:
-    from experiments.sweep.worker import build_experiment, run_from_row
+    from prevlane.experiments.sweep.worker import build_experiment, run_from_row
 
     row = read_results(inline_result).query("filter == 'prev'").iloc[0].to_dict()
     run = run_from_row(row)

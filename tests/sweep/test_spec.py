@@ -8,14 +8,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from experiments.sweep.spec import (
+from prevlane.experiments.sweep.spec import (
     SpecError,
     UnknownSpecKeyError,
     load_spec,
     parse_spec,
     run_id_of,
 )
+
 from prevlane.errors import ConfigurationError
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "experiments" / "sweep_example.toml"
@@ -145,7 +145,7 @@ def test_axes_multiply(tmp_path: Path) -> None:
 
 
 def test_road_files_enter_the_id_by_name_and_content(tmp_path: Path) -> None:
-    from roads import make_road, save_road
+    from prevlane.roads import make_road, save_road
 
     folder = tmp_path / "roads"
     folder.mkdir()
@@ -224,7 +224,7 @@ def test_an_exoskeleton_run_is_checked_when_the_spec_loads() -> None:
     ],
 )  # fmt: skip
 def test_dry_run_rejects_a_bad_run_in_one_line(toml, named, tmp_path: Path, capsys) -> None:
-    from experiments import cli
+    from prevlane.experiments import cli
 
     spec = tmp_path / "spec.toml"
     spec.write_text(f'plant = "lane-keeping"\nduration = 5.0\n{toml}\n')

@@ -5,8 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-from experiments.sweep.store import ResultStore, SweepLockedError, read_results, read_status
+from prevlane.experiments.sweep.store import (
+    ResultStore,
+    SweepLockedError,
+    read_results,
+    read_status,
+)
 
 
 def row(run_id: str, status: str = "ok", t: float = 0.0, **extra):
