@@ -100,8 +100,9 @@ class Composition:
         """The closed loop from ``x0`` with ``disturbance`` (see :func:`prevlane.sim.simulate`);
         the input bound is the filter's, or ``u_max`` without one."""
         u_max = self.u_max if self.safety_filter is None else None
-        return simulate(self.system, x0, disturbance, self.legacy, config, self.safety_filter,
-                        u_max=u_max)  # fmt: skip
+        return simulate(
+            self.system, x0, disturbance, self.legacy, config, self.safety_filter, u_max=u_max
+        )
 
     def __repr__(self) -> str:
         extra = "" if self.a_max is None else f", a_max={self.a_max:g}"
@@ -149,8 +150,9 @@ def make_composition(
     name = check_composition_name(name)
     u_max = positive_float("u_max", u_max)
     if params is None:
-        missing = [n for n, v in (("system", system), ("legacy", legacy), ("y_max", y_max))
-                   if v is None]  # fmt: skip
+        missing = [
+            n for n, v in (("system", system), ("legacy", legacy), ("y_max", y_max)) if v is None
+        ]
         if missing:
             raise ConfigurationError(
                 f"without params (the lane-keeping BicycleParams) give the plant's "

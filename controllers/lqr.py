@@ -66,8 +66,9 @@ class LqrWeights:
             )
         q = tuple(nonnegative_float(f"LqrWeights.q[{i}]", v) for i, v in enumerate(self.q))
         if not any(q):
-            raise ConfigurationError(f"LqrWeights.q must not be all zero, got {list(q)}",
-                                     field="LqrWeights.q")  # fmt: skip
+            raise ConfigurationError(
+                f"LqrWeights.q must not be all zero, got {list(q)}", field="LqrWeights.q"
+            )
         r = positive_float("LqrWeights.r", self.r)
         object.__setattr__(self, "q", q)
         object.__setattr__(self, "r", r)

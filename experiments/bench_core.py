@@ -256,9 +256,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     c_med, c_p99 = _stats(ns_c)
     d_med, d_p99 = _stats(ns_d)
     e_med, e_p99 = _stats(ns_e)
-    du_python = [
-        abs(float(res_a[i].u[0]) - float(res_e[i].u[0])) for i in timed
-    ]
+    du_python = [abs(float(res_a[i].u[0]) - float(res_e[i].u[0])) for i in timed]
     return {
         "prevcbf_us_median": a_med,
         "prevcbf_us_p99": a_p99,

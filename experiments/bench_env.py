@@ -97,8 +97,11 @@ def _time_video(frames: int) -> dict[str, Any]:
     from prevlane.envs.rendering import raw_frame
     from prevlane.envs.video import VideoWriter
 
-    env = _make({"screen_width": WIDTH, "screen_height": HEIGHT, "label": "LQR + Prev-CBF"},
-                render=True, wrapper="prev")  # fmt: skip
+    env = _make(
+        {"screen_width": WIDTH, "screen_height": HEIGHT, "label": "LQR + Prev-CBF"},
+        render=True,
+        wrapper="prev",
+    )
     base = env.unwrapped
     policy = _lqr(env)
     renderer = base.renderer
@@ -236,8 +239,7 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = run_env_benchmark(steps=args.steps, frames=args.frames,
-                               warmup=min(200, args.steps))  # fmt: skip
+    result = run_env_benchmark(steps=args.steps, frames=args.frames, warmup=min(200, args.steps))
     return emit(result, args, format_report, target_checks)
 
 

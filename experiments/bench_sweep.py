@@ -49,17 +49,24 @@ def bench_spec(roads: int, duration: float):
     """The sweep of (a): ``roads`` random roads x u_max (0.1, 0.18) x (standard, prev)."""
     from prevlane.experiments.sweep.spec import parse_spec
 
-    return parse_spec({
-        "name": "bench", "plant": "lane-keeping", "duration": duration,
-        "road": {"generator": "random", "seeds": {"start": 0, "count": roads},
-                 "params": {"length": 320.0, "design_speed": 12.0,
-                            "straight_length": [10.0, 40.0]}},
-        "grid": {"u_max": [0.1, 0.18], "filters": ["standard", "prev"]},
-    })  # fmt: skip
+    return parse_spec(
+        {
+            "name": "bench",
+            "plant": "lane-keeping",
+            "duration": duration,
+            "road": {
+                "generator": "random",
+                "seeds": {"start": 0, "count": roads},
+                "params": {"length": 320.0, "design_speed": 12.0, "straight_length": [10.0, 40.0]},
+            },
+            "grid": {"u_max": [0.1, 0.18], "filters": ["standard", "prev"]},
+        }
+    )
 
 
-def throughput_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2,
-                         rounds: int = 2) -> dict[str, Any]:  # fmt: skip
+def throughput_benchmark(
+    roads: int = 16, duration: float = 10.0, dask_workers: int = 2, rounds: int = 2
+) -> dict[str, Any]:
     """(a): episodes per second in process and on a local Dask cluster.
 
     ``rounds`` alternations (in process, Dask, in process, ...) on one cluster; the best round
@@ -73,14 +80,19 @@ def throughput_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: 
     from prevlane.experiments.sweep.worker import clear_cache
 
     spec = bench_spec(roads, duration)
-    out: dict[str, Any] = {"runs": spec.n_runs, "episode_duration_s": duration,
-                           "dask_workers": dask_workers, "rounds": rounds}  # fmt: skip
+    out: dict[str, Any] = {
+        "runs": spec.n_runs,
+        "episode_duration_s": duration,
+        "dask_workers": dask_workers,
+        "rounds": rounds,
+    }
     inline_rates, dask_rates, failed = [], [], 0
     with tempfile.TemporaryDirectory(prefix="prevlane-bench-sweep-") as tmp:
         start = time.perf_counter()
         with dask.config.set(LOCAL_CLUSTER_CONFIG):
-            cluster = LocalCluster(n_workers=dask_workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")  # fmt: skip
+            cluster = LocalCluster(
+                n_workers=dask_workers, threads_per_worker=1, processes=True, dashboard_address=":0"
+            )
         try:
             with Client(cluster) as client:
                 out["cluster_start_s"] = time.perf_counter() - start
@@ -88,8 +100,9 @@ def throughput_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: 
                     clear_cache()
                     inline = run_sweep(spec, os.path.join(tmp, f"inline{i}"), progress=False)
                     client.run(clear_cache)
-                    on_dask = run_sweep(spec, os.path.join(tmp, f"dask{i}"), client=client,
-                                        progress=False)  # fmt: skip
+                    on_dask = run_sweep(
+                        spec, os.path.join(tmp, f"dask{i}"), client=client, progress=False
+                    )
                     if i == 0:
                         out["dask_worker_startup_s"] = on_dask.startup_s
                     inline_rates.append(inline.episodes_per_s)
@@ -141,9 +154,13 @@ def episode_benchmark(repeats: int = 7, u_max: float = DEFAULT_U_MAX) -> dict[st
     from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     experiment = LaneKeepingExperiment(
-        road="random", road_seed=0, road_params={"length": 600.0, "design_speed": 14.0},
-        duration=30.0, u_max_values=(u_max,), filters=("prev",),
-    )  # fmt: skip
+        road="random",
+        road_seed=0,
+        road_params={"length": 600.0, "design_speed": 14.0},
+        duration=30.0,
+        u_max_values=(u_max,),
+        filters=("prev",),
+    )
     out: dict[str, Any] = {"episode_steps": experiment.config().n_steps, "episode_u_max": u_max}
     with single_threaded_blas():
         _ = experiment.reference  # the LQR-alone run behind the F0 bound: once
@@ -166,8 +183,13 @@ def episode_benchmark(repeats: int = 7, u_max: float = DEFAULT_U_MAX) -> dict[st
     return out
 
 
-def run_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2,
-                  repeats: int = 7, rounds: int = 2) -> dict[str, Any]:  # fmt: skip
+def run_benchmark(
+    roads: int = 16,
+    duration: float = 10.0,
+    dask_workers: int = 2,
+    repeats: int = 7,
+    rounds: int = 2,
+) -> dict[str, Any]:
     """(a) and (b) of the module docstring; returns a JSON-ready dict."""
     import numpy
 
@@ -177,9 +199,11 @@ def run_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2
     check_counts(roads=roads, dask_workers=dask_workers, repeats=repeats, rounds=rounds)
     positive_float("duration", duration)
     result: dict[str, Any] = {
-        "python": platform.python_version(), "numpy": numpy.__version__,
-        "cpu_count": os.cpu_count(), "kernel": KERNEL_DESCRIPTION,
-    }  # fmt: skip
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "cpu_count": os.cpu_count(),
+        "kernel": KERNEL_DESCRIPTION,
+    }
     result.update(episode_benchmark(repeats))
     before = cpu_capacity(dask_workers)
     result.update(throughput_benchmark(roads, duration, dask_workers, rounds))
@@ -189,14 +213,22 @@ def run_benchmark(roads: int = 16, duration: float = 10.0, dask_workers: int = 2
 
 def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
     return [
-        (f"Dask ({result['dask_workers']} workers) / in process >= {TARGET_RATIO:g}",
-         result["ratio"] >= TARGET_RATIO, f"{result['ratio']:.2f}"),
-        (f"30 s Prev-CBF episode at 100 Hz <= {TARGET_EPISODE_S:g} s (median)",
-         result["episode_prev_s_median"] <= TARGET_EPISODE_S,
-         f"{result['episode_prev_s_median']:.3f} s"),
-        ("identical results in process and on Dask", result["identical_results"],
-         "yes" if result["identical_results"] else "no"),
-    ]  # fmt: skip
+        (
+            f"Dask ({result['dask_workers']} workers) / in process >= {TARGET_RATIO:g}",
+            result["ratio"] >= TARGET_RATIO,
+            f"{result['ratio']:.2f}",
+        ),
+        (
+            f"30 s Prev-CBF episode at 100 Hz <= {TARGET_EPISODE_S:g} s (median)",
+            result["episode_prev_s_median"] <= TARGET_EPISODE_S,
+            f"{result['episode_prev_s_median']:.3f} s",
+        ),
+        (
+            "identical results in process and on Dask",
+            result["identical_results"],
+            "yes" if result["identical_results"] else "no",
+        ),
+    ]
 
 
 def format_report(result: dict[str, Any]) -> str:
@@ -214,7 +246,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"{r['dask_worker_startup_s']:.1f} s worker imports)",
         "    rounds (episodes/s): in process "
         + ", ".join(f"{v:.2f}" for v in r["episodes_per_s_in_process_rounds"])
-        + "; Dask " + ", ".join(f"{v:.2f}" for v in r["episodes_per_s_dask_rounds"]),
+        + "; Dask "
+        + ", ".join(f"{v:.2f}" for v in r["episodes_per_s_dask_rounds"]),
         f"    ratio: {r['ratio']:.2f}; identical results: {r['identical_results']}; "
         f"failed runs: {r['failed_runs']}",
         f"    control: {r['dask_workers']} busy processes got {r['cpu_capacity'][0]:.2f} CPUs "
@@ -223,11 +256,15 @@ def format_report(result: dict[str, Any]) -> str:
         f"(b) one 30 s episode at 100 Hz ({r['episode_steps']} steps, u_max = "
         f"{r['episode_u_max']:g} rad), simulation only, median (min):",
     ]
-    for label, key in (("Prev-CBF (sampled, prev)", "prev"),
-                       ("Prev-CBF (continuous, prev-ct)", "prev_ct"),
-                       ("standard CBF", "standard")):  # fmt: skip
-        lines.append(f"    {label:<32}{r[f'episode_{key}_s_median']:.3f} s "
-                     f"({r[f'episode_{key}_s_min']:.3f} s)")  # fmt: skip
+    for label, key in (
+        ("Prev-CBF (sampled, prev)", "prev"),
+        ("Prev-CBF (continuous, prev-ct)", "prev_ct"),
+        ("standard CBF", "standard"),
+    ):
+        lines.append(
+            f"    {label:<32}{r[f'episode_{key}_s_median']:.3f} s "
+            f"({r[f'episode_{key}_s_min']:.3f} s)"
+        )
     full = r["episode_prev_run_one_s_median"]
     lines.append(f"    {'prev with metrics (run_one)':<32}{full:.3f} s")
     lines.append("")
@@ -236,9 +273,13 @@ def format_report(result: dict[str, Any]) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    result = run_benchmark(roads=args.roads, duration=args.duration,
-                           dask_workers=args.dask_workers, repeats=args.repeats,
-                           rounds=args.rounds)  # fmt: skip
+    result = run_benchmark(
+        roads=args.roads,
+        duration=args.duration,
+        dask_workers=args.dask_workers,
+        repeats=args.repeats,
+        rounds=args.rounds,
+    )
     return emit(result, args, format_report, target_checks)
 
 
@@ -249,16 +290,22 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="episodes/s in process vs on a local Dask cluster; time of a 30 s episode",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
-    parser.add_argument("--roads", type=int, default=16,
-                        help="random roads in the throughput sweep (4 runs each)")
-    parser.add_argument("--duration", type=float, default=10.0,
-                        help="simulated time per throughput run (s)")
-    parser.add_argument("--dask-workers", type=int, default=2,
-                        help="worker processes of the local Dask cluster")
-    parser.add_argument("--repeats", type=int, default=7,
-                        help="repeats of the 30 s episode")
-    parser.add_argument("--rounds", type=int, default=2,
-                        help="alternations in process / Dask; the best of each counts")
+    parser.add_argument(
+        "--roads", type=int, default=16, help="random roads in the throughput sweep (4 runs each)"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=10.0, help="simulated time per throughput run (s)"
+    )
+    parser.add_argument(
+        "--dask-workers", type=int, default=2, help="worker processes of the local Dask cluster"
+    )
+    parser.add_argument("--repeats", type=int, default=7, help="repeats of the 30 s episode")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=2,
+        help="alternations in process / Dask; the best of each counts",
+    )
     add_output_arguments(parser)
     parser.set_defaults(func=_run)
     return parser

@@ -79,9 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
         group = getattr(module, "COMMAND_GROUP", None)
         if group is not None and group not in group_subparsers:
             group_parser = subparsers.add_parser(
-                group, help=GROUPS.get(group, ""), description=GROUPS.get(group),
+                group,
+                help=GROUPS.get(group, ""),
+                description=GROUPS.get(group),
                 formatter_class=HelpFormatter,
-            )  # fmt: skip
+            )
             group_parser.set_defaults(func=_print_help(group_parser), cli_prog=group_parser.prog)
             group_subparsers[group] = group_parser.add_subparsers(
                 dest=f"{group}_command", metavar="NAME"

@@ -141,8 +141,9 @@ def run_recorded(experiment: Any, out: Path) -> tuple[list[dict], dict]:
     return records, trajectories
 
 
-def print_results(records: list[dict], out: Path, figures: list[Path], as_json: bool,
-                  *text: str) -> int:  # fmt: skip
+def print_results(
+    records: list[dict], out: Path, figures: list[Path], as_json: bool, *text: str
+) -> int:
     """The records as JSON (``as_json``), or ``text`` (header, table), the records file and the
     figures; the exit status 0."""
     if as_json:
@@ -217,8 +218,9 @@ def add_float_options(
     """An option taking one float for each ``(option, field, help)``, not given by default; its
     help ends with ``defaults[field]``, the library's default."""
     for option, name, what in options:
-        parser.add_argument(option, type=float, default=None,
-                            help=library_default(what, defaults[name]))  # fmt: skip
+        parser.add_argument(
+            option, type=float, default=None, help=library_default(what, defaults[name])
+        )
 
 
 def add_run_arguments(
@@ -230,10 +232,21 @@ def add_run_arguments(
 ) -> None:
     """``--u-max`` (one set of runs per bound) and ``--filters`` of the experiment commands; not
     given: the experiment's ``defaults["u_max_values"]`` and ``defaults["filters"]``."""
-    parser.add_argument("--u-max", type=float, nargs="+", default=None,
-                        help=library_default(bounds_help, defaults["u_max_values"]))
-    parser.add_argument("--filters", nargs="+", choices=filters, default=None, metavar="NAME",
-                        help=library_default(filters_help, defaults["filters"]))  # fmt: skip
+    parser.add_argument(
+        "--u-max",
+        type=float,
+        nargs="+",
+        default=None,
+        help=library_default(bounds_help, defaults["u_max_values"]),
+    )
+    parser.add_argument(
+        "--filters",
+        nargs="+",
+        choices=filters,
+        default=None,
+        metavar="NAME",
+        help=library_default(filters_help, defaults["filters"]),
+    )
 
 
 def run_options(args: argparse.Namespace) -> dict[str, object]:
@@ -251,21 +264,26 @@ def add_barrier_arguments(parser: argparse.ArgumentParser) -> None:
 
     from prevlane.classk import DEFAULT_GAMMA
 
-    parser.add_argument("--alpha", type=float, default=None,
-                        help=library_default("gain gamma of alpha(h) = gamma h (1/s)",
-                                             DEFAULT_GAMMA))  # fmt: skip
+    parser.add_argument(
+        "--alpha",
+        type=float,
+        default=None,
+        help=library_default("gain gamma of alpha(h) = gamma h (1/s)", DEFAULT_GAMMA),
+    )
     parser.add_argument(
         "--f0-bound",
         default=None,
-        help=library_default("standard CBF bound on |F0|: state-bounds, trajectory or a number "
-                             "(N)", DEFAULT_F0_BOUND),
-    )  # fmt: skip
+        help=library_default(
+            "standard CBF bound on |F0|: state-bounds, trajectory or a number (N)", DEFAULT_F0_BOUND
+        ),
+    )
 
 
 def road_options(args: argparse.Namespace) -> dict[str, object]:
     """The road keys of the ``road`` group (:func:`add_road_arguments`) that were given."""
     return given(
-        road=args.road, road_seed=args.seed,
+        road=args.road,
+        road_seed=args.seed,
         road_params=dict(args.road_param) if args.road_param else None,
         road_file=None if args.road_file is None else str(args.road_file),
-    )  # fmt: skip
+    )

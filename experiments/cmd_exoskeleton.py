@@ -27,17 +27,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=__doc__,
     )
     add_run_arguments(
-        parser, default, FILTERS,
+        parser,
+        default,
+        FILTERS,
         "input bounds (N m), one set of runs each; as in the paper's Section IV-A",
-        "filters to run for each bound: none (no filter), standard (standard CBF), prev "
-        "(Prev-CBF)",
-    )  # fmt: skip
-    add_float_options(parser, default, [
-        ("--alpha", "alpha", "gain gamma of alpha(h) = gamma h (1/s)"),
-        ("--dt", "dt", "control period (s)"),
-        ("--duration", "duration", "simulated time (s)"),
-        ("--preview-horizon", "preview_horizon", "preview (s)"),
-    ])  # fmt: skip
+        "filters to run for each bound: none (no filter), standard (standard CBF), prev (Prev-CBF)",
+    )
+    add_float_options(
+        parser,
+        default,
+        [
+            ("--alpha", "alpha", "gain gamma of alpha(h) = gamma h (1/s)"),
+            ("--dt", "dt", "control period (s)"),
+            ("--duration", "duration", "simulated time (s)"),
+            ("--preview-horizon", "preview_horizon", "preview (s)"),
+        ],
+    )
     parser.add_argument(
         "--out",
         type=Path,
@@ -54,17 +59,23 @@ def run(args: argparse.Namespace) -> int:
     from prevlane.experiments.exoskeleton import ExoskeletonExperiment
     from prevlane.experiments.tables import exoskeleton_table
 
-    experiment = ExoskeletonExperiment(**run_options(args), **given(
-        alpha=args.alpha, dt=args.dt, duration=args.duration,
-        preview_horizon=args.preview_horizon,
-    ))  # fmt: skip
+    experiment = ExoskeletonExperiment(
+        **run_options(args),
+        **given(
+            alpha=args.alpha,
+            dt=args.dt,
+            duration=args.duration,
+            preview_horizon=args.preview_horizon,
+        ),
+    )
     out = output_directory(args.out)
     records, trajectories = run_recorded(experiment, out)
     figures = [
-        figure_trajectories(trajectories, records, experiment.params.y_max,
-                            out / "exo_trajectories.png"),
+        figure_trajectories(
+            trajectories, records, experiment.params.y_max, out / "exo_trajectories.png"
+        ),
         figure_interventions(records, trajectories, out / "exo_interventions.png"),
-    ]  # fmt: skip
+    ]
     header = (
         f"Exoskeleton (paper IV-A): tau_e = 0.43 sin(0.2 pi t), k = 0, from rest, "
         f"dt = {experiment.dt:g} s, {experiment.duration:g} s, alpha(h) = "

@@ -41,11 +41,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_road_arguments(parser)
     add_float_options(parser, default, [("--v0", "v0", "speed (m/s)")])
     add_run_arguments(
-        parser, default, FILTERS,
+        parser,
+        default,
+        FILTERS,
         "steering bounds (rad), one set of runs each; as in the paper's Fig. 3",
         "compositions to run for each bound: none (the LQR alone), standard (standard CBF), prev "
         "(sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
-    )  # fmt: skip
+    )
     add_barrier_arguments(parser)
     add_float_options(parser, default, [("--dt", "dt", "control period (s)")])
     parser.add_argument(
@@ -54,10 +56,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help=f"simulated time (s) (default: the road's length / v0, at most {MAX_DURATION:g} s)",
     )
-    add_float_options(parser, default, [
-        ("--preview-horizon", "preview_horizon", "preview (s)"),
-        ("--preview-step", "preview_step", "preview step (s)"),
-    ])  # fmt: skip
+    add_float_options(
+        parser,
+        default,
+        [
+            ("--preview-horizon", "preview_horizon", "preview (s)"),
+            ("--preview-step", "preview_step", "preview step (s)"),
+        ],
+    )
     parser.add_argument(
         "--lqr-q",
         type=float,
@@ -92,8 +98,10 @@ def header(experiment) -> str:
     bound = experiment.f0_bound
     if bound == "state-bounds":
         nu, r = experiment.state_bounds
-        how = (f"state-bounds (nu_max = {nu:.4g} m/s, r_max = {r:.4g} rad/s, "
-               f"r_d_max = {experiment.r_d_max:.4g} rad/s)")  # fmt: skip
+        how = (
+            f"state-bounds (nu_max = {nu:.4g} m/s, r_max = {r:.4g} rad/s, "
+            f"r_d_max = {experiment.r_d_max:.4g} rad/s)"
+        )
     elif bound == "trajectory":
         how = "trajectory (max |F0| of the LQR-alone run)"
     else:
@@ -115,12 +123,22 @@ def run(args: argparse.Namespace) -> int:
     from prevlane.experiments.tables import lane_keeping_table
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
-    experiment = LaneKeepingExperiment(**road_options(args), **run_options(args), **given(
-        v0=args.v0, alpha=args.alpha, dt=args.dt, duration=args.duration,
-        preview_horizon=args.preview_horizon, preview_step=args.preview_step,
-        lqr=LqrWeights(**lqr) if lqr else None, f0_bound=args.f0_bound, nu_max=args.nu_max,
-        r_max=args.r_max,
-    ))  # fmt: skip
+    experiment = LaneKeepingExperiment(
+        **road_options(args),
+        **run_options(args),
+        **given(
+            v0=args.v0,
+            alpha=args.alpha,
+            dt=args.dt,
+            duration=args.duration,
+            preview_horizon=args.preview_horizon,
+            preview_step=args.preview_step,
+            lqr=LqrWeights(**lqr) if lqr else None,
+            f0_bound=args.f0_bound,
+            nu_max=args.nu_max,
+            r_max=args.r_max,
+        ),
+    )
     out = output_directory(args.out)
     records, trajectories = run_recorded(experiment, out)
     figures = []
@@ -128,5 +146,6 @@ def run(args: argparse.Namespace) -> int:
         from prevlane.experiments.lane_figures import all_figures
 
         figures = all_figures(experiment, records, trajectories, out)
-    return print_results(records, out, figures, args.json, header(experiment),
-                         lane_keeping_table(records))  # fmt: skip
+    return print_results(
+        records, out, figures, args.json, header(experiment), lane_keeping_table(records)
+    )

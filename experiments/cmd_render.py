@@ -71,10 +71,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="IDM vehicles on the other lanes (needs --lanes >= 2) (default: none)",
     )
-    parser.add_argument("--v0", type=float, default=None,
-                        help=library_default("speed (m/s)", DEFAULT_V0))  # fmt: skip
-    parser.add_argument("--u-max", type=float, default=None,
-                        help=library_default("steering bound (rad)", DEFAULT_U_MAX))  # fmt: skip
+    parser.add_argument(
+        "--v0", type=float, default=None, help=library_default("speed (m/s)", DEFAULT_V0)
+    )
+    parser.add_argument(
+        "--u-max",
+        type=float,
+        default=None,
+        help=library_default("steering bound (rad)", DEFAULT_U_MAX),
+    )
     parser.add_argument(
         "--filters",
         nargs="+",
@@ -83,8 +88,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
     add_barrier_arguments(parser)
-    parser.add_argument("--dt", type=float, default=None,
-                        help=library_default("control period (s)", DEFAULT_DT))  # fmt: skip
+    parser.add_argument(
+        "--dt", type=float, default=None, help=library_default("control period (s)", DEFAULT_DT)
+    )
     parser.add_argument(
         "--duration",
         type=float,
@@ -130,22 +136,33 @@ def run(args: argparse.Namespace) -> int:
     check_mp4_path(args.out, "--out")
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
-    experiment = LaneKeepingExperiment(**road_options(args), **given(
-        v0=args.v0, u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
-        filters=tuple(filters), alpha=args.alpha, dt=args.dt, duration=args.duration,
-        f0_bound=args.f0_bound,
-    ))  # fmt: skip
+    experiment = LaneKeepingExperiment(
+        **road_options(args),
+        **given(
+            v0=args.v0,
+            u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
+            filters=tuple(filters),
+            alpha=args.alpha,
+            dt=args.dt,
+            duration=args.duration,
+            f0_bound=args.f0_bound,
+        ),
+    )
     results = render_videos(experiment, filters, args)
     y_max = experiment.params.y_max
     for result in results:
         w, h = result["size"]
-        print(f"video: {result['path']} ({result['frames']} frames, {w}x{h}, "
-              f"{result['fps']:g} fps, H.264 yuv420p)")  # fmt: skip
+        print(
+            f"video: {result['path']} ({result['frames']} frames, {w}x{h}, "
+            f"{result['fps']:g} fps, H.264 yuv420p)"
+        )
         for name, infos in zip(result["filters"], result["infos"], strict=True):
             ys = np.array([i["y"] for i in infos])
             active = sum(bool(i.get("intervened")) for i in infos[1:])
-            print(f"  {name:<8} max|y| = {np.max(np.abs(ys)):.3f} m (y_max = {y_max:g}), "
-                  f"filter active in {active} of {len(infos) - 1} steps")  # fmt: skip
+            print(
+                f"  {name:<8} max|y| = {np.max(np.abs(ys)):.3f} m (y_max = {y_max:g}), "
+                f"filter active in {active} of {len(infos) - 1} steps"
+            )
     return 0
 
 
@@ -163,21 +180,29 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
 
     def panel(name: str, panel_width: int) -> Panel:
         config = {
-            "road": experiment.road_geometry, "v0": experiment.v0, "u_max": u_max,
-            "dt": experiment.dt, "duration": duration, "screen_width": panel_width,
-            "screen_height": height, "label": LABELS[name],
+            "road": experiment.road_geometry,
+            "v0": experiment.v0,
+            "u_max": u_max,
+            "dt": experiment.dt,
+            "duration": duration,
+            "screen_width": panel_width,
+            "screen_height": height,
+            "label": LABELS[name],
             "preview_horizon": experiment.preview_horizon,
             "preview_step": experiment.preview_step,
             **given(lanes=args.lanes, traffic=args.traffic),
-        }  # fmt: skip
+        }
         env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
         if name == "standard":
-            env = penvs.SafetyFilterWrapper(env, "standard", alpha=experiment.alpha,
-                                            f0_max=experiment.f0_max)  # fmt: skip
+            env = penvs.SafetyFilterWrapper(
+                env, "standard", alpha=experiment.alpha, f0_max=experiment.f0_max
+            )
             if env.a_max <= 0.0:
-                print(f"prevlane render: note: the standard CBF has a_max = {env.a_max:.3g} "
-                      "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
-                      file=sys.stderr)  # fmt: skip
+                print(
+                    f"prevlane render: note: the standard CBF has a_max = {env.a_max:.3g} "
+                    "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
+                    file=sys.stderr,
+                )
         elif name != "none":
             env = penvs.SafetyFilterWrapper(env, name, alpha=experiment.alpha)
         base = env.unwrapped
@@ -199,9 +224,14 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
         panel_width = (width // len(names)) // 2 * 2
         panels = [panel(name, panel_width) for name in names]
         try:
-            result = record(panels, path, duration=duration, fps=args.fps,
-                            progress=not args.no_progress,
-                            description=f"render {path.name}")  # fmt: skip
+            result = record(
+                panels,
+                path,
+                duration=duration,
+                fps=args.fps,
+                progress=not args.no_progress,
+                description=f"render {path.name}",
+            )
         finally:
             for p in panels:
                 p.env.close()

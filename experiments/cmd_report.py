@@ -25,14 +25,26 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     parser.add_argument("dir", type=Path, help="output directory of prevlane sweep")
     parser.add_argument("--pdf", action="store_true", help="also save the figures as PDF")
-    parser.add_argument("--title", default=None,
-                        help="title of report.md (default: Sweep report: NAME of the sweep)")
-    parser.add_argument("--csv", type=Path, default=None, metavar="FILE",
-                        help="also write every stored row (one per run) to FILE as CSV "
-                        "(default: not written)")
-    parser.add_argument("--video", action="append", default=None, metavar="RUN_ID",
-                        help="render DIR/videos/RUN_ID.mp4 of a lane-keeping run with prevlane "
-                        "render first (repeatable; needs highway-env) (default: no video)")
+    parser.add_argument(
+        "--title",
+        default=None,
+        help="title of report.md (default: Sweep report: NAME of the sweep)",
+    )
+    parser.add_argument(
+        "--csv",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="also write every stored row (one per run) to FILE as CSV (default: not written)",
+    )
+    parser.add_argument(
+        "--video",
+        action="append",
+        default=None,
+        metavar="RUN_ID",
+        help="render DIR/videos/RUN_ID.mp4 of a lane-keeping run with prevlane "
+        "render first (repeatable; needs highway-env) (default: no video)",
+    )
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second of --video")
     parser.set_defaults(func=run)
     return parser

@@ -28,27 +28,53 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("spec", type=Path, help="sweep spec (TOML), e.g. "
-                        "experiments/sweep_example.toml")  # fmt: skip
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default results/sweep-NAME)")  # fmt: skip
+    parser.add_argument(
+        "spec", type=Path, help="sweep spec (TOML), e.g. experiments/sweep_example.toml"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="output directory (default results/sweep-NAME)"
+    )
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=None, metavar="N",
-                       help="local process pool of N processes (default: in process, unless --scheduler "
-                       "or --dask-local is given)")  # fmt: skip
-    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                       help="address of an existing Dask scheduler, tcp://host:8786 (default: no cluster)")
-    where.add_argument("--dask-local", type=int, default=None, metavar="N",
-                       help="start a local Dask cluster of N worker processes (default: no cluster)")
-    parser.add_argument("--batch-size", type=int, default=None, metavar="N",
-                        help="runs per task sent to a worker (default 8)")  # fmt: skip
-    parser.add_argument("--retry-failed", action="store_true",
-                        help="run again the runs stored with status 'error'")
-    parser.add_argument("--dry-run", action="store_true",
-                        help="print the number of runs (total, stored, to do) and stop")
+    where.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local process pool of N processes (default: in process, unless --scheduler "
+        "or --dask-local is given)",
+    )
+    where.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="address of an existing Dask scheduler, tcp://host:8786 (default: no cluster)",
+    )
+    where.add_argument(
+        "--dask-local",
+        type=int,
+        default=None,
+        metavar="N",
+        help="start a local Dask cluster of N worker processes (default: no cluster)",
+    )
+    parser.add_argument(
+        "--batch-size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="runs per task sent to a worker (default 8)",
+    )
+    parser.add_argument(
+        "--retry-failed", action="store_true", help="run again the runs stored with status 'error'"
+    )
+    parser.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="print the number of runs (total, stored, to do) and stop",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--no-compact", action="store_true",
-                        help="keep one Parquet file per finished batch")
+    parser.add_argument(
+        "--no-compact", action="store_true", help="keep one Parquet file per finished batch"
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -78,32 +104,48 @@ def run(args: argparse.Namespace) -> int:
         return _error(exc)
     out: Path = args.out if args.out is not None else Path("results") / f"sweep-{spec.name}"
     runs, todo = plan(spec, out, args.retry_failed)
-    print(f"sweep {spec.name!r} ({spec.plant}): {len(runs)} runs, {len(runs) - len(todo)} "
-          f"stored in {out}, {len(todo)} to run", file=sys.stderr)  # fmt: skip
+    print(
+        f"sweep {spec.name!r} ({spec.plant}): {len(runs)} runs, {len(runs) - len(todo)} "
+        f"stored in {out}, {len(todo)} to run",
+        file=sys.stderr,
+    )
     if args.dry_run:
         return 0
     try:
         result = run_sweep(
-            spec, out, workers=args.workers, scheduler=args.scheduler,
+            spec,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
             dask_local=args.dask_local,
             batch_size=args.batch_size if args.batch_size is not None else DEFAULT_BATCH_SIZE,
-            retry_failed=args.retry_failed, progress=not args.no_progress,
+            retry_failed=args.retry_failed,
+            progress=not args.no_progress,
             compact=not args.no_compact,
-        )  # fmt: skip
+        )
     except (ConfigurationError, SweepLockedError) as exc:
         return _error(exc)
-    rate = (f", {result.episodes_per_s:.2f} runs/s" if result.executed else "")
-    startup = (f" (+ {result.startup_s:.1f} s to start the workers)"
-               if result.startup_s > 0.05 else "")  # fmt: skip
-    print(f"{result.mode}: ran {result.executed} runs in {result.elapsed_s:.1f} s{rate}{startup} "
-          f"({result.ok} ok, {result.failed} failed, {result.lost} lost); "
-          f"{result.skipped} were stored already", file=sys.stderr)  # fmt: skip
+    rate = f", {result.episodes_per_s:.2f} runs/s" if result.executed else ""
+    startup = (
+        f" (+ {result.startup_s:.1f} s to start the workers)" if result.startup_s > 0.05 else ""
+    )
+    print(
+        f"{result.mode}: ran {result.executed} runs in {result.elapsed_s:.1f} s{rate}{startup} "
+        f"({result.ok} ok, {result.failed} failed, {result.lost} lost); "
+        f"{result.skipped} were stored already",
+        file=sys.stderr,
+    )
     for failure in result.failures[:5]:
-        print(f"  {failure['status']} {failure['run_id']}: {failure['error_type']}: "
-              f"{failure['error']}", file=sys.stderr)  # fmt: skip
+        print(
+            f"  {failure['status']} {failure['run_id']}: {failure['error_type']}: "
+            f"{failure['error']}",
+            file=sys.stderr,
+        )
     if result.interrupted:
-        print(f"interrupted: the finished runs are stored in {out}; run the same command to "
-              "resume", file=sys.stderr)  # fmt: skip
+        print(
+            f"interrupted: the finished runs are stored in {out}; run the same command to resume",
+            file=sys.stderr,
+        )
         return 130
     print(f"results: {out / 'runs'} (prevlane report {out})", file=sys.stderr)
     return 0

@@ -77,17 +77,27 @@ class ExoskeletonExperiment:
         set_ = object.__setattr__
         values = bounds("u_max_values", self.u_max_values, "u_max", "torque bounds > 0 (N m)")
         set_(self, "u_max_values", values)
-        set_(self, "filters", names("filters", self.filters, FILTERS,
-                                    lambda name: check_filter_name(name, FILTERS)))  # fmt: skip
+        set_(
+            self,
+            "filters",
+            names("filters", self.filters, FILTERS, lambda name: check_filter_name(name, FILTERS)),
+        )
         set_(self, "alpha", positive_float("alpha", self.alpha))
         if not isinstance(self.params, exo.ExoskeletonParams):
-            raise ConfigurationError(f"params must be an ExoskeletonParams, got {self.params!r}",
-                                     field="params")  # fmt: skip
+            raise ConfigurationError(
+                f"params must be an ExoskeletonParams, got {self.params!r}", field="params"
+            )
         if self.edot_max is not None:
-            set_(self, "edot_max", nonnegative_float("edot_max", self.edot_max, unit="rad/s",
-                                                     or_none=True))  # fmt: skip
-        set_(self, "tau_amplitude", nonnegative_float("tau_amplitude", self.tau_amplitude,
-                                                      unit="N m"))  # fmt: skip
+            set_(
+                self,
+                "edot_max",
+                nonnegative_float("edot_max", self.edot_max, unit="rad/s", or_none=True),
+            )
+        set_(
+            self,
+            "tau_amplitude",
+            nonnegative_float("tau_amplitude", self.tau_amplitude, unit="N m"),
+        )
         if self.interaction is not None:
             try:
                 _ = self.signal
@@ -141,10 +151,13 @@ class ExoskeletonExperiment:
         """Eq. (18): ``(u_max - B_j edot_max - K_j e_max - tau_max) / I_j``."""
         return float(
             exo.standard_cbf_a_max(
-                u_max, self.params, edot_max=self.derived_edot_max,
-                e_max=self.params.y_max, tau_max=self.tau_max,
+                u_max,
+                self.params,
+                edot_max=self.derived_edot_max,
+                e_max=self.params.y_max,
+                tau_max=self.tau_max,
             )
-        )  # fmt: skip
+        )
 
     def make_filter(self, name: str, u_max: float) -> SafetyFilter | None:
         system = self.system
@@ -172,9 +185,14 @@ class ExoskeletonExperiment:
     def _simulate(self, name: str, u_max: float) -> Trajectory:
         flt = self.make_filter(name, u_max)  # the barrier checks u_max; without one, the loop
         return simulate(
-            self.system, np.zeros(2), self.signal, lambda t, x, p: np.zeros(1),
-            self.config(), flt, u_max=u_max if flt is None else None,
-        )  # fmt: skip
+            self.system,
+            np.zeros(2),
+            self.signal,
+            lambda t, x, p: np.zeros(1),
+            self.config(),
+            flt,
+            u_max=u_max if flt is None else None,
+        )
 
     def run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         """One record (metrics and parameters) and its trajectory (None if infeasible).

@@ -66,13 +66,22 @@ def _infeasible_note(ax, records, u_max: float) -> None:
         f"{STYLE.get(r['filter'], {}).get('label', r['filter'])}: infeasible "
         f"(a_max = {r['a_max']:.3g} m/s$^2$)"
         for r in records
-        if abs(float(r["u_max"]) - u_max) < 1e-12 and r.get("feasible") is False
+        if abs(float(r["u_max"]) - u_max) < 1e-12
+        and r.get("feasible") is False
         and r.get("max_abs_y") is None
-    ]  # fmt: skip
+    ]
     if notes:
-        ax.text(0.02, 0.03, "\n".join(notes), transform=ax.transAxes, fontsize=8,
-                va="bottom", ha="left", color="tab:blue",
-                bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"})  # fmt: skip
+        ax.text(
+            0.02,
+            0.03,
+            "\n".join(notes),
+            transform=ax.transAxes,
+            fontsize=8,
+            va="bottom",
+            ha="left",
+            color="tab:blue",
+            bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"},
+        )
 
 
 def _figure_legend(fig, axes) -> None:
@@ -82,13 +91,19 @@ def _figure_legend(fig, axes) -> None:
         for handle, label in zip(*ax.get_legend_handles_labels(), strict=True):
             seen.setdefault(label, handle)
     if seen:
-        fig.legend(list(seen.values()), list(seen), loc="outside lower center",
-                   ncols=min(len(seen), 4), fontsize=8)  # fmt: skip
+        fig.legend(
+            list(seen.values()),
+            list(seen),
+            loc="outside lower center",
+            ncols=min(len(seen), 4),
+            fontsize=8,
+        )
 
 
 def _panels(n: int, title: str):
-    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.0), sharey=True, constrained_layout=True,
-                             squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        1, n, figsize=(4.6 * n, 4.0), sharey=True, constrained_layout=True, squeeze=False
+    )
     fig.suptitle(title)
     return fig, axes[0]
 
@@ -154,12 +169,22 @@ def _draw_road(ax, road: Road, s: np.ndarray, y_max: float) -> None:
     half = 0.5 * road.lane_width
     ax.plot(*road.position(s, 0.0), color="0.6", lw=0.8, ls=(0, (6, 4)), label="centre line")
     for sign in (1, -1):
-        ax.plot(*road.position(s, sign * half), color="k", lw=1.2,
-                label="lane edges" if sign > 0 else None)  # fmt: skip
+        ax.plot(
+            *road.position(s, sign * half),
+            color="k",
+            lw=1.2,
+            label="lane edges" if sign > 0 else None,
+        )
     xs_up, ys_up = road.position(s, y_max)
     xs_lo, ys_lo = road.position(s, -y_max)
-    ax.fill(np.concatenate([xs_up, xs_lo[::-1]]), np.concatenate([ys_up, ys_lo[::-1]]),
-            color="tab:green", alpha=0.15, lw=0, label=f"|y| <= {y_max:g} m")  # fmt: skip
+    ax.fill(
+        np.concatenate([xs_up, xs_lo[::-1]]),
+        np.concatenate([ys_up, ys_lo[::-1]]),
+        color="tab:green",
+        alpha=0.15,
+        lw=0,
+        label=f"|y| <= {y_max:g} m",
+    )
 
 
 def figure_top_view(
@@ -174,8 +199,9 @@ def figure_top_view(
     """(c) The road from above, the ego paths ``road.position(v0 t, y(t))`` and the point where
     the LQR alone leaves the band (left: whole road; right: zoom around that point)."""
     u_max = highlight_u_max(records)
-    fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(13, 5.2), constrained_layout=True,
-                                          gridspec_kw={"width_ratios": [1.3, 1.0]})  # fmt: skip
+    fig, (ax_all, ax_zoom) = plt.subplots(
+        1, 2, figsize=(13, 5.2), constrained_layout=True, gridspec_kw={"width_ratios": [1.3, 1.0]}
+    )
     s_end = max(road.length, max((tr.t[-1] * v0 for tr in trajectories.values()), default=0.0))
     s = np.linspace(0.0, s_end, max(400, int(s_end / 0.5)))
     none = trajectories.get(("none", u_max))
@@ -232,8 +258,14 @@ def figure_curvature_preview(
     """(d) ``kappa(s)`` with the preview window ``[s_ego, s_ego + v0 T_p]`` at the first
     intervention of the Prev-CBF, above ``y(s)`` of the runs."""
     u_max = highlight_u_max(records)
-    fig, (ax_k, ax_y) = plt.subplots(2, 1, figsize=(10, 6.2), sharex=True, constrained_layout=True,
-                                     gridspec_kw={"height_ratios": [1.2, 1.0]})  # fmt: skip
+    fig, (ax_k, ax_y) = plt.subplots(
+        2,
+        1,
+        figsize=(10, 6.2),
+        sharex=True,
+        constrained_layout=True,
+        gridspec_kw={"height_ratios": [1.2, 1.0]},
+    )
     s_end = max(road.length, max((tr.t[-1] * v0 for tr in trajectories.values()), default=0.0))
     s = np.linspace(-0.02 * s_end, 1.02 * s_end, 2000)
     ax_k.plot(s, road.curvature(s), color="k", lw=1.5, label="curvature kappa(s)")
@@ -268,12 +300,12 @@ def figure_curvature_preview(
                 else None,
             )
     else:
-        ax_k.text(0.5, 0.9, "the Prev-CBF never intervened", transform=ax_k.transAxes,
-                  ha="center")  # fmt: skip
+        ax_k.text(0.5, 0.9, "the Prev-CBF never intervened", transform=ax_k.transAxes, ha="center")
     ax_k.axhline(0.0, color="0.5", lw=0.6)
     ax_k.set_ylabel("kappa (1/m)")
-    ax_k.set_title(f"road curvature and the preview at the first Prev-CBF intervention "
-                   f"(u_max = {u_max:g} rad)")  # fmt: skip
+    ax_k.set_title(
+        f"road curvature and the preview at the first Prev-CBF intervention (u_max = {u_max:g} rad)"
+    )
     ax_k.legend(fontsize=8, loc="best")
     ax_k.grid(alpha=0.3)
     ax_y.set_xlabel("arc length s (m)")
@@ -292,8 +324,16 @@ def all_figures(experiment, records, trajectories, out: Path) -> list[Path]:
     return [
         figure_lateral(trajectories, records, y_max, out / "lane_lateral.png"),
         figure_interventions(trajectories, records, out / "lane_interventions.png"),
-        figure_top_view(road, experiment.v0, trajectories, records, y_max,
-                        out / "lane_top_view.png"),
-        figure_curvature_preview(road, experiment.v0, experiment.preview_horizon, trajectories,
-                                 records, y_max, out / "lane_curvature_preview.png"),
-    ]  # fmt: skip
+        figure_top_view(
+            road, experiment.v0, trajectories, records, y_max, out / "lane_top_view.png"
+        ),
+        figure_curvature_preview(
+            road,
+            experiment.v0,
+            experiment.preview_horizon,
+            trajectories,
+            records,
+            y_max,
+            out / "lane_curvature_preview.png",
+        ),
+    ]

@@ -217,8 +217,11 @@ class LaneKeepingExperiment:
         set_(self, "f0_bound", parse_f0_bound(self.f0_bound))
         for name, unit in (("nu_max", "m/s"), ("r_max", "rad/s")):
             if getattr(self, name) is not None:
-                set_(self, name, nonnegative_float(name, getattr(self, name), unit=unit,
-                                                   or_none=True))  # fmt: skip
+                set_(
+                    self,
+                    name,
+                    nonnegative_float(name, getattr(self, name), unit=unit, or_none=True),
+                )
         # Build what checks the other parameters, so that they are reported at construction: the
         # road (its generator checks road_params), the LQR gain and the timing (SimulationConfig).
         _ = self.road_geometry
@@ -237,8 +240,7 @@ class LaneKeepingExperiment:
 
         Unknown keys are rejected with the list of valid ones.
         """
-        reject_unknown_keys("LaneKeepingExperiment", data, cls.__dataclass_fields__,
-                            what="field")  # fmt: skip
+        reject_unknown_keys("LaneKeepingExperiment", data, cls.__dataclass_fields__, what="field")
         kwargs = dict(data)
         if isinstance(kwargs.get("lqr"), Mapping):
             kwargs["lqr"] = LqrWeights(**kwargs["lqr"])
@@ -369,8 +371,15 @@ class LaneKeepingExperiment:
         """:meth:`composition` of a checked name and bound; the filter checks the experiment's
         own (checked) parameters again, as the core does for every barrier."""
         a_max = self.a_max(u_max) if name == "standard" else None
-        safety_filter = make_filter(name, self.system, self.params.y_max, u_max,
-                                    alpha=self.alpha, period=self.dt, a_max=a_max)  # fmt: skip
+        safety_filter = make_filter(
+            name,
+            self.system,
+            self.params.y_max,
+            u_max,
+            alpha=self.alpha,
+            period=self.dt,
+            a_max=a_max,
+        )
         return Composition(name, self.system, self.legacy, safety_filter, u_max, a_max)
 
     def run_trajectory(self, name: str, u_max: float) -> Trajectory:
@@ -446,8 +455,9 @@ class LaneKeepingExperiment:
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)
         if name == "standard" and record["a_max"] <= 0.0:
-            record.update(feasible=False, reason="a_max <= 0", **empty_metrics(),
-                          departure_time=None)  # fmt: skip
+            record.update(
+                feasible=False, reason="a_max <= 0", **empty_metrics(), departure_time=None
+            )
             return record, None
         traj = self.run_trajectory(name, u_max)
         y_max = self.params.y_max

@@ -19,43 +19,54 @@ Column = tuple[str, str] | tuple[str, str, str]
 
 #: Columns shared by both experiments.
 _FEASIBLE = (
-    "feasible", "feasible",
+    "feasible",
+    "feasible",
     "the filter met its condition at every step; - without a filter; no (a_max <= 0): the "
     "standard CBF has no authority at this u_max and was not run",
-)  # fmt: skip
+)
 _FIRST = (
-    "first_intervention_time", "first interv. (s)",
+    "first_intervention_time",
+    "first interv. (s)",
     f"first time the filter changed the saturated legacy input k by more than "
     f"{INTERVENTION_TOL:g}; - never",
-)  # fmt: skip
+)
 _STOP = ("stopping_time_median", "T_s median (s)", "median stopping time of the braking input")
 _INFEASIBLE = (
-    "infeasible_steps", "infeasible (steps)",
+    "infeasible_steps",
+    "infeasible (steps)",
     "control steps where no input met the condition (the recovery input was applied)",
-)  # fmt: skip
+)
 _TOGGLES = (
-    "intervention_toggles", "toggles (count)",
+    "intervention_toggles",
+    "toggles (count)",
     "switches of the filter between intervening and not (chattering when large)",
-)  # fmt: skip
+)
 _FILTER_TIME = ("filter_us_median", "filter (us)", "median wall time of one filter step")
 
 
 def _l1(unit: str) -> Column:
     """``intervention_l1`` in ``unit`` (the input's unit times s)."""
     return (
-        "intervention_l1", f"|u-k| L1 ({unit})",
+        "intervention_l1",
+        f"|u-k| L1 ({unit})",
         "integral of |u - sat(k)| dt: the filter's total change of the legacy input",
-    )  # fmt: skip
+    )
 
 
 #: The lane-keeping table (:mod:`experiments.lane_keeping` records).
 LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
-    ("filter", "filter",
-     "none = LQR alone (saturated at u_max), standard = standard CBF, prev = sampled-data "
-     "Prev-CBF, prev-ct = continuous-time Prev-CBF"),
+    (
+        "filter",
+        "filter",
+        "none = LQR alone (saturated at u_max), standard = standard CBF, prev = sampled-data "
+        "Prev-CBF, prev-ct = continuous-time Prev-CBF",
+    ),
     ("u_max", "u_max (rad)", "steering bound"),
-    ("a_max", "a_max (m/s^2)",
-     "standard CBF's guaranteed lateral deceleration (Cf u_max - F0_max) / M; - for the others"),
+    (
+        "a_max",
+        "a_max (m/s^2)",
+        "standard CBF's guaranteed lateral deceleration (Cf u_max - F0_max) / M; - for the others",
+    ),
     _FEASIBLE,
     ("safe", "safe", f"max|y| <= y_max + {SAFE_TOL:g} m"),
     ("max_abs_y", "max|y| (m)"),
@@ -67,15 +78,21 @@ LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
     _TOGGLES,
     ("input_tv", "input_tv (rad)", "total variation sum |u[k+1] - u[k]| of the applied input"),
     _FILTER_TIME,
-)  # fmt: skip
+)
 
 #: The exoskeleton table (:mod:`experiments.exoskeleton` records).
 EXOSKELETON_COLUMNS: tuple[Column, ...] = (
-    ("filter", "filter",
-     "none = no filter (k = 0), standard = standard CBF (a_max of eq. 18), prev = Prev-CBF"),
+    (
+        "filter",
+        "filter",
+        "none = no filter (k = 0), standard = standard CBF (a_max of eq. 18), prev = Prev-CBF",
+    ),
     ("u_max", "u_max (N m)", "torque bound"),
-    ("a_max", "a_max (rad/s^2)",
-     "standard CBF's guaranteed deceleration (eq. 18); - for the others"),
+    (
+        "a_max",
+        "a_max (rad/s^2)",
+        "standard CBF's guaranteed deceleration (eq. 18); - for the others",
+    ),
     _FEASIBLE,
     ("safe", "safe", f"max|e| <= y_max + {SAFE_TOL:g} rad"),
     ("max_abs_y", "max|e| (rad)"),
@@ -85,7 +102,7 @@ EXOSKELETON_COLUMNS: tuple[Column, ...] = (
     _INFEASIBLE,
     _TOGGLES,
     _FILTER_TIME,
-)  # fmt: skip
+)
 
 
 def _cell(record: dict[str, Any], key: str, digits: int) -> str:

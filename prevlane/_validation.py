@@ -93,11 +93,13 @@ def real_number(
     number = _as_float(value)
     if not math.isfinite(number):
         allowed = f"finite and {relation}" if relation else "finite"
-        raise (error or NonFiniteError)(f"{name} must be {allowed}{suffix}, got {number}",
-                                        field=name)  # fmt: skip
+        raise (error or NonFiniteError)(
+            f"{name} must be {allowed}{suffix}, got {number}", field=name
+        )
     if minimum is not None and (number <= minimum if strict else number < minimum):
-        raise (error or ConfigurationError)(f"{name} must be {relation}{suffix}, got {number}",
-                                            field=name)  # fmt: skip
+        raise (error or ConfigurationError)(
+            f"{name} must be {relation}{suffix}, got {number}", field=name
+        )
     return number
 
 
@@ -125,8 +127,9 @@ def integer(name: str, value: object, *, minimum: int, error: ErrorType | None =
             field=name,
         )
     if value < minimum:
-        raise (error or ConfigurationError)(f"{name} must be an integer >= {minimum}, got "
-                                            f"{value}", field=name)  # fmt: skip
+        raise (error or ConfigurationError)(
+            f"{name} must be an integer >= {minimum}, got {value}", field=name
+        )
     return int(value)
 
 
@@ -148,8 +151,9 @@ def number_pair(
         except TypeError:
             pair = ()
     if len(pair) != 2:
-        raise (error or ConfigurationError)(f"{name} must be a pair (lo, hi), got "
-                                            f"{_describe(value)}", field=name)  # fmt: skip
+        raise (error or ConfigurationError)(
+            f"{name} must be a pair (lo, hi), got {_describe(value)}", field=name
+        )
     lo = finite_float(f"{name}[0]", pair[0], error=error)
     hi = finite_float(f"{name}[1]", pair[1], error=error)
     low_ok = lo > minimum if strict else lo >= minimum
@@ -171,12 +175,14 @@ def bounds(name: str, values: object, item: str, allowed: str) -> tuple[float, .
     if is_real(values):
         values = (values,)
     if isinstance(values, str | bytes | Mapping) or not isinstance(values, Iterable):
-        raise ConfigurationError(f"{name} must be a sequence of {allowed}, got {values!r}",
-                                 field=name)  # fmt: skip
+        raise ConfigurationError(
+            f"{name} must be a sequence of {allowed}, got {values!r}", field=name
+        )
     entries = tuple(values)
     if not entries:
-        raise ConfigurationError(f"{name} must hold at least one bound (a sequence of "
-                                 f"{allowed}), got ()", field=name)  # fmt: skip
+        raise ConfigurationError(
+            f"{name} must hold at least one bound (a sequence of {allowed}), got ()", field=name
+        )
     return tuple(positive_float(item, v) for v in entries)
 
 

@@ -152,9 +152,17 @@ class SafetyFilter:
                 return self._fallback(k, ev, self._empty_status(ev), start, x, preview)
         intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
         return FilterResult(
-            u, k, intervened, True, FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time,
-            time.perf_counter() - start, ev,
-        )  # fmt: skip
+            u,
+            k,
+            intervened,
+            True,
+            FilterStatus.OK,
+            ev.h_up,
+            ev.h_lo,
+            ev.stopping_time,
+            time.perf_counter() - start,
+            ev,
+        )
 
     def _step_exact(self, x: np.ndarray, preview: Preview, k0: float, start: float) -> FilterResult:
         """:meth:`step` for one input with the exact solver: the closed-form interval clip."""
@@ -175,20 +183,42 @@ class SafetyFilter:
             status = self._empty_status(ev)
             return self._fallback_exact(k, saturated, ev, status, start, x, preview)
         return FilterResult(
-            np.array((u0,)), k, abs(u0 - saturated) > self.intervention_tol, True,
-            FilterStatus.OK, ev.h_up, ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
-        )  # fmt: skip
+            np.array((u0,)),
+            k,
+            abs(u0 - saturated) > self.intervention_tol,
+            True,
+            FilterStatus.OK,
+            ev.h_up,
+            ev.h_lo,
+            ev.stopping_time,
+            time.perf_counter() - start,
+            ev,
+        )
 
     def _fallback_exact(
-        self, k: np.ndarray, saturated: float, ev: BarrierEvaluation, status: FilterStatus,
-        start: float, x: np.ndarray, preview: Preview,
-    ) -> FilterResult:  # fmt: skip
+        self,
+        k: np.ndarray,
+        saturated: float,
+        ev: BarrierEvaluation,
+        status: FilterStatus,
+        start: float,
+        x: np.ndarray,
+        preview: Preview,
+    ) -> FilterResult:
         """:meth:`_fallback` for one input (scalar arithmetic)."""
         u = self.recovery_input(ev, status, x, preview)
         return FilterResult(
-            u, k, abs(float(u[0]) - saturated) > self.intervention_tol, False, status, ev.h_up,
-            ev.h_lo, ev.stopping_time, time.perf_counter() - start, ev,
-        )  # fmt: skip
+            u,
+            k,
+            abs(float(u[0]) - saturated) > self.intervention_tol,
+            False,
+            status,
+            ev.h_up,
+            ev.h_lo,
+            ev.stopping_time,
+            time.perf_counter() - start,
+            ev,
+        )
 
     @staticmethod
     def _empty_status(ev: BarrierEvaluation) -> FilterStatus:
@@ -225,16 +255,29 @@ class SafetyFilter:
         return self._inward.copy() if side > 0 else -self._inward
 
     def _fallback(
-        self, k: np.ndarray, ev: BarrierEvaluation, status: FilterStatus, start: float,
-        x: np.ndarray, preview: Preview,
-    ) -> FilterResult:  # fmt: skip
+        self,
+        k: np.ndarray,
+        ev: BarrierEvaluation,
+        status: FilterStatus,
+        start: float,
+        x: np.ndarray,
+        preview: Preview,
+    ) -> FilterResult:
         u = self.recovery_input(ev, status, x, preview)
         saturated = np.minimum(np.maximum(k, self._lower), self._u_max)
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(
-            u, k, intervened, False, status, ev.h_up, ev.h_lo, ev.stopping_time,
-            time.perf_counter() - start, ev,
-        )  # fmt: skip
+            u,
+            k,
+            intervened,
+            False,
+            status,
+            ev.h_up,
+            ev.h_lo,
+            ev.stopping_time,
+            time.perf_counter() - start,
+            ev,
+        )
 
     def __repr__(self) -> str:
         return f"SafetyFilter({self.barrier!r}, solver={self.solver!r})"

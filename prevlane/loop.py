@@ -133,9 +133,23 @@ class ClosedLoop:
     per-episode ``done`` mask. ``step`` keeps its order: check, filter or clip, advance.
     """
 
-    __slots__ = ("_advance", "_bound", "_d", "_d_now", "_filter_step", "_input_shape", "_k",
-                 "_legacy", "_n_steps", "_preview", "_preview_at", "_scalar_bound", "_source",
-                 "_times", "_x")  # fmt: skip
+    __slots__ = (
+        "_advance",
+        "_bound",
+        "_d",
+        "_d_now",
+        "_filter_step",
+        "_input_shape",
+        "_k",
+        "_legacy",
+        "_n_steps",
+        "_preview",
+        "_preview_at",
+        "_scalar_bound",
+        "_source",
+        "_times",
+        "_x",
+    )
 
     def __init__(
         self,
@@ -158,8 +172,7 @@ class ClosedLoop:
             )
         if abs(schedule.dt - dt) > PERIOD_RTOL * dt:
             raise ConfigurationError(
-                f"schedule.dt ({schedule.dt} s) must equal the stepper's control period dt "
-                f"({dt} s)"
+                f"schedule.dt ({schedule.dt} s) must equal the stepper's control period dt ({dt} s)"
             )
         if schedule.at_steps.shape[1] != nd:
             raise ShapeError(
@@ -176,8 +189,7 @@ class ClosedLoop:
             raise NonFiniteError(f"x0 must be finite (the initial state), got {x.tolist()}")
         if legacy is not None and not callable(legacy):
             raise ConfigurationError(
-                f"legacy must be a callable legacy(t, x, preview) -> u, got "
-                f"{type(legacy).__name__}"
+                f"legacy must be a callable legacy(t, x, preview) -> u, got {type(legacy).__name__}"
             )
         if safety_filter is not None:
             check_filter(safety_filter, system, dt)

@@ -26,10 +26,18 @@ def _shared_plan(
 ) -> BrakingPlan:
     R = system.B if response is None else np.asarray(response, dtype=float)
     key = (
-        system.A.tobytes(), system.B.tobytes(), system.Bd.tobytes(), system.C.tobytes(),
-        system.A.shape, system.B.shape, system.Bd.shape, grid.key,
-        np.asarray(u_max, dtype=float).tobytes(), R.tobytes(), R.shape,
-    )  # fmt: skip
+        system.A.tobytes(),
+        system.B.tobytes(),
+        system.Bd.tobytes(),
+        system.C.tobytes(),
+        system.A.shape,
+        system.B.shape,
+        system.Bd.shape,
+        grid.key,
+        np.asarray(u_max, dtype=float).tobytes(),
+        R.tobytes(),
+        R.shape,
+    )
     plan = _SHARED_PLANS.pop(key, None)
     if plan is None:
         plan = BrakingPlan(system, grid, u_max, response)

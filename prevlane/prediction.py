@@ -384,11 +384,18 @@ class BrakingPlan:
         chunks = self._chunks
         single = self._q == 1
         return _kernel.PredictionKernel(
-            [c.rows for c in chunks], [c.taylor for c in chunks], [c.first for c in chunks],
-            [c.d_first for c in chunks], [c.d_count for c in chunks], self._sub,
-            self.internal_times, self._response_table[:, :, 0] if single else None,
-            self._n, self._l, self.order,
-        )  # fmt: skip
+            [c.rows for c in chunks],
+            [c.taylor for c in chunks],
+            [c.first for c in chunks],
+            [c.d_first for c in chunks],
+            [c.d_count for c in chunks],
+            self._sub,
+            self.internal_times,
+            self._response_table[:, :, 0] if single else None,
+            self._n,
+            self._l,
+            self.order,
+        )
 
     # -- per step ------------------------------------------------------------------------------
 
@@ -413,21 +420,39 @@ class BrakingPlan:
             c_t = result.c_t  # NaN unless the response has one column (then the kernel has it)
             c_T = np.array((c_t,)) if c_t == c_t else self._c_T(result.cell, result.sigma)
             return BrakingPrediction(
-                s, result.y, result.ydot, StopStatus.FOUND, result.stopping_time, result.y_stop,
-                c_T, self._brake[s],
-            )  # fmt: skip
+                s,
+                result.y,
+                result.ydot,
+                StopStatus.FOUND,
+                result.stopping_time,
+                result.y_stop,
+                c_T,
+                self._brake[s],
+            )
         if code is _NOT_IN_PREVIEW:
             s = result.direction
             return BrakingPrediction(
-                s, result.y, result.ydot, StopStatus.NOT_IN_PREVIEW, math.nan, math.nan,
-                np.full(self._q, math.nan), self._brake[s],
-            )  # fmt: skip
+                s,
+                result.y,
+                result.ydot,
+                StopStatus.NOT_IN_PREVIEW,
+                math.nan,
+                math.nan,
+                np.full(self._q, math.nan),
+                self._brake[s],
+            )
         if code is _AT_REST:
             y = result.y
             return BrakingPrediction(
-                0, y, result.ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(),
+                0,
+                y,
+                result.ydot,
+                StopStatus.AT_REST,
+                0.0,
+                y,
+                self._c_response.copy(),
                 np.zeros(self._m),
-            )  # fmt: skip
+            )
         raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
 
     def predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
@@ -549,9 +574,12 @@ def _is_float_array(a: object) -> bool:
     """What the compiled kernel takes without conversion (any strides)."""
     return a.__class__ is np.ndarray and a.dtype == np.float64  # type: ignore[union-attr]
 
+
 # bound once: reading a member off an Enum class is a descriptor call, slow on the hot path
 _AT_REST, _FOUND, _NOT_IN_PREVIEW = (
-    PredictionCode.AT_REST, PredictionCode.FOUND, PredictionCode.NOT_IN_PREVIEW
+    PredictionCode.AT_REST,
+    PredictionCode.FOUND,
+    PredictionCode.NOT_IN_PREVIEW,
 )
 _ZERO = np.zeros(1)
 _SIGN = {1: np.ones(1), -1: -np.ones(1)}

@@ -147,9 +147,19 @@ class PreviewCBF(BarrierBase):
             h_free = y_max + s * y  # the side that is not braking
             h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
             return BarrierEvaluation(
-                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, m)), np.zeros(0),
-                (nan, nan), pred.u_brake, y, ydot, nan, pred.status, nan,
-            )  # fmt: skip
+                BarrierStatus.NO_STOPPING_TIME,
+                h_up,
+                h_lo,
+                np.zeros((0, m)),
+                np.zeros(0),
+                (nan, nan),
+                pred.u_brake,
+                y,
+                ydot,
+                nan,
+                pred.status,
+                nan,
+            )
         speed = abs(ydot)
         if s > 0:
             h_up, h_lo = y_max - pred.y_stop, y_max + y
@@ -177,9 +187,19 @@ class PreviewCBF(BarrierBase):
         else:
             bounds = (alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1])
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, g_rows, bounds, offsets, pred.u_brake,
-            y, ydot, pred.stopping_time, pred.status, pred.y_stop,
-        )  # fmt: skip
+            BarrierStatus.CERTIFIED,
+            h_up,
+            h_lo,
+            g_rows,
+            bounds,
+            offsets,
+            pred.u_brake,
+            y,
+            ydot,
+            pred.stopping_time,
+            pred.status,
+            pred.y_stop,
+        )
 
     def __repr__(self) -> str:
         return (

@@ -117,10 +117,14 @@ def _projection(code: ProjectionCode, u: float, values, active: int) -> Projecti
 
 # bound once: reading a member off an Enum class is a descriptor call, slow on the hot path
 _NOW_NOT_FINITE, _NOW_NOT_IN_PREVIEW, _NOW_FOUND = (
-    PredictionCode.NOT_FINITE, PredictionCode.NOT_IN_PREVIEW, PredictionCode.FOUND
+    PredictionCode.NOT_FINITE,
+    PredictionCode.NOT_IN_PREVIEW,
+    PredictionCode.FOUND,
 )
 _FEASIBLE, _EMPTY, _NO_STOP_AFTER_HOLD, _HOLD_NOT_FINITE = (
-    ProjectionCode.FEASIBLE, ProjectionCode.EMPTY, ProjectionCode.NO_STOP_AFTER_HOLD,
+    ProjectionCode.FEASIBLE,
+    ProjectionCode.EMPTY,
+    ProjectionCode.NO_STOP_AFTER_HOLD,
     ProjectionCode.NOT_FINITE,
 )
 
@@ -250,9 +254,18 @@ class SampledPreviewCBF(BarrierBase):
         else:
             stop_status, u_brake = StopStatus.AT_REST, np.zeros(1)
         return self._certified(
-            step.h_up, step.h_lo, (step.target_up, step.target_lo), u0, projection, u_brake,
-            now.y, now.ydot, now.stopping_time, stop_status, now.y_stop,
-        )  # fmt: skip
+            step.h_up,
+            step.h_lo,
+            (step.target_up, step.target_lo),
+            u0,
+            projection,
+            u_brake,
+            now.y,
+            now.ydot,
+            now.stopping_time,
+            stop_status,
+            now.y_stop,
+        )
 
     def _kernel_step(self, x: np.ndarray, values: np.ndarray, u0: float):
         """The compiled kernel's ``SampledStep`` for state ``x`` (n,), preview samples
@@ -260,10 +273,24 @@ class SampledPreviewCBF(BarrierBase):
         _, now_plan, plan1, index, lam = self._grid_state
         values1, d_next = self._after_period(values, index, lam)
         return _compiled.sampled_step(
-            now_plan._kernel, plan1._kernel, x, values, values1, d_next, self._stepper._free,
-            self._gamma_u, u0, self.y_max, self.period, self._gamma, self._u_max_scalar,
-            self._c_gamma_u, BOUNDARY_TOL, BRACKET_TOL * self._u_max_scalar, MAX_NEWTON,
-        )  # fmt: skip
+            now_plan._kernel,
+            plan1._kernel,
+            x,
+            values,
+            values1,
+            d_next,
+            self._stepper._free,
+            self._gamma_u,
+            u0,
+            self.y_max,
+            self.period,
+            self._gamma,
+            self._u_max_scalar,
+            self._c_gamma_u,
+            BOUNDARY_TOL,
+            BRACKET_TOL * self._u_max_scalar,
+            MAX_NEWTON,
+        )
 
     def _not_finite_after_hold(self, x: np.ndarray) -> NonFiniteError:
         """The error for a finite state ``x`` from which the state after holding an input for
@@ -293,9 +320,7 @@ class SampledPreviewCBF(BarrierBase):
         return min(max(u0, -u_max), u_max)
 
     @staticmethod
-    def _after_period(
-        values: np.ndarray, index: int, lam: float
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _after_period(values: np.ndarray, index: int, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """Preview samples one period later and their first sample ``d(t + period)``."""
         if index >= 0:
             return values[index:], values[index]
@@ -308,9 +333,19 @@ class SampledPreviewCBF(BarrierBase):
         h_free = self.y_max + s * y
         h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
         return BarrierEvaluation(
-            BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
-            (nan, nan), u_brake, y, ydot, nan, StopStatus.NOT_IN_PREVIEW, nan,
-        )  # fmt: skip
+            BarrierStatus.NO_STOPPING_TIME,
+            h_up,
+            h_lo,
+            np.zeros((0, 1)),
+            np.zeros(0),
+            (nan, nan),
+            u_brake,
+            y,
+            ydot,
+            nan,
+            StopStatus.NOT_IN_PREVIEW,
+            nan,
+        )
 
     def _evaluate_python(self, x: np.ndarray, values: np.ndarray, u0: float):
         _, now_plan, plan1, index, lam = self._grid_state
@@ -328,13 +363,33 @@ class SampledPreviewCBF(BarrierBase):
         except NonFiniteError:  # x is finite (predict_python checked it): a hold overflows
             raise self._not_finite_after_hold(x) from None
         return self._certified(
-            h_up, h_lo, targets, u0, projection, now.u_brake, now.y, now.ydot,
-            now.stopping_time, now.status, now.y_stop,
-        )  # fmt: skip
+            h_up,
+            h_lo,
+            targets,
+            u0,
+            projection,
+            now.u_brake,
+            now.y,
+            now.ydot,
+            now.stopping_time,
+            now.status,
+            now.y_stop,
+        )
 
     def _certified(
-        self, h_up, h_lo, targets, u0, projection, u_brake, y, ydot, t_stop, stop_status, y_stop,
-    ) -> BarrierEvaluation:  # fmt: skip
+        self,
+        h_up,
+        h_lo,
+        targets,
+        u0,
+        projection,
+        u_brake,
+        y,
+        ydot,
+        t_stop,
+        stop_status,
+        y_stop,
+    ) -> BarrierEvaluation:
         """The evaluation from the barriers now and the ``projection`` (a :class:`Projection`
         or the kernel's, FEASIBLE, EMPTY or NO_STOP_AFTER_HOLD) after the hold.
 
@@ -347,9 +402,19 @@ class SampledPreviewCBF(BarrierBase):
         if code is _NO_STOP_AFTER_HOLD:
             nan = math.nan
             return BarrierEvaluation(
-                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, np.zeros((0, 1)), np.zeros(0),
-                (nan, nan), u_brake, y, ydot, t_stop, stop_status, y_stop,
-            )  # fmt: skip
+                BarrierStatus.NO_STOPPING_TIME,
+                h_up,
+                h_lo,
+                np.zeros((0, 1)),
+                np.zeros(0),
+                (nan, nan),
+                u_brake,
+                y,
+                ydot,
+                t_stop,
+                stop_status,
+                y_stop,
+            )
         H_up, H_lo = projection.H_up, projection.H_lo
         if code is _EMPTY:
             rows = ((0.0,), (0.0,))
@@ -369,9 +434,19 @@ class SampledPreviewCBF(BarrierBase):
         tau = self.period
         offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, rows, bounds, offsets, u_brake, y, ydot, t_stop,
-            stop_status, y_stop,
-        )  # fmt: skip
+            BarrierStatus.CERTIFIED,
+            h_up,
+            h_lo,
+            rows,
+            bounds,
+            offsets,
+            u_brake,
+            y,
+            ydot,
+            t_stop,
+            stop_status,
+            y_stop,
+        )
 
     def _free_step(self, x: np.ndarray, d0: np.ndarray, d_next: np.ndarray) -> np.ndarray:
         """State one period ahead with ``u = 0`` (``x1(u) = this + Gamma_u u``)."""

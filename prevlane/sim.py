@@ -197,8 +197,9 @@ def simulate(
     stepper = ExactStepper(system, config.dt)
     K = config.n_steps
     schedule = PreviewSchedule(signal, config.grid, t0, config.dt, K)
-    loop = ClosedLoop(stepper, schedule, x0, legacy=legacy, safety_filter=safety_filter,
-                      u_max=u_max)  # fmt: skip
+    loop = ClosedLoop(
+        stepper, schedule, x0, legacy=legacy, safety_filter=safety_filter, u_max=u_max
+    )
     n, m = system.n_states, system.n_inputs
     xs = np.empty((K + 1, n))
     us = np.empty((K, m))
@@ -206,8 +207,9 @@ def simulate(
     xs[0] = loop.x
     step = loop.step
     # the filter's fields as scalars: a FilterResult is not kept beyond its step
-    fields = attrgetter("h_up", "h_lo", "stopping_time", "intervened", "feasible", "status",
-                        "solve_time")  # fmt: skip
+    fields = attrgetter(
+        "h_up", "h_lo", "stopping_time", "intervened", "feasible", "status", "solve_time"
+    )
     results: list = []
     for k in range(K):
         record = step()
@@ -234,8 +236,19 @@ def simulate(
     y = xs[:-1] @ system.C[0]
     bound = loop.bound
     return Trajectory(
-        t=schedule.step_times[:K].copy(), x=xs, y=y, u=us, u_legacy=legacy_u,
-        u_nominal=np.clip(legacy_u, -bound, bound), h_up=h_up, h_lo=h_lo, stopping_time=stop,
-        intervened=intervened, feasible=feasible, status=status, filter_time=ftime,
-        d=schedule.at_steps[:K], dt=config.dt,
-    )  # fmt: skip
+        t=schedule.step_times[:K].copy(),
+        x=xs,
+        y=y,
+        u=us,
+        u_legacy=legacy_u,
+        u_nominal=np.clip(legacy_u, -bound, bound),
+        h_up=h_up,
+        h_lo=h_lo,
+        stopping_time=stop,
+        intervened=intervened,
+        feasible=feasible,
+        status=status,
+        filter_time=ftime,
+        d=schedule.at_steps[:K],
+        dt=config.dt,
+    )

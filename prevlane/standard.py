@@ -87,9 +87,19 @@ class StandardCBF(BarrierBase):
         if not self.a_max > 0.0:
             nan = math.nan
             return BarrierEvaluation(
-                BarrierStatus.NO_AUTHORITY, nan, nan, np.zeros((0, m)), np.zeros(0), (nan, nan),
-                u_brake, y, ydot, nan, StopStatus.NOT_IN_PREVIEW, nan,
-            )  # fmt: skip
+                BarrierStatus.NO_AUTHORITY,
+                nan,
+                nan,
+                np.zeros((0, m)),
+                np.zeros(0),
+                (nan, nan),
+                u_brake,
+                y,
+                ydot,
+                nan,
+                StopStatus.NOT_IN_PREVIEW,
+                nan,
+            )
         if self._uses_rate:
             rate = (values[1] - values[0]) / preview.times[1]
             f0 += float(self._cbd @ rate)
@@ -127,9 +137,19 @@ class StandardCBF(BarrierBase):
         status = StopStatus.FOUND if s else StopStatus.AT_REST
         y_stop = y + s * ydot * ydot / (2.0 * a_max)
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, rows + accel_rows, bounds, offsets, u_brake, y,
-            ydot, stop, status, y_stop,
-        )  # fmt: skip
+            BarrierStatus.CERTIFIED,
+            h_up,
+            h_lo,
+            rows + accel_rows,
+            bounds,
+            offsets,
+            u_brake,
+            y,
+            ydot,
+            stop,
+            status,
+            y_stop,
+        )
 
     def __repr__(self) -> str:
         return (

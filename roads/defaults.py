@@ -14,17 +14,27 @@ DEFAULT_ROAD = "s-curve"
 ROAD_DEFAULTS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         "s-curve": MappingProxyType(
-            {"radius": 80.0, "angle": 1.0, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
+            {
+                "radius": 80.0,
+                "angle": 1.0,
+                "transition_length": 40.0,
+                "lead_in": 40.0,
+                "lead_out": 100.0,
+            }
         ),
         "arc": MappingProxyType(
-            {"radius": 80.0, "angle": 1.5, "transition_length": 40.0, "lead_in": 40.0,
-             "lead_out": 100.0}
+            {
+                "radius": 80.0,
+                "angle": 1.5,
+                "transition_length": 40.0,
+                "lead_in": 40.0,
+                "lead_out": 100.0,
+            }
         ),
         "random": MappingProxyType({"length": 600.0, "design_speed": 14.0}),
         "straight": MappingProxyType({"length": 200.0}),
     }
-)  # fmt: skip
+)
 
 #: Upper limit (s) of the default duration of a lane-keeping run (:func:`drive_time`).
 MAX_DURATION = 120.0

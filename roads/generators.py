@@ -463,8 +463,9 @@ def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) ->
     build = ROAD_GENERATORS[key]
     signature = inspect.signature(build)
     valid = [p for p in signature.parameters if p != "seed"]
-    reject_unknown_keys(f"road generator {key!r}", params, valid, what="parameter",
-                        error=UnknownParameterError)  # fmt: skip
+    reject_unknown_keys(
+        f"road generator {key!r}", params, valid, what="parameter", error=UnknownParameterError
+    )
     if "seed" in signature.parameters:
         if seed is None:
             raise RoadParameterError(

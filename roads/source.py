@@ -138,8 +138,9 @@ class RoadSource:
             return load_road(self.road_file)
         if not self.random:
             return make_road(self.road, **self.kwargs)
-        return make_road(self.road, seed=self.road_seed if self.road_seed is not None else seed,
-                         **self.kwargs)  # fmt: skip
+        return make_road(
+            self.road, seed=self.road_seed if self.road_seed is not None else seed, **self.kwargs
+        )
 
     def label(self, road: Road) -> str:
         """A short description of the source of ``road`` (built from it) for headers."""
@@ -148,6 +149,7 @@ class RoadSource:
         if self.generator is None:
             return f"road {road.name or 'given as a Road'}"
         seed = "" if self.road_seed is None else f", seed {self.road_seed}"
-        params = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
-                           for k, v in self.kwargs.items())  # fmt: skip
+        params = ", ".join(
+            f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.kwargs.items()
+        )
         return f"{self.road}{seed}" + (f" ({params})" if params else "")

@@ -122,7 +122,8 @@ def test_every_option_says_its_default() -> None:
             assert "default" in text, f"{where}: help does not give the default: {text!r}"
             if action.default is not None and "default" not in action.help:
                 assert text.endswith(f"(default: {cli_args.default_text(action.default)})"), (
-                    where, text,
+                    where,
+                    text,
                 )
 
 
@@ -146,8 +147,13 @@ def _cli(argv: list[str], pure_python: str | None) -> subprocess.CompletedProces
     env = {k: v for k, v in os.environ.items() if k != "PREVLANE_PURE_PYTHON"}
     if pure_python is not None:
         env["PREVLANE_PURE_PYTHON"] = pure_python
-    return subprocess.run([sys.executable, "-m", "prevlane.experiments.cli", *argv], capture_output=True,
-                          text=True, env=env, timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "prevlane.experiments.cli", *argv],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
 
 
 def test_version_names_the_kernel() -> None:

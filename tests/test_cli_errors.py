@@ -39,8 +39,22 @@ def test_seed_on_a_fixed_road_is_an_error(
 ) -> None:
     """``--seed`` on a road that takes none is refused, not echoed in the header and ignored."""
     out = tmp_path / "lk"
-    status = cli.main(["lane-keeping", "--road", "s-curve", "--seed", "3", "--no-figures",
-                       "--u-max", "0.5", "--filters", "none", "--out", str(out)])  # fmt: skip
+    status = cli.main(
+        [
+            "lane-keeping",
+            "--road",
+            "s-curve",
+            "--seed",
+            "3",
+            "--no-figures",
+            "--u-max",
+            "0.5",
+            "--filters",
+            "none",
+            "--out",
+            str(out),
+        ]
+    )
     captured = capsys.readouterr()
     assert "seed 3" not in captured.out  # the header never claims a seed that was not used
     assert status == 2
@@ -103,7 +117,7 @@ def test_bench_counts_are_checked_first(
 
 # -- the central handler, on subcommands registered the documented way ---------------------------
 
-PLUGIN = '''
+PLUGIN = """
 import argparse
 
 from prevlane.errors import ConfigurationError
@@ -127,7 +141,7 @@ def run(args):
     if args.what == "multiline":
         raise ConfigurationError("first line\\n  second line")
     return 1 // 0
-'''
+"""
 
 
 @pytest.fixture

@@ -54,9 +54,14 @@ def _schedule(t0):
 
 def _simulate(t0):
     system = exo.joint_system()
-    return simulate(system, np.zeros(2), np.sin, lambda t, x, p: [0.0],
-                    SimulationConfig(dt=0.5, duration=1.0, preview_horizon=1.0, preview_step=0.5),
-                    t0=t0)  # fmt: skip
+    return simulate(
+        system,
+        np.zeros(2),
+        np.sin,
+        lambda t, x, p: [0.0],
+        SimulationConfig(dt=0.5, duration=1.0, preview_horizon=1.0, preview_step=0.5),
+        t0=t0,
+    )
 
 
 #: (parameter, call with the value, what a python float gives). Values are whole numbers so
@@ -81,11 +86,18 @@ ENTRY_POINTS = [
     ("f0_bound", lambda v: parse_f0_bound(v), 15000),
     ("nu_max", lambda v: f0_state_bound(PARAMS, v, 0.0, 0.0), 1),
     ("composition u_max", lambda v: make_composition("none", None, PARAMS, v).u_max, 1),
-    ("composition period",
-     lambda v: make_composition("prev", None, PARAMS, 1.0, period=v).safety_filter.barrier.period,
-     1),
-    ("composition f0_max",
-     lambda v: make_composition("standard", None, PARAMS, 1.0, f0_max=v).a_max, 15000),
+    (
+        "composition period",
+        lambda v: (
+            make_composition("prev", None, PARAMS, 1.0, period=v).safety_filter.barrier.period
+        ),
+        1,
+    ),
+    (
+        "composition f0_max",
+        lambda v: make_composition("standard", None, PARAMS, 1.0, f0_max=v).a_max,
+        15000,
+    ),
     ("t0", lambda v: _schedule(v).t0, 2),
     ("simulate t0", lambda v: float(_simulate(v).t[0]), 2),
     ("v0", lambda v: LaneKeepingExperiment(v0=v).v0, 20),
@@ -95,13 +107,11 @@ ENTRY_POINTS = [
     ("experiment nu_max", lambda v: LaneKeepingExperiment(nu_max=v).state_bounds[0], 1),
     ("experiment f0_bound", lambda v: LaneKeepingExperiment(f0_bound=v).f0_max, 15000),
     ("exoskeleton u_max", lambda v: ExoskeletonExperiment(u_max_values=(v,)).u_max_values, 2),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("number_type", NUMBER_TYPES, ids=lambda t: t.__name__)
-@pytest.mark.parametrize(
-    ("name", "call", "value"), ENTRY_POINTS, ids=[e[0] for e in ENTRY_POINTS]
-)
+@pytest.mark.parametrize(("name", "call", "value"), ENTRY_POINTS, ids=[e[0] for e in ENTRY_POINTS])
 def test_every_real_number_type_is_accepted(name, call, value, number_type):
     assert call(number_type(value)) == call(float(value))
 
@@ -122,7 +132,7 @@ REJECTING = [
     ("v0", lambda v: LaneKeepingExperiment(v0=v)),
     ("nu_max", lambda v: LaneKeepingExperiment(nu_max=v)),
     ("u_max", lambda v: ExoskeletonExperiment(u_max_values=(v,))),
-]  # fmt: skip
+]
 
 
 @pytest.mark.parametrize("bad", NOT_NUMBERS, ids=repr)
@@ -148,9 +158,13 @@ def test_road_file_lane_count_takes_numpy_integers():
 
 def test_numpy_parameters_give_json_ready_records():
     experiment = LaneKeepingExperiment(
-        v0=np.int64(20), u_max_values=(np.float32(0.5),), filters=("none",),
-        alpha=np.float32(10), duration=np.int64(1), nu_max=np.float64(0.5),
-    )  # fmt: skip
+        v0=np.int64(20),
+        u_max_values=(np.float32(0.5),),
+        filters=("none",),
+        alpha=np.float32(10),
+        duration=np.int64(1),
+        nu_max=np.float64(0.5),
+    )
     (record,), _ = experiment.run()
     assert json.loads(json.dumps(record))["v0"] == 20.0
 

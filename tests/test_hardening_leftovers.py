@@ -30,21 +30,26 @@ def test_simulation_config_refuses_more_steps_than_it_can_record():
 
 
 def _lane_spec(road):
-    return {"plant": "lane-keeping", "duration": 1.0, "road": road,
-            "grid": {"u_max": [0.5, 3.0], "filters": ["none"]}}  # fmt: skip
+    return {
+        "plant": "lane-keeping",
+        "duration": 1.0,
+        "road": road,
+        "grid": {"u_max": [0.5, 3.0], "filters": ["none"]},
+    }
 
 
 def test_a_sweep_road_may_be_named():
-    spec = parse_spec(_lane_spec({"generator": "arc",
-                                  "params": {"radius": 90.0, "name": "bend"}}))  # fmt: skip
+    spec = parse_spec(_lane_spec({"generator": "arc", "params": {"radius": 90.0, "name": "bend"}}))
     names = {build_experiment(run).road_geometry.name for run in spec.runs()}
     assert names == {"bend"}
 
 
 def test_loading_a_sweep_of_roads_beyond_the_bound_does_not_warn():
     """Loading builds the experiment of every road; only running one warns."""
-    road = {"generator": "arc",
-            "params": {"radius": 2.0, "angle": 1.0, "transition_length": 1.0, "lead_in": 5.0}}
+    road = {
+        "generator": "arc",
+        "params": {"radius": 2.0, "angle": 1.0, "transition_length": 1.0, "lead_in": 5.0},
+    }
     with warnings.catch_warnings():
         warnings.simplefilter("error", BeyondInputBoundWarning)
         spec = parse_spec(_lane_spec(road))

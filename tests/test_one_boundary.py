@@ -45,16 +45,22 @@ def test_one_did_you_mean() -> None:
     [
         (lambda v: float(PreviewCBF(exo.joint_system(), 0.2, v).u_max[0]), 0.18),
         (lambda v: PreviewCBF(exo.joint_system(), v, 1.0).y_max, 0.18),
-        (lambda v: SimulationConfig(dt=v, preview_horizon=3.0, preview_step=v).preview_step,
-         0.01),
+        (lambda v: SimulationConfig(dt=v, preview_horizon=3.0, preview_step=v).preview_step, 0.01),
         (lambda v: LqrWeights(r=v).r, 0.18),
         (lambda v: make_road("straight", lane_width=v).lane_width, 3.3),
         (lambda v: LaneKeepingExperiment(u_max_values=(v,)).u_max_values[0], 0.18),
         (lambda v: ExoskeletonExperiment(alpha=v).alpha, 0.18),
     ],
-    ids=["barrier u_max", "barrier y_max", "SimulationConfig step", "LqrWeights.r",
-         "road lane_width", "experiment u_max", "exoskeleton alpha"],
-)  # fmt: skip
+    ids=[
+        "barrier u_max",
+        "barrier y_max",
+        "SimulationConfig step",
+        "LqrWeights.r",
+        "road lane_width",
+        "experiment u_max",
+        "exoskeleton alpha",
+    ],
+)
 def test_narrow_numpy_floats_are_read_at_their_decimal_everywhere(build, expected) -> None:
     """``np.float32(0.18)`` is 0.18 in every layer (not 0.18000000715 in some), so that a bound
     given as a float32 fits a bound of 0.18 and a float32 step divides the horizon."""
@@ -63,10 +69,18 @@ def test_narrow_numpy_floats_are_read_at_their_decimal_everywhere(build, expecte
 
 
 def test_a_sweep_reads_numpy_floats_as_the_experiment_does() -> None:
-    spec = parse_spec({"plant": "exoskeleton", "duration": 1.0,
-                       "grid": {"u_max": [np.float32(1.1)], "filters": ["none"]}})  # fmt: skip
-    assert spec.runs()[0].params["u_max"] == 1.1 == ExoskeletonExperiment(
-        u_max_values=(np.float32(1.1),)).u_max_values[0]  # fmt: skip
+    spec = parse_spec(
+        {
+            "plant": "exoskeleton",
+            "duration": 1.0,
+            "grid": {"u_max": [np.float32(1.1)], "filters": ["none"]},
+        }
+    )
+    assert (
+        spec.runs()[0].params["u_max"]
+        == 1.1
+        == ExoskeletonExperiment(u_max_values=(np.float32(1.1),)).u_max_values[0]
+    )
 
 
 def test_errors_name_their_field() -> None:
@@ -126,21 +140,28 @@ def test_u_max_is_checked_once_by_the_experiment_and_once_by_the_core() -> None:
     boundary) checks it once more, and the closed loop takes the barrier's bound."""
 
     def run() -> None:
-        experiment = LaneKeepingExperiment(u_max_values=(0.18,), filters=("prev", "standard"),
-                                           duration=0.05, f0_bound=1000.0)  # fmt: skip
+        experiment = LaneKeepingExperiment(
+            u_max_values=(0.18,), filters=("prev", "standard"), duration=0.05, f0_bound=1000.0
+        )
         experiment.run()
 
     assert sorted(_outer_checks({"u_max", "u_max_values"}, run)) == [
-        "experiments/lane_keeping.py", "prevlane/barrier.py", "prevlane/barrier.py",
-    ]  # fmt: skip
+        "experiments/lane_keeping.py",
+        "prevlane/barrier.py",
+        "prevlane/barrier.py",
+    ]
 
 
 def test_road_keys_are_checked_by_one_road_source() -> None:
     experiment = LaneKeepingExperiment(road="ARC", road_params={"radius": 90.0})
     assert experiment.road_source == RoadSource("arc", road_params={"radius": 90.0})
     assert experiment.road == "arc" and experiment.road_geometry == make_road("arc", radius=90.0)
-    for kwargs in ({"road": "scurve"}, {"road_params": [1, 2]},
-                   {"road_file": "x.json", "road_seed": 3}, {"road_seed": -1}):  # fmt: skip
+    for kwargs in (
+        {"road": "scurve"},
+        {"road_params": [1, 2]},
+        {"road_file": "x.json", "road_seed": 3},
+        {"road_seed": -1},
+    ):
         with pytest.raises(ConfigurationError) as direct:
             RoadSource(**kwargs)
         with pytest.raises(ConfigurationError) as via_experiment:
@@ -157,20 +178,36 @@ def test_every_default_has_one_source() -> None:
         assert exp.preview_step == DEFAULT_PREVIEW_STEP
     (run, *_) = parse_spec({"plant": "lane-keeping", "grid": {"filters": ["none"]}}).runs()
     assert {k: run.params[k] for k in ("v0", "dt", "alpha", "preview_horizon", "preview_step")} == {
-        "v0": DEFAULT_V0, "dt": DEFAULT_DT, "alpha": DEFAULT_GAMMA,
-        "preview_horizon": DEFAULT_PREVIEW_HORIZON, "preview_step": DEFAULT_PREVIEW_STEP,
-    }  # fmt: skip
+        "v0": DEFAULT_V0,
+        "dt": DEFAULT_DT,
+        "alpha": DEFAULT_GAMMA,
+        "preview_horizon": DEFAULT_PREVIEW_HORIZON,
+        "preview_step": DEFAULT_PREVIEW_STEP,
+    }
 
 
 @pytest.mark.parametrize(
     ("argv", "options"),
     [
-        (["lane-keeping"], ("v0", "u_max", "filters", "alpha", "f0_bound", "dt",
-                            "preview_horizon", "preview_step", "lqr_q", "lqr_r")),
+        (
+            ["lane-keeping"],
+            (
+                "v0",
+                "u_max",
+                "filters",
+                "alpha",
+                "f0_bound",
+                "dt",
+                "preview_horizon",
+                "preview_step",
+                "lqr_q",
+                "lqr_r",
+            ),
+        ),
         (["exoskeleton"], ("u_max", "filters", "alpha", "dt", "duration", "preview_horizon")),
         (["render"], ("v0", "u_max", "alpha", "f0_bound", "dt", "traffic")),
     ],
-)  # fmt: skip
+)
 def test_command_line_options_default_to_not_given(argv, options) -> None:
     """The command line restates no library default: what is not given stays None and the
     experiment (or the environment) fills it in."""

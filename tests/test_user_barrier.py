@@ -17,8 +17,9 @@ README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 
 
 def _readme_speed_limit():
-    block = next(b for b in re.findall(r"```python\n(.*?)```", README, flags=re.S)
-                 if "class SpeedLimit" in b)  # fmt: skip
+    block = next(
+        b for b in re.findall(r"```python\n(.*?)```", README, flags=re.S) if "class SpeedLimit" in b
+    )
     namespace: dict = {}
     exec(compile(block.split("\n\nflt = ")[0], "README SpeedLimit", "exec"), namespace)
     return namespace["SpeedLimit"]
@@ -29,8 +30,9 @@ def test_user_barrier_keeps_its_bound_in_closed_loop():
     barrier = _readme_speed_limit()(system, v_max=0.1, u_max=3.0, gamma=20.0)
     config = SimulationConfig(dt=1e-3, duration=5.0, preview_horizon=0.5, preview_step=0.01)
     push = lambda t, x, preview: [3.0 * np.sign(np.sin(2.0 * t))]  # noqa: E731 - bang-bang legacy
-    traj = simulate(system, np.zeros(2), exoskeleton.interaction_torque, push, config,
-                    SafetyFilter(barrier))  # fmt: skip
+    traj = simulate(
+        system, np.zeros(2), exoskeleton.interaction_torque, push, config, SafetyFilter(barrier)
+    )
     speed = np.abs(traj.x[:, 1])
     assert np.all(traj.feasible)
     assert traj.intervened.mean() > 0.5  # the legacy input alone would exceed the limit

@@ -41,13 +41,25 @@ CONDITION_COLUMNS = ("plant", "v0", "alpha", "dt", "preview_horizon", "f0_bound"
 #: Most panels per figure.
 MAX_PANELS = 9
 FILTER_ORDER = ("none", "standard", "prev", "prev-ct")
-FILTER_COLORS = {"none": "0.45", "standard": "tab:orange", "prev": "tab:blue",
-                 "prev-ct": "tab:green"}  # fmt: skip
-FILTER_LABELS = {"none": "LQR alone", "standard": "standard CBF", "prev": "Prev-CBF (sampled)",
-                 "prev-ct": "Prev-CBF (continuous)"}  # fmt: skip
+FILTER_COLORS = {
+    "none": "0.45",
+    "standard": "tab:orange",
+    "prev": "tab:blue",
+    "prev-ct": "tab:green",
+}
+FILTER_LABELS = {
+    "none": "LQR alone",
+    "standard": "standard CBF",
+    "prev": "Prev-CBF (sampled)",
+    "prev-ct": "Prev-CBF (continuous)",
+}
 #: Marker and line style per filter (lines often coincide: styles keep them apart).
-FILTER_STYLES = {"none": ("o", "-"), "standard": ("s", "--"), "prev": ("^", "-"),
-                 "prev-ct": ("v", ":")}  # fmt: skip
+FILTER_STYLES = {
+    "none": ("o", "-"),
+    "standard": ("s", "--"),
+    "prev": ("^", "-"),
+    "prev-ct": ("v", ":"),
+}
 U_MAX_UNITS = {"lane-keeping": "rad", "exoskeleton": "N m"}
 VIDEO_SUFFIXES = (".mp4", ".webm", ".gif")
 
@@ -142,25 +154,29 @@ def summary_table(frame: Any) -> Any:
         k_safe = int(np.nansum(safe))
         lo, hi = _wilson(k_safe, n_sim)
         first = _numeric(sim, "first_intervention_time")
-        row.update({
-            "runs": len(group),
-            "failed": int((status != "ok").sum()),
-            "not_run": len(ok) - n_sim,
-            "simulated": n_sim,
-            "safe_fraction": k_safe / n_sim if n_sim else math.nan,
-            "safe_ci_low": lo,
-            "safe_ci_high": hi,
-            "max_abs_y_max": float(np.nanmax(_numeric(sim, "max_abs_y"))) if n_sim else math.nan,
-            "intervened_fraction": float(np.mean(~np.isnan(first))) if n_sim else math.nan,
-            "first_intervention_median": _nanmedian(first),
-            "intervention_l1_median": _nanmedian(_numeric(sim, "intervention_l1")),
-            "infeasible_steps_mean": _nanmean(_numeric(sim, "infeasible_steps")),
-            "stopping_time_median": _nanmedian(_numeric(sim, "stopping_time_median")),
-            "toggles_median": _nanmedian(_numeric(sim, "intervention_toggles")),
-            "input_tv_median": _nanmedian(_numeric(sim, "input_tv")),
-            "filter_us_median": _nanmedian(_numeric(sim, "filter_us_median")),
-            "filter_us_p99_median": _nanmedian(_numeric(sim, "filter_us_p99")),
-        })  # fmt: skip
+        row.update(
+            {
+                "runs": len(group),
+                "failed": int((status != "ok").sum()),
+                "not_run": len(ok) - n_sim,
+                "simulated": n_sim,
+                "safe_fraction": k_safe / n_sim if n_sim else math.nan,
+                "safe_ci_low": lo,
+                "safe_ci_high": hi,
+                "max_abs_y_max": float(np.nanmax(_numeric(sim, "max_abs_y")))
+                if n_sim
+                else math.nan,
+                "intervened_fraction": float(np.mean(~np.isnan(first))) if n_sim else math.nan,
+                "first_intervention_median": _nanmedian(first),
+                "intervention_l1_median": _nanmedian(_numeric(sim, "intervention_l1")),
+                "infeasible_steps_mean": _nanmean(_numeric(sim, "infeasible_steps")),
+                "stopping_time_median": _nanmedian(_numeric(sim, "stopping_time_median")),
+                "toggles_median": _nanmedian(_numeric(sim, "intervention_toggles")),
+                "input_tv_median": _nanmedian(_numeric(sim, "input_tv")),
+                "filter_us_median": _nanmedian(_numeric(sim, "filter_us_median")),
+                "filter_us_p99_median": _nanmedian(_numeric(sim, "filter_us_p99")),
+            }
+        )
         rows.append(row)
     table = pd.DataFrame(rows)
     order = {n: i for i, n in enumerate(FILTER_ORDER)}
@@ -182,24 +198,40 @@ def _nanmean(values: np.ndarray) -> float:
 
 def _markdown_table(table: Any, columns: Sequence[tuple[str, str]]) -> str:
     present = [(k, h) for k, h in columns if k in table]
-    lines = ["| " + " | ".join(h for _, h in present) + " |",
-             "|" + "|".join("---:" if k != "filter" else ":---" for k, _ in present) + "|"]
+    lines = [
+        "| " + " | ".join(h for _, h in present) + " |",
+        "|" + "|".join("---:" if k != "filter" else ":---" for k, _ in present) + "|",
+    ]
     for _, row in table.iterrows():
         lines.append("| " + " | ".join(_fmt(row[k]) for k, _ in present) + " |")
     return "\n".join(lines)
 
 
 SUMMARY_MD_COLUMNS = [
-    ("plant", "plant"), ("v0", "v0 (m/s)"), ("alpha", "alpha (1/s)"), ("dt", "dt (s)"),
-    ("preview_horizon", "preview (s)"), ("f0_bound", "F0 bound"),
-    ("filter", "filter"), ("u_max", "u_max"), ("runs", "runs"), ("failed", "failed"),
-    ("not_run", "not run"), ("safe_fraction", "safe"), ("safe_ci_low", "safe CI low"),
-    ("safe_ci_high", "safe CI high"), ("max_abs_y_max", "max abs y (m)"),
-    ("intervened_fraction", "intervened"), ("first_intervention_median", "first interv. (s)"),
-    ("intervention_l1_median", "L1 median"), ("infeasible_steps_mean", "infeasible steps"),
-    ("stopping_time_median", "T_s median (s)"), ("toggles_median", "toggles"),
-    ("filter_us_median", "filter us"), ("filter_us_p99_median", "filter us p99"),
-]  # fmt: skip
+    ("plant", "plant"),
+    ("v0", "v0 (m/s)"),
+    ("alpha", "alpha (1/s)"),
+    ("dt", "dt (s)"),
+    ("preview_horizon", "preview (s)"),
+    ("f0_bound", "F0 bound"),
+    ("filter", "filter"),
+    ("u_max", "u_max"),
+    ("runs", "runs"),
+    ("failed", "failed"),
+    ("not_run", "not run"),
+    ("safe_fraction", "safe"),
+    ("safe_ci_low", "safe CI low"),
+    ("safe_ci_high", "safe CI high"),
+    ("max_abs_y_max", "max abs y (m)"),
+    ("intervened_fraction", "intervened"),
+    ("first_intervention_median", "first interv. (s)"),
+    ("intervention_l1_median", "L1 median"),
+    ("infeasible_steps_mean", "infeasible steps"),
+    ("stopping_time_median", "T_s median (s)"),
+    ("toggles_median", "toggles"),
+    ("filter_us_median", "filter us"),
+    ("filter_us_p99_median", "filter us p99"),
+]
 
 
 # -- figures -------------------------------------------------------------------------------------
@@ -221,8 +253,9 @@ def _figure(n_panels: int, width: float = 4.6, height: float = 3.4):
 
     cols = min(3, n_panels)
     rows = math.ceil(n_panels / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows), squeeze=False,
-                             constrained_layout=True)  # fmt: skip
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(width * cols, height * rows), squeeze=False, constrained_layout=True
+    )
     for ax in axes.flat[n_panels:]:
         ax.set_visible(False)
     return fig, list(axes.flat[:n_panels])
@@ -262,8 +295,15 @@ def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
                 hi.append(b)
             color = FILTER_COLORS.get(name)
             marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(us, frac, marker=marker, linestyle=line, color=color, markersize=5,
-                    label=FILTER_LABELS.get(name, name))  # fmt: skip
+            ax.plot(
+                us,
+                frac,
+                marker=marker,
+                linestyle=line,
+                color=color,
+                markersize=5,
+                label=FILTER_LABELS.get(name, name),
+            )
             ax.fill_between(us, lo, hi, color=color, alpha=0.15, linewidth=0)
         ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel(u_label)
@@ -294,8 +334,15 @@ def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
             u, q1, q2, q3 = np.array(stats).T
             color = FILTER_COLORS.get(name)
             marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(u, q2, marker=marker, linestyle=line, color=color, markersize=5,
-                    label=FILTER_LABELS.get(name, name))  # fmt: skip
+            ax.plot(
+                u,
+                q2,
+                marker=marker,
+                linestyle=line,
+                color=color,
+                markersize=5,
+                label=FILTER_LABELS.get(name, name),
+            )
             ax.fill_between(u, q1, q3, color=color, alpha=0.15, linewidth=0)
         ax.set_xlabel(u_label)
         ax.set_ylabel("intervention L1 = integral |u - k| dt")
@@ -314,12 +361,14 @@ def _ecdf(ax, values: np.ndarray, total: int, **kwargs: Any) -> None:
         ax.plot([], [], **kwargs)
         return
     y = np.arange(1, values.size + 1) / total
-    ax.step(np.concatenate([[values[0]], values]), np.concatenate([[0.0], y]), where="post",
-            **kwargs)  # fmt: skip
+    ax.step(
+        np.concatenate([[values[0]], values]), np.concatenate([[0.0], y]), where="post", **kwargs
+    )
 
 
-def _fig_ecdf(panels, filters, column, xlabel, ylabel, title0, path, pdf,
-              skip=("none",), of_all: bool = True) -> Path:  # fmt: skip
+def _fig_ecdf(
+    panels, filters, column, xlabel, ylabel, title0, path, pdf, skip=("none",), of_all: bool = True
+) -> Path:
     fig, axes = _figure(len(panels))
     for ax, (title, group) in zip(axes, panels, strict=True):
         for name in filters:
@@ -332,8 +381,14 @@ def _fig_ecdf(panels, filters, column, xlabel, ylabel, title0, path, pdf,
             if total == 0:
                 continue
             label = f"{FILTER_LABELS.get(name, name)} ({n_with}/{len(sub)})"
-            _ecdf(ax, values, total, color=FILTER_COLORS.get(name), label=label,
-                  linestyle=FILTER_STYLES.get(name, ("o", "-"))[1])  # fmt: skip
+            _ecdf(
+                ax,
+                values,
+                total,
+                color=FILTER_COLORS.get(name),
+                label=label,
+                linestyle=FILTER_STYLES.get(name, ("o", "-"))[1],
+            )
         ax.set_xlabel(xlabel)
         ax.set_ylabel(ylabel)
         ax.set_ylim(-0.03, 1.03)
@@ -361,8 +416,13 @@ def _fig_filter_time(frame, filters, path, pdf) -> Path:
     if data:
         ax.boxplot(data, showfliers=True)
         ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
-        ax.plot(range(1, len(p99) + 1), p99, "D", color="tab:red",
-                label="median over runs of the per-run p99")  # fmt: skip
+        ax.plot(
+            range(1, len(p99) + 1),
+            p99,
+            "D",
+            color="tab:red",
+            label="median over runs of the per-run p99",
+        )
         ax.legend(fontsize=8)
     else:
         ax.text(0.5, 0.5, "no filter timings", ha="center", va="center", transform=ax.transAxes)
@@ -375,9 +435,14 @@ def _fig_filter_time(frame, filters, path, pdf) -> Path:
 # -- videos --------------------------------------------------------------------------------------
 
 
-def render_run_videos(out_dir: str | Path, run_ids: Sequence[str], *, fps: float = 25.0,
-                      size: tuple[int, int] = (1280, 720), progress: bool = False
-                      ) -> list[Path]:  # fmt: skip
+def render_run_videos(
+    out_dir: str | Path,
+    run_ids: Sequence[str],
+    *,
+    fps: float = 25.0,
+    size: tuple[int, int] = (1280, 720),
+    progress: bool = False,
+) -> list[Path]:
     """Render ``DIR/videos/RUN_ID.mp4`` for each lane-keeping run (via ``prevlane render``).
 
     The run's experiment is rebuilt from its stored parameters (road, v0, u_max, filter, alpha,
@@ -408,9 +473,16 @@ def render_run_videos(out_dir: str | Path, run_ids: Sequence[str], *, fps: float
         experiment = build_experiment(run)
         path = out / "videos" / f"{run_id}.mp4"
         path.parent.mkdir(parents=True, exist_ok=True)
-        args = argparse.Namespace(size=size, lanes=None, traffic=0, seed=run.params["road_seed"],
-                                  out=path, side_by_side=False, fps=fps,
-                                  no_progress=not progress)  # fmt: skip
+        args = argparse.Namespace(
+            size=size,
+            lanes=None,
+            traffic=0,
+            seed=run.params["road_seed"],
+            out=path,
+            side_by_side=False,
+            fps=fps,
+            no_progress=not progress,
+        )
         render_videos(experiment, [run.params["filter"]], args)
         paths.append(path)
     return paths
@@ -435,8 +507,9 @@ def build_report(out_dir: str | Path, *, pdf: bool = False, title: str | None = 
         except (OSError, ValueError):
             meta = {}
     figures_dir = out / "figures"
-    report = Report(out, out / "report.md", out / "summary.csv", out / "summary.md",
-                    n_rows=len(frame))  # fmt: skip
+    report = Report(
+        out, out / "report.md", out / "summary.csv", out / "summary.md", n_rows=len(frame)
+    )
     table = summary_table(frame) if len(frame) else None
     if table is not None and not table.empty:
         table.to_csv(report.summary_csv, index=False)
@@ -456,19 +529,33 @@ def build_report(out_dir: str | Path, *, pdf: bool = False, title: str | None = 
         u_label = _u_label(sim)
         figs = report.figures
         figs["safe_fraction"] = _fig_safe(
-            panels, filters, u_label, figures_dir / "safe_fraction.png", pdf)
+            panels, filters, u_label, figures_dir / "safe_fraction.png", pdf
+        )
         figs["intervention_l1"] = _fig_l1(
-            panels, filters, u_label, figures_dir / "intervention_l1.png", pdf)
+            panels, filters, u_label, figures_dir / "intervention_l1.png", pdf
+        )
         figs["first_intervention"] = _fig_ecdf(
-            panels, filters, "first_intervention_time", "first intervention time (s)",
-            "fraction of runs intervened by t", "first intervention (ECDF over all runs)",
-            figures_dir / "first_intervention.png", pdf)
+            panels,
+            filters,
+            "first_intervention_time",
+            "first intervention time (s)",
+            "fraction of runs intervened by t",
+            "first intervention (ECDF over all runs)",
+            figures_dir / "first_intervention.png",
+            pdf,
+        )
         figs["stopping_time"] = _fig_ecdf(
-            panels, filters, "stopping_time_median", "per-run median stopping time T_s (s)",
-            "fraction of runs", "stopping time (ECDF over runs with T_s)",
-            figures_dir / "stopping_time.png", pdf, of_all=False)
-        figs["filter_time"] = _fig_filter_time(
-            sim, filters, figures_dir / "filter_time.png", pdf)  # fmt: skip
+            panels,
+            filters,
+            "stopping_time_median",
+            "per-run median stopping time T_s (s)",
+            "fraction of runs",
+            "stopping time (ECDF over runs with T_s)",
+            figures_dir / "stopping_time.png",
+            pdf,
+            of_all=False,
+        )
+        figs["filter_time"] = _fig_filter_time(sim, filters, figures_dir / "filter_time.png", pdf)
 
     videos_dir = out / "videos"
     if videos_dir.is_dir():
@@ -499,8 +586,9 @@ def _road_label(row: Any) -> str:
     return f"road {row.get('road')}" + ("" if _missing(seed) else f" seed {seed}")
 
 
-def _report_text(out: Path, frame: Any, meta: dict[str, Any], report: Report, pooled: bool,
-                 title: str | None) -> str:  # fmt: skip
+def _report_text(
+    out: Path, frame: Any, meta: dict[str, Any], report: Report, pooled: bool, title: str | None
+) -> str:
     name = meta.get("name") or out.name
     lines = [f"# {title or f'Sweep report: {name}'}", ""]
     if meta.get("description"):
@@ -513,14 +601,22 @@ def _report_text(out: Path, frame: Any, meta: dict[str, Any], report: Report, po
     planned = meta.get("n_runs")
     lines += [
         f"- plant: {plants}",
-        f"- runs stored: {len(frame)}" + (f" of {planned} in the spec" if planned else "")
+        f"- runs stored: {len(frame)}"
+        + (f" of {planned} in the spec" if planned else "")
         + f" ({n_ok} ok, {n_err} failed, {n_lost} lost)",
         f"- generated: {time.strftime('%Y-%m-%d %H:%M:%S')} from `{out / 'runs'}`",
     ]
-    for key, label in (("road", "roads"), ("v0", "v0 (m/s)"), ("u_max", "u_max"),
-                       ("filter", "filters"), ("alpha", "alpha (1/s)"), ("dt", "dt (s)"),
-                       ("preview_horizon", "preview horizon (s)"), ("duration", "duration (s)"),
-                       ("f0_bound", "F0 bound")):  # fmt: skip
+    for key, label in (
+        ("road", "roads"),
+        ("v0", "v0 (m/s)"),
+        ("u_max", "u_max"),
+        ("filter", "filters"),
+        ("alpha", "alpha (1/s)"),
+        ("dt", "dt (s)"),
+        ("preview_horizon", "preview horizon (s)"),
+        ("duration", "duration (s)"),
+        ("f0_bound", "F0 bound"),
+    ):
         if key in frame and frame[key].notna().any():
             if key == "filter":
                 values = _filters(frame)
@@ -531,18 +627,24 @@ def _report_text(out: Path, frame: Any, meta: dict[str, Any], report: Report, po
                 cols = [c for c in ("road", "road_seed", "road_file") if c in frame]
                 n_roads = frame[cols].astype(str).drop_duplicates()
                 values = [f"{', '.join(values)} ({len(n_roads)} roads)"]
-            lines.append(f"- {label}: {', '.join(values[:12])}"
-                         + (" ..." if len(values) > 12 else ""))  # fmt: skip
+            lines.append(
+                f"- {label}: {', '.join(values[:12])}" + (" ..." if len(values) > 12 else "")
+            )
     lines.append("")
     if pooled:
-        lines += [f"More than {MAX_PANELS} conditions: the figures pool them; see the table.",
-                  ""]  # fmt: skip
+        lines += [f"More than {MAX_PANELS} conditions: the figures pool them; see the table.", ""]
 
-    lines += ["## Summary", "", report.summary_md.read_text().rstrip(), "",
-              f"Also as CSV: [{report.summary_csv.name}]({report.summary_csv.name}). `safe` is "
-              "the fraction of simulated runs with max |y| <= y_max + 1 mm (95 % Wilson interval "
-              "in the CI columns); `not run`: standard CBF with a_max <= 0 at that u_max (no "
-              "authority), left out of the fractions; medians are over runs.", ""]  # fmt: skip
+    lines += [
+        "## Summary",
+        "",
+        report.summary_md.read_text().rstrip(),
+        "",
+        f"Also as CSV: [{report.summary_csv.name}]({report.summary_csv.name}). `safe` is "
+        "the fraction of simulated runs with max |y| <= y_max + 1 mm (95 % Wilson interval "
+        "in the CI columns); `not run`: standard CBF with a_max <= 0 at that u_max (no "
+        "authority), left out of the fractions; medians are over runs.",
+        "",
+    ]
     if report.figures:
         lines += ["## Figures", ""]
         for key, path in report.figures.items():
@@ -551,13 +653,19 @@ def _report_text(out: Path, frame: Any, meta: dict[str, Any], report: Report, po
 
     if n_err or n_lost:
         failed = frame[frame["status"] != "ok"]
-        lines += ["## Failed runs", "", "| run_id | status | filter | u_max | road | error |",
-                  "|:---|:---|:---|---:|:---|:---|"]  # fmt: skip
+        lines += [
+            "## Failed runs",
+            "",
+            "| run_id | status | filter | u_max | road | error |",
+            "|:---|:---|:---|---:|:---|:---|",
+        ]
         for _, row in failed.head(50).iterrows():
             road = _road_label(row)
             error = f"{row.get('error_type')}: {row.get('error')}".replace("|", "\\|")
-            lines.append(f"| {row['run_id']} | {row['status']} | {row.get('filter')} | "
-                         f"{_fmt(row.get('u_max'))} | {road} | {error[:200]} |")  # fmt: skip
+            lines.append(
+                f"| {row['run_id']} | {row['status']} | {row.get('filter')} | "
+                f"{_fmt(row.get('u_max'))} | {road} | {error[:200]} |"
+            )
         if len(failed) > 50:
             lines.append(f"| ... | {len(failed) - 50} more | | | | |")
         lines.append("")
@@ -570,8 +678,9 @@ def _report_text(out: Path, frame: Any, meta: dict[str, Any], report: Report, po
             what = ""
             if by_id is not None and path.stem in by_id.index:
                 row = by_id.loc[path.stem]
-                what = (f": {row.get('filter')}, u_max = {_fmt(row.get('u_max'))}, "
-                        f"{_road_label(row)}")  # fmt: skip
+                what = (
+                    f": {row.get('filter')}, u_max = {_fmt(row.get('u_max'))}, {_road_label(row)}"
+                )
             lines.append(f"- [{path.name}]({rel}){what}")
         lines.append("")
     return "\n".join(lines)

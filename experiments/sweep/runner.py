@@ -68,7 +68,11 @@ LOCAL_CLUSTER_CONFIG = {
     "distributed.worker.memory.monitor-interval": "1s",
 }
 #: Modules imported by the fork server of the process pool (see :class:`_Pool`).
-POOL_PRELOAD = ("prevlane.experiments.sweep.worker", "prevlane.experiments.lane_keeping", "prevlane.experiments.exoskeleton")
+POOL_PRELOAD = (
+    "prevlane.experiments.sweep.worker",
+    "prevlane.experiments.lane_keeping",
+    "prevlane.experiments.exoskeleton",
+)
 #: Part files written before they are merged into one during a sweep.
 COMPACT_EVERY = 256
 
@@ -135,9 +139,16 @@ def _lost_rows(batch: Sequence[Run], exc: BaseException) -> list[dict[str, Any]]
     rows = []
     for run in batch:
         row = parameter_columns(run)
-        row.update(run_id=run.run_id, sweep=run.sweep, status="lost",
-                   error_type=type(exc).__name__, error=str(exc) or repr(exc),
-                   wall_time_s=None, finished_at=time.time(), worker=None)  # fmt: skip
+        row.update(
+            run_id=run.run_id,
+            sweep=run.sweep,
+            status="lost",
+            error_type=type(exc).__name__,
+            error=str(exc) or repr(exc),
+            wall_time_s=None,
+            finished_at=time.time(),
+            worker=None,
+        )
         rows.append(row)
     return rows
 
@@ -185,8 +196,9 @@ class _Pool(AbstractContextManager):
             context.set_forkserver_preload(list(POOL_PRELOAD))
         else:
             context = multiprocessing.get_context("spawn")
-        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=context,
-                                        initializer=exit_with_parent)  # fmt: skip
+        self.pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=context, initializer=exit_with_parent
+        )
 
     def start(self) -> None:
         from prevlane.experiments.sweep.worker import warm_up
@@ -210,8 +222,9 @@ class _Pool(AbstractContextManager):
 
 
 class _Dask(AbstractContextManager):
-    def __init__(self, client: Any = None, scheduler: str | None = None,
-                 dask_local: int | None = None) -> None:  # fmt: skip
+    def __init__(
+        self, client: Any = None, scheduler: str | None = None, dask_local: int | None = None
+    ) -> None:
         from distributed import Client
 
         self.cluster = None
@@ -227,8 +240,12 @@ class _Dask(AbstractContextManager):
             from distributed import LocalCluster
 
             with dask.config.set(LOCAL_CLUSTER_CONFIG):
-                self.cluster = LocalCluster(n_workers=dask_local, threads_per_worker=1,
-                                            processes=True, dashboard_address=":0")  # fmt: skip
+                self.cluster = LocalCluster(
+                    n_workers=dask_local,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":0",
+                )
             self.client = Client(self.cluster)
             self.mode = f"local Dask cluster of {dask_local} workers"
             log.info("Dask dashboard: %s", self.client.dashboard_link)
@@ -271,16 +288,25 @@ class _Dask(AbstractContextManager):
             self.cluster.close()
 
 
-def _executor(workers: int | None, scheduler: str | None, dask_local: int | None,
-              client: Any) -> AbstractContextManager:  # fmt: skip
-    chosen = [name for name, value in (("workers", workers), ("scheduler", scheduler),
-                                       ("dask_local", dask_local), ("client", client))
-              if value is not None]  # fmt: skip
+def _executor(
+    workers: int | None, scheduler: str | None, dask_local: int | None, client: Any
+) -> AbstractContextManager:
+    chosen = [
+        name
+        for name, value in (
+            ("workers", workers),
+            ("scheduler", scheduler),
+            ("dask_local", dask_local),
+            ("client", client),
+        )
+        if value is not None
+    ]
     if len(chosen) > 1:
         raise ConfigurationError(f"choose one executor, got {chosen}")
     for name, value in (("workers", workers), ("dask_local", dask_local)):
-        if value is not None and (isinstance(value, bool) or not isinstance(value, int)
-                                  or value < 1):  # fmt: skip
+        if value is not None and (
+            isinstance(value, bool) or not isinstance(value, int) or value < 1
+        ):
             raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
     if workers is not None:
         return _Pool(workers)
@@ -292,8 +318,9 @@ def _executor(workers: int | None, scheduler: str | None, dask_local: int | None
 # -- the sweep -----------------------------------------------------------------------------------
 
 
-def plan(spec: SweepSpec, out_dir: str | Path, retry_failed: bool = False
-         ) -> tuple[list[Run], list[Run]]:  # fmt: skip
+def plan(
+    spec: SweepSpec, out_dir: str | Path, retry_failed: bool = False
+) -> tuple[list[Run], list[Run]]:
     """``(all runs, runs still to do)`` given what ``out_dir`` holds."""
     runs = spec.runs()
     stored = read_status(out_dir)
@@ -324,18 +351,31 @@ def run_sweep(
     store = ResultStore(out)
     with store:
         runs, todo = plan(spec, out, retry_failed)
-        store.write_json("sweep.json", {
-            "name": spec.name, "plant": spec.plant, "description": spec.description,
-            "n_runs": len(runs), "spec": spec.source,
-            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        })  # fmt: skip
+        store.write_json(
+            "sweep.json",
+            {
+                "name": spec.name,
+                "plant": spec.plant,
+                "description": spec.description,
+                "n_runs": len(runs),
+                "spec": spec.source,
+                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            },
+        )
         executor = _executor(workers, scheduler, dask_local, client) if todo else _Inline()
         result = SweepResult(out, executor.mode, len(runs), len(runs) - len(todo))
         from tqdm import tqdm
 
-        bar = tqdm(total=len(runs), initial=result.skipped, unit="run", file=sys.stderr,
-                   desc=spec.name, disable=not progress, dynamic_ncols=True,
-                   smoothing=0.05)  # fmt: skip
+        bar = tqdm(
+            total=len(runs),
+            initial=result.skipped,
+            unit="run",
+            file=sys.stderr,
+            desc=spec.name,
+            disable=not progress,
+            dynamic_ncols=True,
+            smoothing=0.05,
+        )
         written = 0
         start = time.perf_counter()
         try:
@@ -358,8 +398,12 @@ def run_sweep(
                             result.failed += status == "error"
                             result.lost += status == "lost"
                             if len(result.failures) < 20:
-                                result.failures.append({k: row.get(k) for k in (
-                                    "run_id", "status", "error_type", "error")})  # fmt: skip
+                                result.failures.append(
+                                    {
+                                        k: row.get(k)
+                                        for k in ("run_id", "status", "error_type", "error")
+                                    }
+                                )
                     bar.update(len(rows))
                     if result.failed or result.lost:
                         bar.set_postfix(failed=result.failed + result.lost, refresh=False)

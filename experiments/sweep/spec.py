@@ -116,8 +116,9 @@ class UnknownSpecKeyError(SpecError, UnknownKeyError):
 
 def _check_keys(where: str, data: Mapping[str, Any], valid: Sequence[str]) -> None:
     place = f"table [{where}] of the sweep spec" if where else "the sweep spec"
-    reject_unknown_keys(place, data, valid, prefix=f"{where}." if where else "",
-                        error=UnknownSpecKeyError)  # fmt: skip
+    reject_unknown_keys(
+        place, data, valid, prefix=f"{where}." if where else "", error=UnknownSpecKeyError
+    )
 
 
 def _path(where: str, key: str) -> str:
@@ -155,8 +156,9 @@ def _tables(where: str, value: Any) -> list[Mapping[str, Any]]:
         return [value]
     if isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value):
         return list(value)
-    raise SpecError(f"{where} must be a table [{where}] or an array of tables [[{where}]], "
-                    f"got {value!r}")  # fmt: skip
+    raise SpecError(
+        f"{where} must be a table [{where}] or an array of tables [[{where}]], got {value!r}"
+    )
 
 
 def _plain(value: Any) -> Any:
@@ -214,18 +216,27 @@ class RoadTable:
         if self.files:
             for name, path, sha in self.files:
                 yield (
-                    {"road": None, "road_seed": None, "road_params": None, "road_file": name,
-                     "road_file_sha256": sha},
+                    {
+                        "road": None,
+                        "road_seed": None,
+                        "road_params": None,
+                        "road_file": name,
+                        "road_file_sha256": sha,
+                    },
                     path,
-                )  # fmt: skip
+                )
             return
         for seed in self.seeds:
             yield (
-                {"road": self.generator, "road_seed": seed,
-                 "road_params": None if self.params is None else dict(self.params),
-                 "road_file": None, "road_file_sha256": None},
+                {
+                    "road": self.generator,
+                    "road_seed": seed,
+                    "road_params": None if self.params is None else dict(self.params),
+                    "road_file": None,
+                    "road_file_sha256": None,
+                },
                 None,
-            )  # fmt: skip
+            )
 
     @property
     def n_roads(self) -> int:
@@ -297,8 +308,9 @@ class SweepSpec:
         """The runs of :meth:`runs` in groups sharing one :attr:`Run.group_key` (every
         ``u_max`` x filter of one options table, road, v0, dt, horizon and alpha), each as
         ``(index of its options table, index of its road source or None, runs)``."""
-        roads = [(i, road, path) for i, source in enumerate(self.roads)
-                 for road, path in source.roads()] or [(None, {}, None)]  # fmt: skip
+        roads = [
+            (i, road, path) for i, source in enumerate(self.roads) for road, path in source.roads()
+        ] or [(None, {}, None)]
         for k, options in enumerate(self.options):
             for i, road, path in roads:
                 for v0, dt, horizon, alpha in product(
@@ -310,10 +322,15 @@ class SweepSpec:
                         if self.plant == "lane-keeping":
                             params["v0"] = v0
                         params.update(
-                            u_max=u_max, filter=name, alpha=alpha, dt=dt,
-                            duration=self.duration, preview_horizon=horizon,
-                            preview_step=self.preview_step, options=dict(options),
-                        )  # fmt: skip
+                            u_max=u_max,
+                            filter=name,
+                            alpha=alpha,
+                            dt=dt,
+                            duration=self.duration,
+                            preview_horizon=horizon,
+                            preview_step=self.preview_step,
+                            options=dict(options),
+                        )
                         group.append(Run(run_id_of(params), params, path, self.name))
                     yield k, i, group
 
@@ -343,8 +360,9 @@ def parse_spec(
     _check_keys("", data, TOP_KEYS)
     plant = data.get("plant")
     if plant not in PLANTS:
-        raise SpecError(f"plant must be one of {list(PLANTS)}, got {plant!r}"
-                        f"{did_you_mean(plant, PLANTS)}")  # fmt: skip
+        raise SpecError(
+            f"plant must be one of {list(PLANTS)}, got {plant!r}{did_you_mean(plant, PLANTS)}"
+        )
     name = data.get("name", default_name)
     if not isinstance(name, str) or not name:
         raise SpecError(f"name must be a non-empty string, got {name!r}")
@@ -380,35 +398,52 @@ def parse_spec(
             if len(set(axes[key])) != len(axes[key]):
                 raise SpecError(f"grid.{key} lists a value twice: {values!r}")
 
-    duration = (_number("duration", data["duration"]) if "duration" in data
-                else default["duration"])  # fmt: skip
+    duration = _number("duration", data["duration"]) if "duration" in data else default["duration"]
     preview_step = _number("preview_step", data.get("preview_step", default["preview_step"]))
 
     if plant == "lane-keeping":
-        sources = tuple(
-            _road_table(f"road[{i}]", table, Path(base_dir))
-            for i, table in enumerate(_tables("road", data["road"]))
-        ) if "road" in data else (RoadTable(generator=DEFAULT_ROAD),)  # fmt: skip
+        sources = (
+            tuple(
+                _road_table(f"road[{i}]", table, Path(base_dir))
+                for i, table in enumerate(_tables("road", data["road"]))
+            )
+            if "road" in data
+            else (RoadTable(generator=DEFAULT_ROAD),)
+        )
     else:
         if "road" in data:
-            raise SpecError("road applies to plant = 'lane-keeping' only (the exoskeleton has "
-                            "no road)")  # fmt: skip
+            raise SpecError(
+                "road applies to plant = 'lane-keeping' only (the exoskeleton has no road)"
+            )
         sources = ()
 
-    options = tuple(
-        _options(plant, f"options[{i}]", table)
-        for i, table in enumerate(_tables("options", data["options"]))
-    ) if "options" in data else (_options(plant, "options", {}),)  # fmt: skip
+    options = (
+        tuple(
+            _options(plant, f"options[{i}]", table)
+            for i, table in enumerate(_tables("options", data["options"]))
+        )
+        if "options" in data
+        else (_options(plant, "options", {}),)
+    )
     if len({canonical_json(o) for o in options}) != len(options):
         raise SpecError("[[options]] lists the same plant options twice")
 
     spec = SweepSpec(
-        name=name, plant=plant, roads=sources,
-        v0=axes.get("v0", ()), u_max=axes["u_max"], filters=axes["filters"],
-        alpha=axes["alpha"], dt=axes["dt"], preview_horizon=axes["preview_horizon"],
-        duration=duration, preview_step=preview_step, options=options,
-        description=description, source=source,
-    )  # fmt: skip
+        name=name,
+        plant=plant,
+        roads=sources,
+        v0=axes.get("v0", ()),
+        u_max=axes["u_max"],
+        filters=axes["filters"],
+        alpha=axes["alpha"],
+        dt=axes["dt"],
+        preview_horizon=axes["preview_horizon"],
+        duration=duration,
+        preview_step=preview_step,
+        options=options,
+        description=description,
+        source=source,
+    )
     if spec.n_runs > MAX_RUNS:
         raise SpecError(f"the spec expands to {spec.n_runs} runs (more than {MAX_RUNS})")
     _check_runs(spec)
@@ -421,8 +456,9 @@ def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTab
 
     _check_keys(where, table, ROAD_KEYS)
     if ("files" in table) == ("generator" in table):
-        raise SpecError(f"{where}: give either generator (with seeds/params) or files, "
-                        f"got keys {list(table)}")  # fmt: skip
+        raise SpecError(
+            f"{where}: give either generator (with seeds/params) or files, got keys {list(table)}"
+        )
     if "files" in table:
         extra = [k for k in ("seeds", "params") if k in table]
         if extra:
@@ -437,8 +473,9 @@ def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTab
             full = base_dir / pattern
             matches = sorted(glob.glob(str(full))) if glob.has_magic(pattern) else [str(full)]
             if not matches:
-                raise SpecError(f"{where}.files: {pattern!r} matches no file (relative to "
-                                f"{str(base_dir)!r})")  # fmt: skip
+                raise SpecError(
+                    f"{where}.files: {pattern!r} matches no file (relative to {str(base_dir)!r})"
+                )
             for match in matches:
                 p = Path(match)
                 try:
@@ -470,13 +507,16 @@ def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTab
         _check_finite(f"{where}.params", params)
     if random:
         if "seeds" not in table:
-            raise SpecError(f"{where}: road generator {key!r} is random and needs seeds "
-                            "(a list of ints or {start = 0, count = N})")  # fmt: skip
+            raise SpecError(
+                f"{where}: road generator {key!r} is random and needs seeds "
+                "(a list of ints or {start = 0, count = N})"
+            )
         seeds: tuple[int | None, ...] = _seeds(f"{where}.seeds", table["seeds"])
     else:
         if "seeds" in table:
-            raise SpecError(f"{where}.seeds: road generator {key!r} is deterministic and takes "
-                            "no seeds")  # fmt: skip
+            raise SpecError(
+                f"{where}.seeds: road generator {key!r} is deterministic and takes no seeds"
+            )
         seeds = (None,)
     return RoadTable(generator=key, seeds=seeds, params=params)
 
@@ -495,8 +535,9 @@ def _seeds(where: str, value: Any) -> tuple[int, ...]:
     if isinstance(value, numbers.Integral) and not isinstance(value, bool):
         return (seed(value, where),)
     if not isinstance(value, list) or not value:
-        raise SpecError(f"{where} must be a list of ints >= 0 or {{start = 0, count = N}}, "
-                        f"got {value!r}")  # fmt: skip
+        raise SpecError(
+            f"{where} must be a list of ints >= 0 or {{start = 0, count = N}}, got {value!r}"
+        )
     seeds = tuple(seed(v, f"{where}[{i}]") for i, v in enumerate(value))
     if len(set(seeds)) != len(seeds):
         raise SpecError(f"{where} lists a seed twice: {list(value)!r}")
@@ -517,8 +558,9 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
         lqr = _table(f"{where}.lqr", table.get("lqr", {}))
         _check_keys(f"{where}.lqr", lqr, LQR_KEYS)
         try:
-            weights = LqrWeights(**{k: tuple(v) if isinstance(v, list) else v
-                                    for k, v in lqr.items()})  # fmt: skip
+            weights = LqrWeights(
+                **{k: tuple(v) if isinstance(v, list) else v for k, v in lqr.items()}
+            )
         except (ConfigurationError, TypeError) as exc:
             raise SpecError(f"{where}.lqr: {exc}") from None
         out: dict[str, Any] = {
@@ -564,8 +606,7 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-def _located(spec: SweepSpec, k: int, i: int | None, group: list[Run],
-             exc: Exception) -> str:  # fmt: skip
+def _located(spec: SweepSpec, k: int, i: int | None, group: list[Run], exc: Exception) -> str:
     """``TOML key = value`` of the parameters that ``exc`` names, then its message (one line).
 
     The experiment names its parameters (``v0``, ``preview_step``, a road generator's
@@ -595,14 +636,16 @@ def _located(spec: SweepSpec, k: int, i: int | None, group: list[Run],
     where["u_max"] = f"grid.u_max = {_show(list(spec.u_max))}"
     where["filters"] = f"grid.filters = {_show(list(spec.filters))}"
     where["preview_step"] = f"preview_step = {_show(p['preview_step'])}"
-    where["duration"] = ("duration (omitted: road length / v0)" if p["duration"] is None
-                         else f"duration = {_show(p['duration'])}")  # fmt: skip
+    where["duration"] = (
+        "duration (omitted: road length / v0)"
+        if p["duration"] is None
+        else f"duration = {_show(p['duration'])}"
+    )
     for name, value in p["options"].items():
         if value is not None:
             where[name] = f"options[{k}].{name} = {_show(value)}"
     message = " ".join(str(exc).split())
-    named = [name for name in where
-             if re.search(rf"(?<![\w.]){re.escape(name)}(?!\w)", message)]  # fmt: skip
+    named = [name for name in where if re.search(rf"(?<![\w.]){re.escape(name)}(?!\w)", message)]
     if isinstance(exc, RoadError):
         if exc.field in where and exc.field not in named:
             named.append(exc.field)

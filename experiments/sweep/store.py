@@ -65,8 +65,9 @@ def _stop_at(point: str) -> None:
 def _part_files(runs_dir: Path) -> list[Path]:
     if not runs_dir.is_dir():
         return []
-    return sorted(p for p in runs_dir.iterdir()
-                  if p.name.startswith(PART_PREFIX) and p.suffix == ".parquet")  # fmt: skip
+    return sorted(
+        p for p in runs_dir.iterdir() if p.name.startswith(PART_PREFIX) and p.suffix == ".parquet"
+    )
 
 
 def _read_tables(files: Iterable[Path], columns: list[str] | None = None) -> pa.Table | None:
@@ -92,10 +93,12 @@ def _dedupe(table: pa.Table) -> pa.Table:
     if n == 0:
         return table
     ids = table.column("run_id").to_pylist()
-    status = (table.column("status").to_pylist() if "status" in table.column_names
-              else ["ok"] * n)  # fmt: skip
-    finished = (table.column("finished_at").to_pylist() if "finished_at" in table.column_names
-                else [0.0] * n)  # fmt: skip
+    status = table.column("status").to_pylist() if "status" in table.column_names else ["ok"] * n
+    finished = (
+        table.column("finished_at").to_pylist()
+        if "finished_at" in table.column_names
+        else [0.0] * n
+    )
     best: dict[str, int] = {}
     for i, run_id in enumerate(ids):
         j = best.get(run_id)
@@ -113,13 +116,17 @@ def _dedupe(table: pa.Table) -> pa.Table:
 
 def read_status(out_dir: str | Path) -> dict[str, str]:
     """``run_id -> status`` of every stored run (one per run id)."""
-    table = _read_tables(_part_files(Path(out_dir) / RUNS_DIR),
-                         columns=["run_id", "status", "finished_at"])  # fmt: skip
+    table = _read_tables(
+        _part_files(Path(out_dir) / RUNS_DIR), columns=["run_id", "status", "finished_at"]
+    )
     if table is None:
         return {}
     table = _dedupe(table)
-    status = (table.column("status").to_pylist() if "status" in table.column_names
-              else ["ok"] * table.num_rows)  # fmt: skip
+    status = (
+        table.column("status").to_pylist()
+        if "status" in table.column_names
+        else ["ok"] * table.num_rows
+    )
     return dict(zip(table.column("run_id").to_pylist(), status, strict=True))
 
 
@@ -148,8 +155,9 @@ def _table_from_rows(rows: list[Mapping[str, Any]]) -> pa.Table:
         try:
             arrays[name] = pa.array(values)
         except (pa.ArrowInvalid, pa.ArrowTypeError):  # mixed types: keep them readable as text
-            arrays[name] = pa.array([None if v is None else json.dumps(v, default=str)
-                                     for v in values])  # fmt: skip
+            arrays[name] = pa.array(
+                [None if v is None else json.dumps(v, default=str) for v in values]
+            )
     return pa.table(arrays)
 
 

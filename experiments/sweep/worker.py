@@ -40,8 +40,16 @@ __all__ = [
 ]
 
 #: Columns added by the sweep to every row.
-RESULT_COLUMNS = ("run_id", "sweep", "status", "error_type", "error", "wall_time_s",
-                  "finished_at", "worker")  # fmt: skip
+RESULT_COLUMNS = (
+    "run_id",
+    "sweep",
+    "status",
+    "error_type",
+    "error",
+    "wall_time_s",
+    "finished_at",
+    "worker",
+)
 #: Columns that depend on timing or on where a run was executed: excluded when comparing the
 #: results of two executions of the same spec.
 TIMING_COLUMNS = ("filter_us_median", "filter_us_p99", "wall_time_s", "finished_at", "worker")
@@ -114,14 +122,21 @@ def run_from_row(row: Mapping[str, Any]) -> Run:
     plant = row["plant"]
     params: dict[str, Any] = {"plant": plant}
     if plant == "lane-keeping":
-        params.update(road=value("road"), road_params=loads("road_params"),
-                      road_file=value("road_file"), v0=float(row["v0"]))  # fmt: skip
+        params.update(
+            road=value("road"),
+            road_params=loads("road_params"),
+            road_file=value("road_file"),
+            v0=float(row["v0"]),
+        )
         seed = value("road_seed")
         params["road_seed"] = None if seed is None else int(seed)
         if params["road_file"] is not None:
             params.update(road=None, road_seed=None, road_params=None)
-        options = {"f0_bound": value("f0_bound") or "state-bounds",
-                   "nu_max": value("nu_max"), "r_max": value("r_max")}  # fmt: skip
+        options = {
+            "f0_bound": value("f0_bound") or "state-bounds",
+            "nu_max": value("nu_max"),
+            "r_max": value("r_max"),
+        }
         if value("lqr_q") is not None:
             options["lqr"] = {"q": loads("lqr_q"), "r": float(row["lqr_r"])}
     else:
@@ -146,8 +161,10 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
     """
     runs = [runs] if isinstance(runs, Run) else list(runs)
     if not runs or len({r.group_key for r in runs}) != 1:
-        raise ValueError(f"build_experiment takes runs of one group key, got {len(runs)} runs "
-                         f"of {len({r.group_key for r in runs})} groups")  # fmt: skip
+        raise ValueError(
+            f"build_experiment takes runs of one group key, got {len(runs)} runs "
+            f"of {len({r.group_key for r in runs})} groups"
+        )
     run = runs[0]
     p = run.params
     options = p.get("options", {}) or {}
@@ -157,12 +174,18 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
         from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
         data: dict[str, Any] = {
-            "v0": p["v0"], "u_max_values": u_max_values, "filters": filters,
-            "alpha": p["alpha"], "dt": p["dt"], "duration": p["duration"],
-            "preview_horizon": p["preview_horizon"], "preview_step": p["preview_step"],
+            "v0": p["v0"],
+            "u_max_values": u_max_values,
+            "filters": filters,
+            "alpha": p["alpha"],
+            "dt": p["dt"],
+            "duration": p["duration"],
+            "preview_horizon": p["preview_horizon"],
+            "preview_step": p["preview_step"],
             "f0_bound": options.get("f0_bound", "state-bounds"),
-            "nu_max": options.get("nu_max"), "r_max": options.get("r_max"),
-        }  # fmt: skip
+            "nu_max": options.get("nu_max"),
+            "r_max": options.get("r_max"),
+        }
         if options.get("lqr") is not None:
             data["lqr"] = {"q": tuple(options["lqr"]["q"]), "r": options["lqr"]["r"]}
         if p.get("road_file") is not None:
@@ -176,11 +199,16 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
         from prevlane.plants.exoskeleton import TAU_AMPLITUDE
 
         return ExoskeletonExperiment(
-            u_max_values=u_max_values, filters=filters, alpha=p["alpha"], dt=p["dt"],
-            duration=p["duration"], preview_horizon=p["preview_horizon"],
-            preview_step=p["preview_step"], edot_max=options.get("edot_max"),
+            u_max_values=u_max_values,
+            filters=filters,
+            alpha=p["alpha"],
+            dt=p["dt"],
+            duration=p["duration"],
+            preview_horizon=p["preview_horizon"],
+            preview_step=p["preview_step"],
+            edot_max=options.get("edot_max"),
             tau_amplitude=options.get("tau_amplitude", TAU_AMPLITUDE),
-        )  # fmt: skip
+        )
     raise ValueError(f"unknown plant {p['plant']!r}")
 
 
@@ -220,9 +248,12 @@ def execute_run(run: Run) -> dict[str, Any]:
         where = f" (at {frames[-1].filename}:{frames[-1].lineno})" if frames else ""
         row.update(status="error", error_type=type(exc).__name__, error=f"{exc}{where}")
     row.update(
-        run_id=run.run_id, sweep=run.sweep, wall_time_s=time.perf_counter() - start,
-        finished_at=time.time(), worker=_worker_name(),
-    )  # fmt: skip
+        run_id=run.run_id,
+        sweep=run.sweep,
+        wall_time_s=time.perf_counter() - start,
+        finished_at=time.time(),
+        worker=_worker_name(),
+    )
     return row
 
 

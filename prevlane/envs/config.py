@@ -81,8 +81,9 @@ def _key(name: str) -> str:
 
 def _boolean(name: str, value: Any) -> bool:
     if not isinstance(value, bool):
-        raise ConfigurationError(f"{_key(name)} must be true or false, got {value!r}",
-                                 field=_key(name))  # fmt: skip
+        raise ConfigurationError(
+            f"{_key(name)} must be true or false, got {value!r}", field=_key(name)
+        )
     return value
 
 
@@ -150,9 +151,11 @@ class LaneKeepingConfig:
         set_(self, "u_max", positive_float(_key("u_max"), self.u_max))
         # the timing of a run; a duration left to the road (None) is its drive time
         timing = SimulationConfig(
-            self.dt, self.dt if self.duration is None else self.duration, self.preview_horizon,
+            self.dt,
+            self.dt if self.duration is None else self.duration,
+            self.preview_horizon,
             self.preview_step,
-        )  # fmt: skip
+        )
         for name in ("dt", "preview_horizon", "preview_step"):
             set_(self, name, getattr(timing, name))
         if self.duration is not None:
@@ -168,14 +171,19 @@ class LaneKeepingConfig:
                     f"{self.initial_state!r}",
                     field=_key("initial_state"),
                 )
-            set_(self, "initial_state", tuple(
-                finite_float(_key(f"initial_state[{i}]"), v) for i, v in enumerate(values)
-            ))  # fmt: skip
+            set_(
+                self,
+                "initial_state",
+                tuple(finite_float(_key(f"initial_state[{i}]"), v) for i, v in enumerate(values)),
+            )
         for name in ("initial_offset", "off_road_penalty", "trail"):
             set_(self, name, nonnegative_float(_key(name), getattr(self, name)))
         set_(self, "traffic", integer(_key("traffic"), self.traffic, minimum=0))
-        set_(self, "traffic_speed", number_pair(_key("traffic_speed"), self.traffic_speed,
-                                                minimum=0.0))  # fmt: skip
+        set_(
+            self,
+            "traffic_speed",
+            number_pair(_key("traffic_speed"), self.traffic_speed, minimum=0.0),
+        )
         for name in ("screen_width", "screen_height"):
             value = integer(_key(name), getattr(self, name), minimum=16)
             if value % 2:
@@ -191,8 +199,9 @@ class LaneKeepingConfig:
         set_(self, "overlays", _boolean("overlays", self.overlays))
         set_(self, "hud", _boolean("hud", self.hud))
         if self.label is not None and not isinstance(self.label, str):
-            raise ConfigurationError(f"{_key('label')} must be a string or None, got "
-                                     f"{self.label!r}", field=_key("label"))  # fmt: skip
+            raise ConfigurationError(
+                f"{_key('label')} must be a string or None, got {self.label!r}", field=_key("label")
+            )
         if self.traffic and self.lanes is not None and self.lanes < 2:
             raise ConfigurationError(
                 f"config['traffic'] = {self.traffic} needs config['lanes'] >= 2 (traffic drives "

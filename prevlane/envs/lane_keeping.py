@@ -93,9 +93,17 @@ __all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
 
 #: Info keys filled by a safety-filter wrapper (None without one).
 FILTER_INFO_KEYS = (
-    "filter", "u_legacy", "intervened", "feasible", "status", "h_up", "h_lo", "h",
-    "stopping_time", "filter_time",
-)  # fmt: skip
+    "filter",
+    "u_legacy",
+    "intervened",
+    "feasible",
+    "status",
+    "h_up",
+    "h_lo",
+    "h",
+    "stopping_time",
+    "filter_time",
+)
 
 # None rather than NaN, so that infos of equal episodes compare equal (gymnasium's checker).
 _NO_FILTER: dict[str, Any] = dict.fromkeys(FILTER_INFO_KEYS)
@@ -224,8 +232,9 @@ class LaneKeepingEnv(gym.Env):
         elif cfg.road_file is not None:
             road = load_road(cfg.road_file)
         else:
-            road = make_road(cfg.road, seed=seed if cfg.road == "random" else None,
-                             **cfg.road_kwargs)  # fmt: skip
+            road = make_road(
+                cfg.road, seed=seed if cfg.road == "random" else None, **cfg.road_kwargs
+            )
         if cfg.lanes is not None and cfg.lanes != road.n_lanes:
             road = replace(road, n_lanes=cfg.lanes)
         if cfg.traffic and road.n_lanes < 2:
@@ -248,8 +257,9 @@ class LaneKeepingEnv(gym.Env):
         net = road_network(road, speed_limit=None)
         self.road = HighwayRoad(network=net, np_random=rng, record_history=False)
         lane = net.get_lane((START, END, highway_lane_id(road, 0)))
-        self.vehicle = EgoVehicle(self.road, lane.position(self.s0, 0.0),
-                                  heading=lane.heading_at(self.s0), speed=self.v0)  # fmt: skip
+        self.vehicle = EgoVehicle(
+            self.road, lane.position(self.s0, 0.0), heading=lane.heading_at(self.s0), speed=self.v0
+        )
         self.road.vehicles.append(self.vehicle)
         self._traffic: list[IDMVehicle] = []
         if self.config.traffic:
@@ -275,9 +285,14 @@ class LaneKeepingEnv(gym.Env):
         index = (START, END, highway_lane_id(self.road_geometry, lane))
         hw_lane = self.road.network.get_lane(index)
         vehicle = IDMVehicle(
-            self.road, hw_lane.position(s, 0.0), heading=hw_lane.heading_at(s), speed=speed,
-            target_lane_index=index, target_speed=speed, enable_lane_change=False,
-        )  # fmt: skip
+            self.road,
+            hw_lane.position(s, 0.0),
+            heading=hw_lane.heading_at(s),
+            speed=speed,
+            target_lane_index=index,
+            target_speed=speed,
+            enable_lane_change=False,
+        )
         self.road.vehicles.append(vehicle)
         self._traffic.append(vehicle)
         return vehicle
@@ -290,8 +305,11 @@ class LaneKeepingEnv(gym.Env):
             s_v, _ = lane.local_coordinates(vehicle.position)
             if s_v < s_ego - 80.0:
                 s_new = s_ego + 150.0 + float(self.np_random.uniform(0.0, 40.0))
-                others = [lane.local_coordinates(v.position)[0] for v in self._traffic
-                          if v is not vehicle and v.lane_index == vehicle.lane_index]  # fmt: skip
+                others = [
+                    lane.local_coordinates(v.position)[0]
+                    for v in self._traffic
+                    if v is not vehicle and v.lane_index == vehicle.lane_index
+                ]
                 if any(abs(s_new - o) < 15.0 for o in others):
                     continue
                 vehicle.position[:] = lane.position(s_new, 0.0)
@@ -344,8 +362,9 @@ class LaneKeepingEnv(gym.Env):
         """A closed loop from ``x0`` at step 0 on the yaw-rate schedule just built."""
         # The runner's loop (prevlane.sim.simulate), with the action as its input; a
         # SafetyFilterWrapper filters the action before step, so the loop has no filter.
-        self._loop = ClosedLoop(self.stepper, self._yaw_rates, x0, u_max=self.u_max,
-                                source="the policy")  # fmt: skip
+        self._loop = ClosedLoop(
+            self.stepper, self._yaw_rates, x0, u_max=self.u_max, source="the policy"
+        )
         self._follow_loop()
 
     def _follow_loop(self) -> None:
@@ -364,8 +383,7 @@ class LaneKeepingEnv(gym.Env):
         x_pos, y_pos = road.position(s, y)
         heading = float(road.heading(s)) + float(self._x[LateralState.PSI])
         lane = int(min(max(round(y / road.lane_width), 0), road.n_lanes - 1))
-        self.vehicle.set_pose(x_pos, -y_pos, -heading,
-                              (START, END, highway_lane_id(road, lane)))  # fmt: skip
+        self.vehicle.set_pose(x_pos, -y_pos, -heading, (START, END, highway_lane_id(road, lane)))
         if self._trail_len:
             if self._filter_info()["intervened"]:
                 code = TRAIL_FILTER
@@ -514,14 +532,26 @@ class LaneKeepingEnv(gym.Env):
     def scene(self) -> SceneState:
         """The current frame's content (for :class:`prevlane.envs.rendering.SceneRenderer`)."""
         return SceneState(
-            road=self.road_geometry, t=self.t, s=self.s, x=self._x.copy(), u=self._u,
-            r_d=float(self._preview.values[0, 0]), kappa_preview=self._kappa,
-            preview_times=self.grid.times, v0=self.v0, y_max=self.y_max, u_max=self.u_max,
-            filter_info=dict(self._filter_info()), trail=list(self._trail),
-            trail_capacity=self._trail_len, trail_seconds=self._trail_len * self.dt,
-            vehicles=list(self.road.vehicles), ego=self.vehicle, off_road=self.off_road,
+            road=self.road_geometry,
+            t=self.t,
+            s=self.s,
+            x=self._x.copy(),
+            u=self._u,
+            r_d=float(self._preview.values[0, 0]),
+            kappa_preview=self._kappa,
+            preview_times=self.grid.times,
+            v0=self.v0,
+            y_max=self.y_max,
+            u_max=self.u_max,
+            filter_info=dict(self._filter_info()),
+            trail=list(self._trail),
+            trail_capacity=self._trail_len,
+            trail_seconds=self._trail_len * self.dt,
+            vehicles=list(self.road.vehicles),
+            ego=self.vehicle,
+            off_road=self.off_road,
             done=self._done,
-        )  # fmt: skip
+        )
 
     @property
     def renderer(self):
@@ -531,10 +561,15 @@ class LaneKeepingEnv(gym.Env):
 
             cfg = self.config
             self._renderer = SceneRenderer(
-                self.road_geometry, cfg.screen_width, cfg.screen_height, scaling=cfg.scaling,
-                camera_lead=cfg.camera_lead, overlays=cfg.overlays, hud=cfg.hud,
+                self.road_geometry,
+                cfg.screen_width,
+                cfg.screen_height,
+                scaling=cfg.scaling,
+                camera_lead=cfg.camera_lead,
+                overlays=cfg.overlays,
+                hud=cfg.hud,
                 label=cfg.label,
-            )  # fmt: skip
+            )
         return self._renderer
 
     def render(self) -> np.ndarray | None:
@@ -550,8 +585,9 @@ class LaneKeepingEnv(gym.Env):
                 from prevlane.envs.rendering import SceneWindow
 
                 cfg = self.config
-                self._window = SceneWindow((cfg.screen_width, cfg.screen_height),
-                                           self.metadata["render_fps"], cfg.label)  # fmt: skip
+                self._window = SceneWindow(
+                    (cfg.screen_width, cfg.screen_height), self.metadata["render_fps"], cfg.label
+                )
             self._window.show(self.renderer.draw(self.scene()))
             return None
         return self.renderer.render(self.scene())

@@ -214,7 +214,12 @@ def road_network(road: Road, speed_limit: float | None = None) -> RoadNetwork:
         net.add_lane(
             START,
             END,
-            RoadLane(road, road.lane_offset(i), line_types=(left, right), speed_limit=speed_limit,
-                     projection=projection),
-        )  # fmt: skip
+            RoadLane(
+                road,
+                road.lane_offset(i),
+                line_types=(left, right),
+                speed_limit=speed_limit,
+                projection=projection,
+            ),
+        )
     return net

@@ -42,8 +42,13 @@ if TYPE_CHECKING:
     from prevlane.envs.lane_keeping import SceneState
 
 __all__ = [
-    "SAMPLE_STEP", "VIEW_SPAN", "SceneRenderer", "SceneWindow", "no_display_reason", "raw_frame",
-]  # fmt: skip
+    "SAMPLE_STEP",
+    "VIEW_SPAN",
+    "SceneRenderer",
+    "SceneWindow",
+    "no_display_reason",
+    "raw_frame",
+]
 
 #: Spacing (m) of the road polylines.
 SAMPLE_STEP = 1.0
@@ -107,8 +112,9 @@ class SceneRenderer:
         self.overlays = overlays
         self.hud = hud
         self.label = label
-        self.surface = WorldSurface((self.width, self.height), 0,
-                                    pygame.Surface((self.width, self.height)))  # fmt: skip
+        self.surface = WorldSurface(
+            (self.width, self.height), 0, pygame.Surface((self.width, self.height))
+        )
         self.surface.scaling = self.scaling
         size = max(12, round(self.height / 32))
         self._font = pygame.font.Font(None, size)
@@ -227,8 +233,9 @@ class SceneRenderer:
             for c in visible:
                 i0, i1 = self._chunks[c]
                 for line in lines:
-                    pygame.draw.lines(surf, CORRIDOR, False, self._px(line[i0 : i1 + 1]),
-                                      corridor_w)  # fmt: skip
+                    pygame.draw.lines(
+                        surf, CORRIDOR, False, self._px(line[i0 : i1 + 1]), corridor_w
+                    )
             self._draw_trail(scene)
         for vehicle in scene.vehicles:
             VehicleGraphics.display(vehicle, surf, offscreen=True)
@@ -267,8 +274,9 @@ class SceneRenderer:
             if i == len(px) or codes[i] != codes[start]:
                 segment = px[max(start - 1, 0) : i]
                 if len(segment) >= 2:
-                    pygame.draw.lines(self.surface, TRAIL_COLORS[codes[start]], False, segment,
-                                      width)  # fmt: skip
+                    pygame.draw.lines(
+                        self.surface, TRAIL_COLORS[codes[start]], False, segment, width
+                    )
                 start = i
 
     def _text(self, text: str, pos: tuple[int, int], font=None, color=TEXT) -> int:
@@ -329,9 +337,12 @@ class SceneRenderer:
             x0, y0 = self.width - w - 4 * pad, 2 * pad
             if x0 - pad < box_w + 2 * pad:  # would cover the HUD: put it below
                 x0, y0 = 2 * pad, box_h + 3 * pad
-            pygame.draw.rect(self.surface, badge[1],
-                             (x0 - pad, y0 - pad // 2, w + 2 * pad, hh + pad),
-                             border_radius=pad)  # fmt: skip
+            pygame.draw.rect(
+                self.surface,
+                badge[1],
+                (x0 - pad, y0 - pad // 2, w + 2 * pad, hh + pad),
+                border_radius=pad,
+            )
             self.surface.blit(image, (x0, y0))
 
     def _draw_gauge(self, scene: SceneState, x0: int, y0: int, w: int, h: int) -> None:

@@ -32,8 +32,15 @@ __all__ = ["Panel", "VideoWriter", "check_mp4_path", "record"]
 #: conversion (the default bicubic swscale path alone limits 1280 x 720 to about 90 fps), and the
 #: index at the start of the file (playback starts before the download ends).
 X264_PARAMS = (
-    "-preset", "ultrafast", "-crf", "20", "-sws_flags", "fast_bilinear", "-movflags", "+faststart",
-)  # fmt: skip
+    "-preset",
+    "ultrafast",
+    "-crf",
+    "20",
+    "-sws_flags",
+    "fast_bilinear",
+    "-movflags",
+    "+faststart",
+)
 DIVIDER = (20, 20, 20)
 #: Frames waiting for the encoder at most.
 QUEUE = 4
@@ -93,10 +100,16 @@ class VideoWriter:
         self.frames = 0
         self._error: BaseException | None = None
         self._gen = imageio_ffmpeg.write_frames(
-            str(self.path), self.size, fps=self.fps, codec="libx264", pix_fmt_in=pix_fmt,
-            pix_fmt_out="yuv420p", quality=None, macro_block_size=2,
+            str(self.path),
+            self.size,
+            fps=self.fps,
+            codec="libx264",
+            pix_fmt_in=pix_fmt,
+            pix_fmt_out="yuv420p",
+            quality=None,
+            macro_block_size=2,
             output_params=list(params),
-        )  # fmt: skip
+        )
         self._gen.send(None)
         # A writer thread overlaps drawing the next frame with piping this one to ffmpeg (the
         # pipe write releases the GIL); the bounded queue keeps at most QUEUE frames in memory.
@@ -221,8 +234,7 @@ def record(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n_frames, unit="frame", desc=description, file=sys.stderr,
-                   leave=True)  # fmt: skip
+        bar = tqdm(total=n_frames, unit="frame", desc=description, file=sys.stderr, leave=True)
     try:
         with VideoWriter(path, (width, height), fps, pix_fmt=pix_fmt) as writer:
             for j in range(n_frames):

@@ -98,9 +98,15 @@ class SafetyFilterWrapper(gym.Wrapper):
         bound = base.u_max if u_max is None else positive_float("u_max", u_max)
         a_max = standard_a_max(name, bound, base.params, a_max=a_max, f0_max=f0_max)
         safety_filter = make_filter(
-            name, base.system, base.y_max, bound, alpha=DEFAULT_GAMMA if alpha is None else alpha,
-            period=base.dt, a_max=a_max, solver=solver,
-        )  # fmt: skip
+            name,
+            base.system,
+            base.y_max,
+            bound,
+            alpha=DEFAULT_GAMMA if alpha is None else alpha,
+            period=base.dt,
+            a_max=a_max,
+            solver=solver,
+        )
         base.check_filter(safety_filter)  # its u_max within the action bound
         self._use(safety_filter)
 

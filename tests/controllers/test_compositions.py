@@ -85,8 +85,15 @@ def test_compositions_on_another_plant():
         return [u_max]
 
     prev = make_composition("prev", system, None, u_max, legacy=legacy, y_max=y_max, period=0.01)
-    std = make_composition("standard", system, None, u_max, legacy=legacy, y_max=y_max,
-                           a_max=exo.standard_cbf_a_max(u_max))  # fmt: skip
+    std = make_composition(
+        "standard",
+        system,
+        None,
+        u_max,
+        legacy=legacy,
+        y_max=y_max,
+        a_max=exo.standard_cbf_a_max(u_max),
+    )
     assert std.a_max == exo.standard_cbf_a_max(u_max) > 0.0
     config = SimulationConfig(0.01, 1.0, 3.0, 0.01)
     for comp in (prev, std):
@@ -108,8 +115,9 @@ def test_standard_without_authority_is_infeasible(system):
 def test_none_saturates_the_lqr(system):
     """On a tight constant curve the LQR asks for more than 0.02 rad; 'none' clips it."""
     comp = make_composition("none", system, PARAMS, 0.02)
-    traj = comp.simulate(np.zeros(4), lambda t: np.full(np.shape(t), 0.2),
-                         SimulationConfig(0.01, 3.0, 1.0, 0.05))  # fmt: skip
+    traj = comp.simulate(
+        np.zeros(4), lambda t: np.full(np.shape(t), 0.2), SimulationConfig(0.01, 3.0, 1.0, 0.05)
+    )
     assert np.max(np.abs(traj.u_legacy)) > 0.02
     assert np.max(np.abs(traj.u)) == pytest.approx(0.02, abs=1e-15)
     np.testing.assert_array_equal(traj.u, np.clip(traj.u_legacy, -0.02, 0.02))

@@ -39,11 +39,14 @@ def _run(safety_filter: SafetyFilter):
     ("name", "options", "by_hand"),
     [
         ("prev", {"period": DT}, SampledPreviewCBF(SYSTEM, Y_MAX, U_MAX, period=DT)),
-        ("standard", {"a_max": exo.standard_cbf_a_max(U_MAX)},
-         StandardCBF(SYSTEM, Y_MAX, U_MAX, exo.standard_cbf_a_max(U_MAX))),
+        (
+            "standard",
+            {"a_max": exo.standard_cbf_a_max(U_MAX)},
+            StandardCBF(SYSTEM, Y_MAX, U_MAX, exo.standard_cbf_a_max(U_MAX)),
+        ),
         ("prev-ct", {}, PreviewCBF(SYSTEM, Y_MAX, U_MAX)),
     ],
-)  # fmt: skip
+)
 def test_exoskeleton_filters_by_name(name, options, by_hand) -> None:
     """The factory builds the exoskeleton's filters from y_max, u_max and (standard) eq. (18)'s
     a_max: the same barrier as built by hand, and a few steps keep |e| <= y_max while the legacy

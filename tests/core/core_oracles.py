@@ -136,8 +136,10 @@ def random_stopping_case(seed: int, n: int, n_dist: int = 1, uniform: bool = Fal
     u_max = math.exp(rng.uniform(math.log(0.1), math.log(20.0))) / abs(float(system.CAB[0, 0]))
     grid = random_grid(rng, uniform)
     preview = Preview(grid, random_values(rng, grid.times, n_dist))
-    states = [rng.normal(0.0, 1.0, size=n) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
-              for _ in range(3)]  # fmt: skip
+    states = [
+        rng.normal(0.0, 1.0, size=n) * math.exp(rng.uniform(math.log(0.05), math.log(3.0)))
+        for _ in range(3)
+    ]
     return system, u_max, preview, states
 
 
@@ -193,9 +195,7 @@ def ode_stop(
         def rhs(t, z, v0=v0, slope=slope, t0=t0):
             return A @ z + bu + Bd @ (v0 + slope * (t - t0))
 
-        sol = solve_ivp(
-            rhs, (t0, t1), x, method="DOP853", rtol=rtol, atol=atol, dense_output=True
-        )
+        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", rtol=rtol, atol=atol, dense_output=True)
 
         def f(t, sol=sol, v0=v0, slope=slope, t0=t0):
             t = np.atleast_1d(t)
@@ -210,8 +210,12 @@ def ode_stop(
         if below.size:
             k = int(below[0])
             a, b = float(grid[k]), float(grid[k + 1])
-            t_e = b if values_f[k + 1] == 0.0 else brentq(
-                lambda t: float(f(t)[0]), a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps
+            t_e = (
+                b
+                if values_f[k + 1] == 0.0
+                else brentq(
+                    lambda t: float(f(t)[0]), a, b, xtol=1e-15, rtol=4 * np.finfo(float).eps
+                )
             )
             z = sol.sol(t_e)
             d_e = v0 + slope * (t_e - t0)

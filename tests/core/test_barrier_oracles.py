@@ -133,9 +133,13 @@ def test_barrier_values_match_brute_force(plant: str, exo_system, lane_system) -
         else:
             side = rng.choice([-1.0, 1.0])
             x = np.array(
-                [side * rng.uniform(0.0, 0.7), rng.normal(0, 0.2), rng.normal(0, 0.02),
-                 rng.normal(0, 0.05)]
-            )  # fmt: skip
+                [
+                    side * rng.uniform(0.0, 0.7),
+                    rng.normal(0, 0.2),
+                    rng.normal(0, 0.02),
+                    rng.normal(0, 0.05),
+                ]
+            )
         ev = cbf.evaluate(x, pv)
         y = float(system.C[0] @ x)
         ydot = float(system.CA[0] @ x)

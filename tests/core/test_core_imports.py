@@ -19,8 +19,13 @@ FORBIDDEN = ("gymnasium", "highway_env", "pygame")
 
 #: The layers (docs/architecture.md), lowest first; a module may import only from its own layer
 #: and the layers before it. All but the core are subpackages of prevlane.
-LAYERS = ("prevlane core", "prevlane.roads", "prevlane.controllers", "prevlane.envs",
-          "prevlane.experiments")  # fmt: skip
+LAYERS = (
+    "prevlane core",
+    "prevlane.roads",
+    "prevlane.controllers",
+    "prevlane.envs",
+    "prevlane.experiments",
+)
 
 
 def _layer_of(module: str) -> str:
@@ -56,9 +61,13 @@ def _imported_after(modules: list[str]) -> dict[str, list[str]]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
     proc = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=REPO,
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=REPO,
         timeout=120,
-    )  # fmt: skip
+    )
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 

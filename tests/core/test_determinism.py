@@ -24,9 +24,14 @@ def _cases(rng: np.random.Generator, n: int):
 def _fingerprint(result) -> bytes:
     ev = result.evaluation
     parts = [
-        result.u, np.array([result.h_up, result.h_lo, result.stopping_time]), ev.G, ev.b,
-        np.array(ev.hdot_offset), ev.u_brake, np.array([ev.y_stop, ev.ydot]),
-    ]  # fmt: skip
+        result.u,
+        np.array([result.h_up, result.h_lo, result.stopping_time]),
+        ev.G,
+        ev.b,
+        np.array(ev.hdot_offset),
+        ev.u_brake,
+        np.array([ev.y_stop, ev.ydot]),
+    ]
     return b"".join(np.ascontiguousarray(p, dtype=float).tobytes() for p in parts) + (
         f"{result.status}{result.feasible}{result.intervened}".encode()
     )

@@ -305,16 +305,12 @@ def test_two_inputs_osqp_matches_brute_force(barrier_kind: str) -> None:
             ev = r.evaluation
             if not ev.certified:
                 assert not r.feasible
-                np.testing.assert_array_equal(
-                    r.u, expected_recovery(ev, system.CAB, barrier.u_max)
-                )
+                np.testing.assert_array_equal(r.u, expected_recovery(ev, system.CAB, barrier.u_max))
                 continue
             ref = brute_force_qp(k, ev.G, ev.b, barrier.u_max)
             assert r.feasible == (ref is not None), (x, k, r, ref)
             if ref is None:
-                np.testing.assert_array_equal(
-                    r.u, expected_recovery(ev, system.CAB, barrier.u_max)
-                )
+                np.testing.assert_array_equal(r.u, expected_recovery(ev, system.CAB, barrier.u_max))
                 _check_empty_status(r, barrier_kind == "prev")
                 continue
             du = float(np.max(np.abs(r.u - ref)))
@@ -341,8 +337,9 @@ def test_two_input_braking_direction(exo_system) -> None:
     for x in ([0.1, 0.3], [0.1, -0.3], [-0.05, 0.6]):
         x = np.array(x)
         ev = cbf.evaluate(x, pv)
-        oracle = ode_stop(system.A, system.B, system.Bd, system.C, x, pv.times, pv.values,
-                          ev.u_brake)  # fmt: skip
+        oracle = ode_stop(
+            system.A, system.B, system.Bd, system.C, x, pv.times, pv.values, ev.u_brake
+        )
         assert abs(ev.stopping_time - oracle.t_stop) <= 1e-8
         assert abs(ev.y_stop - oracle.y_stop) <= 1e-9
         s = np.sign(ev.ydot)

@@ -219,8 +219,17 @@ def test_sampled_prev_cbf_holds_the_edge_1ms(record_property) -> None:
         return 2 * LK_U_MAX * (1.0 if (t // 5.0) % 2 == 0 else -1.0)
 
     creep, infeasible, statuses, _ = _run(
-        "lane", LANE, LK_Y_MAX, LK_U_MAX, _lane_d(1), 1e-3, 20.0, 1, record_property, legacy,
+        "lane",
+        LANE,
+        LK_Y_MAX,
+        LK_U_MAX,
+        _lane_d(1),
+        1e-3,
+        20.0,
+        1,
+        record_property,
+        legacy,
         sampled=True,
-    )  # fmt: skip
+    )
     assert infeasible == 0, statuses
     assert creep <= 1e-6

@@ -64,16 +64,24 @@ def _python(code: str, value: str | None) -> subprocess.CompletedProcess[str]:
     env = {k: v for k, v in os.environ.items() if k != "PREVLANE_PURE_PYTHON"}
     if value is not None:
         env["PREVLANE_PURE_PYTHON"] = value
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                          timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
 
 
 @pytest.mark.parametrize(
     ("value", "kernel"),
-    [("1", "python"), ("TRUE", "python"), ("Yes", "python"),
-     ("0", "compiled"), ("false", "compiled"), ("NO", "compiled"), ("", "compiled"),
-     (None, "compiled")],
-)  # fmt: skip
+    [
+        ("1", "python"),
+        ("TRUE", "python"),
+        ("Yes", "python"),
+        ("0", "compiled"),
+        ("false", "compiled"),
+        ("NO", "compiled"),
+        ("", "compiled"),
+        (None, "compiled"),
+    ],
+)
 def test_pure_python_variable(value: str | None, kernel: str) -> None:
     """Only 1/true/yes (any case) force the pure-Python path; 0/false/no/empty do not."""
     if kernel == "compiled" and not KERNEL_BUILT:
@@ -137,8 +145,11 @@ def test_forced_pure_python_does_not_warn() -> None:
     proc = _python(WITHOUT_KERNEL.replace('sys.modules["prevlane._kernel"] = None', ""), "1")
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
-    assert lines[:3] == ["kernel: pure-Python (PREVLANE_PURE_PYTHON=1)", "at import: 0",
-                         "at use: 0"], lines  # fmt: skip
+    assert lines[:3] == [
+        "kernel: pure-Python (PREVLANE_PURE_PYTHON=1)",
+        "at import: 0",
+        "at use: 0",
+    ], lines
 
 
 @pytest.mark.skipif(not KERNEL_BUILT, reason="prevlane._kernel is not built")
@@ -322,8 +333,11 @@ def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
     x = np.array([0.4, 0.1, 0.02, 0.05])
     expected = plan.predict_python(x, pv.values)
     strided = np.repeat(x, 2)[::2]
-    for xi, di in ((strided, pv.values), (x, np.asfortranarray(pv.values)),
-                   (x, np.repeat(pv.values, 2, axis=0)[::2])):  # fmt: skip
+    for xi, di in (
+        (strided, pv.values),
+        (x, np.asfortranarray(pv.values)),
+        (x, np.repeat(pv.values, 2, axis=0)[::2]),
+    ):
         got = plan.predict(xi, di)
         assert got.stopping_time == pytest.approx(expected.stopping_time, abs=1e-12)
     x_int = np.array([0, 1, 0, 0])
@@ -345,8 +359,10 @@ def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypa
         raise AssertionError("fell back to the Python path")
 
     monkeypatch.setattr(plan, "predict_python", refuse)
-    for got in (plan.predict(x, values),
-                plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2])):  # fmt: skip
+    for got in (
+        plan.predict(x, values),
+        plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2]),
+    ):
         assert got.stopping_time == pytest.approx(expected.stopping_time, abs=1e-12)
         assert got.y_stop == pytest.approx(expected.y_stop, abs=1e-13)
 
@@ -374,9 +390,11 @@ def _projection_case(code: ProjectionCode, lane: LinearSystem):
         # double integrator braking at 1 m/s^2: it stops after 0.995 s inside the 1 s preview;
         # holding u0 = +1 for 0.01 s makes the stop 1.005 s away, past the 0.99 s left
         system = LinearSystem(
-            np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]),
-            np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]),
-        )  # fmt: skip
+            np.array([[0.0, 1.0], [0.0, 0.0]]),
+            np.array([[0.0], [1.0]]),
+            np.array([[0.0], [1.0]]),
+            np.array([[1.0, 0.0]]),
+        )
         grid = PreviewGrid.uniform(1.0, 0.01)
         cbf = SampledPreviewCBF(system, 10.0, 1.0, period=0.01)
         return cbf, np.array([0.0, 0.995]), Preview(grid, np.zeros(grid.n_samples)), 1.0
@@ -384,9 +402,11 @@ def _projection_case(code: ProjectionCode, lane: LinearSystem):
         # y'' = 400 y + u: at rest at y = 1e307 (finite barriers and targets), but the hold
         # multiplies y into ydot by about 23 and ydot overflows
         system = LinearSystem(
-            np.array([[0.0, 1.0], [400.0, 0.0]]), np.array([[0.0], [1.0]]),
-            np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]),
-        )  # fmt: skip
+            np.array([[0.0, 1.0], [400.0, 0.0]]),
+            np.array([[0.0], [1.0]]),
+            np.array([[0.0], [1.0]]),
+            np.array([[1.0, 0.0]]),
+        )
         grid = PreviewGrid.uniform(0.1, 0.01)
         cbf = SampledPreviewCBF(system, 1.0, 1.0, period=0.05)
         return cbf, np.array([1e307, 0.0]), Preview(grid, np.zeros(grid.n_samples)), 0.0
@@ -417,8 +437,9 @@ def test_reference_gives_every_projection_code(code: ProjectionCode, lane_system
     with the evaluation that code stands for."""
     cbf, x, pv, u0 = _projection_case(code, lane_system)
     if code is ProjectionCode.NOT_FINITE:
-        with np.errstate(over="ignore", invalid="ignore"), pytest.raises(
-            NonFiniteError, match="finite state after holding the input"
+        with (
+            np.errstate(over="ignore", invalid="ignore"),
+            pytest.raises(NonFiniteError, match="finite state after holding the input"),
         ):
             cbf.evaluate_python(x, pv, np.array([u0]))
         return
@@ -458,9 +479,11 @@ def test_kernel_gives_every_projection_code_as_the_reference(
     assert (step.projection.code, step.projection.active) == (ref.code, ref.active)
     fields = ("u", "H_up", "dH_up", "H_lo", "dH_lo")
     np.testing.assert_allclose(
-        [getattr(step.projection, f) for f in fields], [getattr(ref, f) for f in fields],
-        rtol=1e-9, atol=1e-14,
-    )  # fmt: skip
+        [getattr(step.projection, f) for f in fields],
+        [getattr(ref, f) for f in fields],
+        rtol=1e-9,
+        atol=1e-14,
+    )
     _assert_same_evaluation(cbf, x, pv, u0)
 
 
@@ -487,7 +510,6 @@ def test_sampled_kernel_matches_python(period: float) -> None:
 @compiled
 def test_sampled_kernel_on_the_exoskeleton(exo_system: LinearSystem) -> None:
     from tests.core.core_oracles import exo_torque
-
 
     cbf = SampledPreviewCBF(exo_system, 0.2, 1.1, period=1e-3)
     grid = PreviewGrid.uniform(2.0, 0.01)

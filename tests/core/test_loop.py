@@ -87,8 +87,11 @@ def test_a_rejected_input_names_the_step_and_does_not_advance(bad):
     loop = ClosedLoop(stepper, schedule, [0.0, 0.0])
     loop.step([0.1])
     x = loop.x
-    with pytest.raises(NonFiniteError, match=r"^the legacy controller returned a non-finite "
-                                             r"input at t = 0\.01 s \(step 1\)"):  # fmt: skip
+    with pytest.raises(
+        NonFiniteError,
+        match=r"^the legacy controller returned a non-finite "
+        r"input at t = 0\.01 s \(step 1\)",
+    ):
         loop.step([bad])
     with pytest.raises(ShapeError, match=r"shape \(2,\); it must have shape \(1,\)"):
         loop.step([0.1, 0.2])
@@ -127,28 +130,55 @@ def _two_disturbances():
 @pytest.mark.parametrize(
     ("change", "error", "pattern"),
     [
-        ({"schedule": _other_dt_schedule}, ConfigurationError,
-         r"^schedule\.dt \(0\.02 s\) must equal the stepper's control period dt \(0\.01 s\)"),
-        ({"schedule": _two_disturbances}, ShapeError,
-         r"^the disturbance gives 2 value\(s\) per time but Bd has 1 column\(s\)"),
-        ({"schedule": lambda: "a schedule"}, ConfigurationError,
-         r"^schedule must be a prevlane\.schedule\.PreviewSchedule, got str"),
+        (
+            {"schedule": _other_dt_schedule},
+            ConfigurationError,
+            r"^schedule\.dt \(0\.02 s\) must equal the stepper's control period dt \(0\.01 s\)",
+        ),
+        (
+            {"schedule": _two_disturbances},
+            ShapeError,
+            r"^the disturbance gives 2 value\(s\) per time but Bd has 1 column\(s\)",
+        ),
+        (
+            {"schedule": lambda: "a schedule"},
+            ConfigurationError,
+            r"^schedule must be a prevlane\.schedule\.PreviewSchedule, got str",
+        ),
         ({"x0": [math.nan, 0.0]}, NonFiniteError, r"^x0 must be finite"),
         ({"x0": [0.0, 0.0, 0.0]}, ShapeError, r"^x0 must have shape \(2,\), got \(3,\)"),
         ({"legacy": 0.5}, ConfigurationError, r"^legacy must be a callable"),
         ({"u_max": 0.0}, ConfigurationError, r"^u_max must be > 0"),
-        ({"safety_filter": lambda s: PreviewCBF(s, 0.2, 1.2)}, ConfigurationError,
-         r"^safety_filter must be a SafetyFilter"),
-        ({"safety_filter": lambda s: SafetyFilter(PreviewCBF(exo.joint_system(), 0.2, 1.2))},
-         ConfigurationError, r"^safety_filter must be built on the same LinearSystem"),
-        ({"safety_filter": lambda s: SafetyFilter(_HeldPreviewCBF(s, 0.2, 1.2, period=0.02))},
-         ConfigurationError, r"^_HeldPreviewCBF\.period \(0\.02 s\) must equal the loop's "
-                             r"control period dt \(0\.01 s\)"),
+        (
+            {"safety_filter": lambda s: PreviewCBF(s, 0.2, 1.2)},
+            ConfigurationError,
+            r"^safety_filter must be a SafetyFilter",
+        ),
+        (
+            {"safety_filter": lambda s: SafetyFilter(PreviewCBF(exo.joint_system(), 0.2, 1.2))},
+            ConfigurationError,
+            r"^safety_filter must be built on the same LinearSystem",
+        ),
+        (
+            {"safety_filter": lambda s: SafetyFilter(_HeldPreviewCBF(s, 0.2, 1.2, period=0.02))},
+            ConfigurationError,
+            r"^_HeldPreviewCBF\.period \(0\.02 s\) must equal the loop's "
+            r"control period dt \(0\.01 s\)",
+        ),
     ],
-    ids=["schedule-dt", "schedule-disturbances", "schedule-type", "x0-nan", "x0-shape",
-         "legacy-not-callable", "u_max", "barrier-as-filter", "filter-other-system",
-         "filter-period"],
-)  # fmt: skip
+    ids=[
+        "schedule-dt",
+        "schedule-disturbances",
+        "schedule-type",
+        "x0-nan",
+        "x0-shape",
+        "legacy-not-callable",
+        "u_max",
+        "barrier-as-filter",
+        "filter-other-system",
+        "filter-period",
+    ],
+)
 def test_parts_that_do_not_fit_are_rejected_before_any_step(change, error, pattern):
     system, stepper, schedule = _parts()
     kwargs = {"x0": [0.0, 0.0]}
@@ -167,8 +197,9 @@ def test_parts_that_do_not_fit_are_rejected_before_any_step(change, error, patte
 def test_input_bound_defaults_to_the_filters_then_to_none():
     system, stepper, schedule = _parts()
     flt = SafetyFilter(PreviewCBF(system, 0.2, 0.7))
-    np.testing.assert_array_equal(ClosedLoop(stepper, schedule, [0, 0], safety_filter=flt).bound,
-                                  [0.7])  # fmt: skip
+    np.testing.assert_array_equal(
+        ClosedLoop(stepper, schedule, [0, 0], safety_filter=flt).bound, [0.7]
+    )
     free = ClosedLoop(stepper, schedule, [0, 0])
     assert np.isinf(free.bound).all() and free.step([1e9]).u[0] == 1e9
 
@@ -185,8 +216,9 @@ def test_env_steps_are_the_loops_steps():
 
     env = penvs.LaneKeepingEnv(config={"duration": 1.0, "u_max": 0.05})
     env.reset(seed=0, options={"initial_state": [0.3, 0.0, 0.01, 0.0]})
-    schedule = PreviewSchedule(RoadCurvatureSignal(env.road_geometry, env.v0, env.s0), env.grid,
-                               0.0, env.dt, env.n_steps)  # fmt: skip
+    schedule = PreviewSchedule(
+        RoadCurvatureSignal(env.road_geometry, env.v0, env.s0), env.grid, 0.0, env.dt, env.n_steps
+    )
     loop = ClosedLoop(ExactStepper(env.system, env.dt), schedule, env.state, u_max=env.u_max)
     actions = np.random.default_rng(1).uniform(-0.08, 0.08, size=env.n_steps)
     for action in actions:
@@ -205,8 +237,11 @@ def test_env_non_finite_action_names_the_step_and_does_not_advance():
     env.reset(seed=0)
     env.step(np.array([0.01]))
     state, t = env.state, env.t
-    with pytest.raises(NonFiniteError, match=r"^the policy returned a non-finite input at "
-                                             r"t = 0\.01 s \(step 1\): \[nan\]"):  # fmt: skip
+    with pytest.raises(
+        NonFiniteError,
+        match=r"^the policy returned a non-finite input at "
+        r"t = 0\.01 s \(step 1\): \[nan\]",
+    ):
         env.step(np.array([math.nan]))
     np.testing.assert_array_equal(env.state, state)
     assert env.t == t

@@ -35,8 +35,14 @@ def _ode_barriers_after_hold(system, x, preview, u, period, u_max, y_max):
     def rate(t, z):
         return CA @ z + C @ Bd @ d(t)
 
-    hold = solve_ivp(lambda t, z: A @ z + B * u + Bd @ d(t), (0.0, period), x, method="DOP853",
-                     rtol=1e-12, atol=1e-14)  # fmt: skip
+    hold = solve_ivp(
+        lambda t, z: A @ z + B * u + Bd @ d(t),
+        (0.0, period),
+        x,
+        method="DOP853",
+        rtol=1e-12,
+        atol=1e-14,
+    )
     x1 = hold.y[:, -1]
     s1 = np.sign(rate(period, x1))
     u_b = -s1 * np.sign(system.CAB[0, 0]) * u_max
@@ -50,8 +56,15 @@ def _ode_barriers_after_hold(system, x, preview, u, period, u_max, y_max):
     extreme = C @ x1
     if s1 != 0:
         for t1 in knots:  # integrate cell by cell: d has kinks at the knots
-            seg = solve_ivp(lambda t, z: A @ z + B * u_b + Bd @ d(t), (t0, t1), z,
-                            method="DOP853", rtol=1e-12, atol=1e-14, events=stop)  # fmt: skip
+            seg = solve_ivp(
+                lambda t, z: A @ z + B * u_b + Bd @ d(t),
+                (t0, t1),
+                z,
+                method="DOP853",
+                rtol=1e-12,
+                atol=1e-14,
+                events=stop,
+            )
             if seg.t_events[0].size:
                 extreme = C @ seg.y_events[0][0]
                 break
@@ -84,8 +97,9 @@ def test_barriers_after_hold_match_ode(lane):
     cbf = SampledPreviewCBF(system, 0.6, 0.18, period=PERIOD)
     worst = 0.0
     for _ in range(12):
-        x = np.array([rng.uniform(-0.55, 0.55), rng.normal(0, 0.2), rng.normal(0, 0.02),
-                      rng.normal(0, 0.05)])  # fmt: skip
+        x = np.array(
+            [rng.uniform(-0.55, 0.55), rng.normal(0, 0.2), rng.normal(0, 0.02), rng.normal(0, 0.05)]
+        )
         preview = _curve_preview(grid, params.v0, rng)
         u = rng.uniform(-0.18, 0.18)
         values = cbf.barriers_after_hold(u, x, preview)
@@ -101,8 +115,9 @@ def test_gradient_matches_central_differences(lane):
     cbf = SampledPreviewCBF(system, 0.6, 0.18, period=PERIOD)
     checked = 0
     for _ in range(40):
-        x = np.array([rng.uniform(-0.5, 0.5), rng.normal(0, 0.3), rng.normal(0, 0.02),
-                      rng.normal(0, 0.05)])  # fmt: skip
+        x = np.array(
+            [rng.uniform(-0.5, 0.5), rng.normal(0, 0.3), rng.normal(0, 0.02), rng.normal(0, 0.05)]
+        )
         preview = _curve_preview(grid, params.v0, rng)
         u, du = rng.uniform(-0.15, 0.15), 1e-6
         centre = cbf.barriers_after_hold(u, x, preview)
@@ -126,8 +141,9 @@ def test_barrier_is_concave_in_the_input(lane):
     cbf = SampledPreviewCBF(system, 0.6, 0.18, period=PERIOD)
     us = np.linspace(-0.18, 0.18, 61)
     for _ in range(6):
-        x = np.array([rng.uniform(-0.5, 0.5), rng.normal(0, 0.3), rng.normal(0, 0.02),
-                      rng.normal(0, 0.05)])  # fmt: skip
+        x = np.array(
+            [rng.uniform(-0.5, 0.5), rng.normal(0, 0.3), rng.normal(0, 0.02), rng.normal(0, 0.05)]
+        )
         preview = _curve_preview(grid, params.v0, rng)
         H = np.array([[v[0] for v in cbf.barriers_after_hold(u, x, preview)] for u in us])
         second = H[2:] - 2 * H[1:-1] + H[:-2]
@@ -143,21 +159,36 @@ def test_filter_projection_matches_brute_force(lane):
     spacing = us[1] - us[0]
     active = infeasible = 0
     for _ in range(40):
-        x = np.array([rng.uniform(0.4, 0.6), rng.uniform(0.0, 0.8), rng.uniform(0.0, 0.03),
-                      rng.normal(0, 0.05)])  # fmt: skip
+        x = np.array(
+            [
+                rng.uniform(0.4, 0.6),
+                rng.uniform(0.0, 0.8),
+                rng.uniform(0.0, 0.03),
+                rng.normal(0, 0.05),
+            ]
+        )
         preview = _curve_preview(grid, params.v0, rng)
         k = rng.uniform(-0.18, 0.18)
         res = flt.step(x, preview, k)
         ev = PreviewCBF(system, 0.6, 0.18).evaluate(x, preview)
         targets = [h - PERIOD * 10.0 * h for h in (ev.h_up, ev.h_lo)]
-        targets = [max(t, 0.0) if h >= 0 else t for t, h in zip(targets, (ev.h_up, ev.h_lo),
-                                                               strict=True)]  # fmt: skip
-        ok = np.array([all(v[0] >= t - 1e-12 for v, t in
-                           zip(cbf.barriers_after_hold(u, x, preview), targets, strict=True))
-                       for u in us])  # fmt: skip
+        targets = [
+            max(t, 0.0) if h >= 0 else t for t, h in zip(targets, (ev.h_up, ev.h_lo), strict=True)
+        ]
+        ok = np.array(
+            [
+                all(
+                    v[0] >= t - 1e-12
+                    for v, t in zip(cbf.barriers_after_hold(u, x, preview), targets, strict=True)
+                )
+                for u in us
+            ]
+        )
         if not ok.any():
-            assert not res.feasible and res.status in (FilterStatus.H_NEGATIVE,
-                                                       FilterStatus.EMPTY_SET)  # fmt: skip
+            assert not res.feasible and res.status in (
+                FilterStatus.H_NEGATIVE,
+                FilterStatus.EMPTY_SET,
+            )
             assert res.u[0] == pytest.approx(ev.u_brake[0])
             infeasible += 1
             continue
@@ -185,8 +216,15 @@ def _lane_run(system, params, barrier_cls, dt, kappa=None, duration=25.0, **kwar
 
     config = SimulationConfig(dt=dt, duration=duration, preview_horizon=3.0, preview_step=0.01)
     barrier = barrier_cls(system, 0.6, 0.1, **kwargs)
-    return simulate(system, np.zeros(4), lambda t: params.v0 * kappa(params.v0 * np.asarray(t)),
-                    legacy, config, SafetyFilter(barrier), u_max=0.1)  # fmt: skip
+    return simulate(
+        system,
+        np.zeros(4),
+        lambda t: params.v0 * kappa(params.v0 * np.asarray(t)),
+        legacy,
+        config,
+        SafetyFilter(barrier),
+        u_max=0.1,
+    )
 
 
 def _max_between_samples(system, traj, v0, sub=10):
@@ -234,8 +272,7 @@ def test_sampled_filter_holds_through_a_long_arc_without_chattering(lane):
     def arc(s):
         return np.clip((s - 40.0) / 40.0, 0.0, 1.0) / 90.0
 
-    traj = _lane_run(system, params, SampledPreviewCBF, 0.01, kappa=arc, duration=60.0,
-                     period=0.01)  # fmt: skip
+    traj = _lane_run(system, params, SampledPreviewCBF, 0.01, kappa=arc, duration=60.0, period=0.01)
     active = np.abs(traj.u - traj.u_nominal)[:, 0] > 1e-6
     assert active.mean() > 0.8  # the filter holds the car at the edge most of the run
     assert np.count_nonzero(active[1:] != active[:-1]) <= 4
@@ -245,9 +282,14 @@ def test_sampled_filter_holds_through_a_long_arc_without_chattering(lane):
 def test_exoskeleton_sampled_filter_is_safe():
     system = exoskeleton.joint_system()
     config = SimulationConfig(dt=1e-3, duration=10.0, preview_horizon=3.0, preview_step=0.01)
-    traj = simulate(system, np.zeros(2), exoskeleton.interaction_torque,
-                    lambda t, x, p: [0.0], config,
-                    SafetyFilter(SampledPreviewCBF(system, 0.2, 1.1, period=1e-3)))  # fmt: skip
+    traj = simulate(
+        system,
+        np.zeros(2),
+        exoskeleton.interaction_torque,
+        lambda t, x, p: [0.0],
+        config,
+        SafetyFilter(SampledPreviewCBF(system, 0.2, 1.1, period=1e-3)),
+    )
     assert np.all(traj.feasible)
     assert np.max(np.abs(traj.y)) <= 0.2 + 1e-9
 

@@ -60,11 +60,17 @@ def test_reliability_sweep_case_b1_ok_inputs_meet_their_condition():
     exp = LaneKeepingExperiment(
         road="arc",
         road_params=dict(
-            radius=58.613921919154706, angle=1.700054899282569,
-            transition_length=99.58827120290577, direction="right", lead_in=16.77636507898093,
+            radius=58.613921919154706,
+            angle=1.700054899282569,
+            transition_length=99.58827120290577,
+            direction="right",
+            lead_in=16.77636507898093,
             lead_out=159.48746549383398,
-        ),  # fmt: skip
-        v0=25.36995073987255, u_max_values=(0.1,), filters=("prev",), duration=4.7,
+        ),
+        v0=25.36995073987255,
+        u_max_values=(0.1,),
+        filters=("prev",),
+        duration=4.7,
     )
     comp = exp.composition("prev", 0.1)
     x0 = np.array([-0.49453904760999606, 0.0, 0.010354363270009388, 0.0])
@@ -110,16 +116,21 @@ def _turning_point_case(plant: str, data):
         # the end of a clothoid: the curve tightens for a moment, then stays
         now, ends = data.draw(st.floats(0.9, 1.0)), data.draw(st.floats(0.01, 0.5))
         values = r_d * np.minimum(1.0, now + (1.0 - now) * GRID.times / ends)
-        x = unit[:-1] * r_d * now + np.array([
-            side * (y_max - data.draw(st.floats(0.0, 1e-3))), data.draw(st.floats(-0.02, 0.02)),
-            data.draw(st.floats(-2e-3, 2e-3)), data.draw(st.floats(-0.01, 0.01)),
-        ])  # fmt: skip
+        x = unit[:-1] * r_d * now + np.array(
+            [
+                side * (y_max - data.draw(st.floats(0.0, 1e-3))),
+                data.draw(st.floats(-0.02, 0.02)),
+                data.draw(st.floats(-2e-3, 2e-3)),
+                data.draw(st.floats(-0.01, 0.01)),
+            ]
+        )
     else:
         system, y_max, u_max = EXO, 0.2, data.draw(st.sampled_from([1.115, 1.5, 2.0]))
         side = data.draw(st.sampled_from([-1.0, 1.0]))
         values = exoskeleton.interaction_torque(data.draw(st.floats(0.0, 10.0)) + GRID.times)
-        x = np.array([side * (y_max - data.draw(st.floats(0.0, 1e-3))),
-                      data.draw(st.floats(-5e-3, 5e-3))])  # fmt: skip
+        x = np.array(
+            [side * (y_max - data.draw(st.floats(0.0, 1e-3))), data.draw(st.floats(-5e-3, 5e-3))]
+        )
     preview = Preview(GRID, values)
     k = data.draw(st.floats(-u_max, u_max))
     cbf = SampledPreviewCBF(system, y_max, u_max, period=PERIOD, alpha=10.0)
@@ -161,8 +172,9 @@ def _ode_recovery_margin(system, x, preview, u, y_max, u_max):
         stop.terminal = True
         z, t0 = x1, PERIOD
         for t1 in preview.times[preview.times > PERIOD]:
-            seg = solve_ivp(lambda t, z: A @ z + B * u_b + Bd @ d(t), (t0, t1), z, events=stop,
-                            **tol)  # fmt: skip
+            seg = solve_ivp(
+                lambda t, z: A @ z + B * u_b + Bd @ d(t), (t0, t1), z, events=stop, **tol
+            )
             if seg.t_events[0].size:
                 z = seg.y_events[0][0]
                 break
@@ -205,8 +217,14 @@ def _infeasible_case(plant: str, data):
         values = demand / abs(unit[-1]) * (GRID.times >= start)
         nu = data.draw(st.floats(-0.1, 0.1))
         ydot = data.draw(st.floats(-0.1, 0.1))
-        x = np.array([data.draw(st.floats(-y_max, y_max)), nu, (ydot - nu) / 20.0,
-                      data.draw(st.floats(-0.05, 0.05))])  # fmt: skip
+        x = np.array(
+            [
+                data.draw(st.floats(-y_max, y_max)),
+                nu,
+                (ydot - nu) / 20.0,
+                data.draw(st.floats(-0.05, 0.05)),
+            ]
+        )
     else:
         system, y_max, u_max = EXO, 0.2, data.draw(st.sampled_from([0.3, 0.6, 1.1]))
         scale = data.draw(st.floats(1.0, 4.0)) * data.draw(st.sampled_from([-1, 1]))

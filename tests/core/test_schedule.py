@@ -86,6 +86,7 @@ def test_bad_arguments_and_bad_signals() -> None:
     nan_late = as_signal(lambda t: np.where(t > 1.2, np.nan, t))
     with pytest.raises(NonFiniteError, match="NaN"):
         PreviewSchedule(nan_late, grid, 0.0, 0.1, 5)
+
     class Wrong:
         n_disturbances = 1
 

@@ -54,8 +54,9 @@ def test_uncontrolled_run_matches_ode_over_twenty_seconds():
         )
         return system.A @ x + system.Bd[:, 0] * d
 
-    sol = solve_ivp(rhs, (0.0, 20.0), [0.0, 0.0], t_eval=traj.t[::1000], rtol=1e-10,
-                    atol=1e-12, max_step=1e-3)  # fmt: skip
+    sol = solve_ivp(
+        rhs, (0.0, 20.0), [0.0, 0.0], t_eval=traj.t[::1000], rtol=1e-10, atol=1e-12, max_step=1e-3
+    )
     np.testing.assert_allclose(traj.x[:-1:1000], sol.y.T, atol=1e-9)
     assert traj.n_steps == 20000 and traj.status[0] == "none"
 
@@ -90,11 +91,17 @@ def test_bad_simulation_inputs_name_the_parameter():
     with pytest.raises(ShapeError, match="x0"):
         simulate(system, np.zeros(3), np.sin, lambda t, x, p: [0.0], SimulationConfig())
     with pytest.raises(ShapeError, match="legacy"):
-        simulate(system, np.zeros(2), np.sin, lambda t, x, p: [0.0, 1.0],
-                 SimulationConfig(duration=0.01))  # fmt: skip
+        simulate(
+            system, np.zeros(2), np.sin, lambda t, x, p: [0.0, 1.0], SimulationConfig(duration=0.01)
+        )
     with pytest.raises(ShapeError, match="disturbance"):
-        simulate(system, np.zeros(2), lambda t: np.zeros((np.size(t), 2)),
-                 lambda t, x, p: [0.0], SimulationConfig(duration=0.01))  # fmt: skip
+        simulate(
+            system,
+            np.zeros(2),
+            lambda t: np.zeros((np.size(t), 2)),
+            lambda t, x, p: [0.0],
+            SimulationConfig(duration=0.01),
+        )
 
 
 # -- the loop's period, non-finite inputs -----------------------------------------------------
@@ -138,8 +145,14 @@ def test_barrier_period_equal_to_dt_up_to_rounding_runs():
 def test_a_barrier_passed_as_the_filter_is_named():
     system = exo.joint_system()
     with pytest.raises(ConfigurationError, match=r"^safety_filter must be a SafetyFilter"):
-        simulate(system, np.zeros(2), exo.interaction_torque, lambda t, x, p: [0.0],
-                 SimulationConfig(duration=0.05), PreviewCBF(system, 0.2, 1.2))  # fmt: skip
+        simulate(
+            system,
+            np.zeros(2),
+            exo.interaction_torque,
+            lambda t, x, p: [0.0],
+            SimulationConfig(duration=0.05),
+            PreviewCBF(system, 0.2, 1.2),
+        )
 
 
 def test_default_control_period_is_the_experiments():
@@ -161,8 +174,9 @@ def test_non_finite_x0_is_rejected_before_the_run(bad):
         return [0.0]
 
     with pytest.raises(NonFiniteError, match=r"^x0 must be finite"):
-        simulate(system, [bad, 0.0], exo.interaction_torque, legacy,
-                 SimulationConfig(duration=0.05))  # fmt: skip
+        simulate(
+            system, [bad, 0.0], exo.interaction_torque, legacy, SimulationConfig(duration=0.05)
+        )
     assert calls == []  # before any step
 
 
@@ -177,16 +191,28 @@ def test_non_finite_legacy_input_names_the_controller_and_the_step(bad, filtered
 
     pattern = r"^the legacy controller returned a non-finite input at t = 0\.02 s \(step 2\)"
     with pytest.raises(NonFiniteError, match=pattern):
-        simulate(system, np.zeros(2), exo.interaction_torque, legacy,
-                 SimulationConfig(dt=0.01, duration=0.1), flt)  # fmt: skip
+        simulate(
+            system,
+            np.zeros(2),
+            exo.interaction_torque,
+            legacy,
+            SimulationConfig(dt=0.01, duration=0.1),
+            flt,
+        )
 
 
 def test_non_finite_legacy_input_with_two_inputs():
-    system = LinearSystem([[0.0, 1.0], [-2.0, -2.0]], [[0.0, 0.0], [1.0, 0.5]], [[0.0], [1.0]],
-                          [[1.0, 0.0]])  # fmt: skip
+    system = LinearSystem(
+        [[0.0, 1.0], [-2.0, -2.0]], [[0.0, 0.0], [1.0, 0.5]], [[0.0], [1.0]], [[1.0, 0.0]]
+    )
     with pytest.raises(NonFiniteError, match=r"at t = 0 s \(step 0\): \[0\.0, nan\]"):
-        simulate(system, np.zeros(2), np.sin, lambda t, x, p: [0.0, math.nan],
-                 SimulationConfig(duration=0.05))  # fmt: skip
+        simulate(
+            system,
+            np.zeros(2),
+            np.sin,
+            lambda t, x, p: [0.0, math.nan],
+            SimulationConfig(duration=0.05),
+        )
 
 
 def test_a_legacy_controller_that_is_not_callable_is_rejected_before_the_run():
@@ -198,17 +224,33 @@ def test_a_legacy_controller_that_is_not_callable_is_rejected_before_the_run():
 @pytest.mark.parametrize(
     ("kwargs", "pattern"),
     [
-        ({"preview_horizon": 3.0, "preview_step": 0.07}, r"^preview_step \(0\.07 s\) must divide "
-                                                         r"preview_horizon \(3\.0 s\)"),
-        ({"dt": 5.0, "preview_horizon": 3.0}, r"^preview_horizon \(3\.0 s\) must exceed the "
-                                              r"control period dt \(5\.0 s\)"),
-        ({"dt": 0.5, "preview_horizon": 0.5, "preview_step": 0.5}, r"must exceed the control "
-                                                                   r"period dt \(0\.5 s\)"),
-        ({"dt": 0.5, "duration": 0.2, "preview_horizon": 3.0}, r"^duration \(0\.2 s\) must be "
-                                                               r"at least one control period"),
+        (
+            {"preview_horizon": 3.0, "preview_step": 0.07},
+            r"^preview_step \(0\.07 s\) must divide "
+            r"preview_horizon \(3\.0 s\)",
+        ),
+        (
+            {"dt": 5.0, "preview_horizon": 3.0},
+            r"^preview_horizon \(3\.0 s\) must exceed the "
+            r"control period dt \(5\.0 s\)",
+        ),
+        (
+            {"dt": 0.5, "preview_horizon": 0.5, "preview_step": 0.5},
+            r"must exceed the control "
+            r"period dt \(0\.5 s\)",
+        ),
+        (
+            {"dt": 0.5, "duration": 0.2, "preview_horizon": 3.0},
+            r"^duration \(0\.2 s\) must be "
+            r"at least one control period",
+        ),
     ],
-    ids=["step-not-dividing-horizon", "dt-beyond-horizon", "dt-equal-horizon",
-         "dt-beyond-duration"],  # fmt: skip
+    ids=[
+        "step-not-dividing-horizon",
+        "dt-beyond-horizon",
+        "dt-equal-horizon",
+        "dt-beyond-duration",
+    ],
 )
 def test_inconsistent_timing_is_rejected(kwargs, pattern):
     with pytest.raises(ConfigurationError, match=pattern):

@@ -1,8 +1,8 @@
 """Malformed constructions raise the specific typed error whose message names the parameter.
 
 Every case uses ``pytest.raises(ErrorType, match=...)`` with a pattern anchored on the parameter
-name (and, where docs/metrics.md (conventions) asks for it, the value received). All these errors are
-:class:`prevlane.errors.ConfigurationError`, hence ``ValueError``.
+name (and, where docs/metrics.md (conventions) asks for it, the value received). All these
+errors are :class:`prevlane.errors.ConfigurationError`, hence ``ValueError``.
 """
 
 from __future__ import annotations
@@ -387,7 +387,12 @@ CASES = [
         r"^solver 'exact' handles one input.*m = 2",
         lambda: SafetyFilter(PreviewCBF(_two_input_system(), 0.2, 1.0), solver="exact"),
     ),
-    ("not a barrier", ConfigurationError, r"^barrier must provide system, u_max", lambda: SafetyFilter(object())),
+    (
+        "not a barrier",
+        ConfigurationError,
+        r"^barrier must provide system, u_max",
+        lambda: SafetyFilter(object()),
+    ),
     (
         "intervention_tol zero",
         ConfigurationError,
@@ -413,7 +418,8 @@ def test_case_count() -> None:
 
 
 def test_standard_cbf_with_nonpositive_a_max_is_not_an_error() -> None:
-    """docs/mathematics.md, section 7: a_max <= 0 is a result (the baseline is infeasible), not an exception."""
+    """docs/mathematics.md, section 7: a_max <= 0 is a result (the baseline is infeasible), not
+    an exception."""
     std = StandardCBF(_system(), 0.2, 1.0, -0.5)
     assert std.feasible is False
 

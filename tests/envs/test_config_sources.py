@@ -36,10 +36,15 @@ def test_the_road_comes_from_the_experiments_road_source() -> None:
 
 @pytest.mark.parametrize(
     "keys",
-    [{"road": "scurve"}, {"road_params": [1, 2]}, {"road_file": "x.json", "road_seed": 3},
-     {"road_seed": -1}, {"road_seed": 2.0}],
+    [
+        {"road": "scurve"},
+        {"road_params": [1, 2]},
+        {"road_file": "x.json", "road_seed": 3},
+        {"road_seed": -1},
+        {"road_seed": 2.0},
+    ],
     ids=["generator", "params", "file and seed", "negative seed", "float seed"],
-)  # fmt: skip
+)
 def test_bad_road_keys_get_the_experiments_message(keys) -> None:
     assert _message(lambda: LaneKeepingConfig(**keys)) == _message(
         lambda: LaneKeepingExperiment(**keys)
@@ -54,8 +59,13 @@ def test_bad_road_keys_get_the_experiments_message(keys) -> None:
 def test_the_timing_is_checked_as_a_simulation_config(timing) -> None:
     """At construction of the configuration (before any environment is built), with the message
     of :class:`~prevlane.sim.SimulationConfig`."""
-    full = {"dt": DEFAULT_DT, "duration": 1.0, "preview_horizon": DEFAULT_PREVIEW_HORIZON,
-            "preview_step": DEFAULT_PREVIEW_STEP, **timing}  # fmt: skip
+    full = {
+        "dt": DEFAULT_DT,
+        "duration": 1.0,
+        "preview_horizon": DEFAULT_PREVIEW_HORIZON,
+        "preview_step": DEFAULT_PREVIEW_STEP,
+        **timing,
+    }
     expected = _message(lambda: SimulationConfig(**full))
     assert _message(lambda: LaneKeepingConfig(**full)) == expected
 

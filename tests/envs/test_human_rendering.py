@@ -29,8 +29,9 @@ X11_PLATFORM = sys.platform not in ("win32", "darwin")
             id="no-display",
         ),
         pytest.param({"DISPLAY": ":0", "SDL_VIDEODRIVER": "dummy"}, id="dummy-driver"),
-        pytest.param({"WAYLAND_DISPLAY": "wayland-0", "SDL_VIDEODRIVER": "offscreen"},
-                     id="offscreen-driver"),  # fmt: skip
+        pytest.param(
+            {"WAYLAND_DISPLAY": "wayland-0", "SDL_VIDEODRIVER": "offscreen"}, id="offscreen-driver"
+        ),
     ],
 )
 def test_human_mode_without_a_display_is_an_error(monkeypatch, environ) -> None:
@@ -38,8 +39,10 @@ def test_human_mode_without_a_display_is_an_error(monkeypatch, environ) -> None:
         monkeypatch.delenv(name, raising=False)
     for name, value in environ.items():
         monkeypatch.setenv(name, value)
-    for make in (lambda: gym.make(penvs.ENV_ID, render_mode="human"),
-                 lambda: penvs.LaneKeepingEnv(render_mode="human")):  # fmt: skip
+    for make in (
+        lambda: gym.make(penvs.ENV_ID, render_mode="human"),
+        lambda: penvs.LaneKeepingEnv(render_mode="human"),
+    ):
         with pytest.raises(ConfigurationError) as exc:
             make()
         message = str(exc.value)
@@ -92,10 +95,20 @@ def test_human_mode_opens_a_window_under_xvfb() -> None:
     environ = {k: v for k, v in os.environ.items() if k not in ("SDL_VIDEODRIVER", "DISPLAY")}
     environ["PYTHONPATH"] = os.pathsep.join([str(REPO), environ.get("PYTHONPATH", "")])
     proc = subprocess.run(
-        [xvfb_run, "--auto-servernum", "--server-args=-screen 0 640x480x24", sys.executable,
-         "-c", WINDOW_SCRIPT],
-        capture_output=True, text=True, env=environ, cwd=REPO, timeout=180,
-    )  # fmt: skip
+        [
+            xvfb_run,
+            "--auto-servernum",
+            "--server-args=-screen 0 640x480x24",
+            sys.executable,
+            "-c",
+            WINDOW_SCRIPT,
+        ],
+        capture_output=True,
+        text=True,
+        env=environ,
+        cwd=REPO,
+        timeout=180,
+    )
     assert proc.returncode == 0, proc.stderr
     lines = [json.loads(line) for line in proc.stdout.strip().splitlines()[-2:]]
     window, after = lines

@@ -21,15 +21,28 @@ from prevlane.envs.lanes import (
     to_world,
 )
 
-S_CURVE = make_road("s-curve", radius=80.0, angle=1.0, transition_length=40.0, lead_in=40.0,
-                    lead_out=100.0, n_lanes=3)  # fmt: skip
+S_CURVE = make_road(
+    "s-curve",
+    radius=80.0,
+    angle=1.0,
+    transition_length=40.0,
+    lead_in=40.0,
+    lead_out=100.0,
+    n_lanes=3,
+)
 
 
 def hairpin(radius: float = 5.0, straight: float = 40.0) -> Road:
     """Out and back: a straight, a half turn of ``radius`` and a straight back, 2 R apart."""
     arc = math.pi * radius - 4.0  # 2 m clothoids each side turn by 2 m / (2 R)
-    s = [0.0, straight, straight + 4.0, straight + 4.0 + arc, straight + 8.0 + arc,
-         2 * straight + 8.0 + arc]  # fmt: skip
+    s = [
+        0.0,
+        straight,
+        straight + 4.0,
+        straight + 4.0 + arc,
+        straight + 8.0 + arc,
+        2 * straight + 8.0 + arc,
+    ]
     k = 1.0 / radius
     return Road(CurvatureProfile(s, [0.0, 0.0, k, k, 0.0, 0.0]), n_lanes=1)
 

@@ -20,8 +20,14 @@ import prevlane.envs as penvs
 from prevlane.envs import rendering
 
 REPO = Path(__file__).resolve().parents[2]
-ROAD_COLOURS = {rendering.ASPHALT, rendering.PREVIEW, rendering.PREVIEW_TICK, rendering.MARKING,
-                rendering.CORRIDOR, rendering.SHOULDER}  # fmt: skip
+ROAD_COLOURS = {
+    rendering.ASPHALT,
+    rendering.PREVIEW,
+    rendering.PREVIEW_TICK,
+    rendering.MARKING,
+    rendering.CORRIDOR,
+    rendering.SHOULDER,
+}
 
 
 def colour(frame: np.ndarray, pixel: tuple[int, int]) -> tuple[int, int, int]:
@@ -75,8 +81,14 @@ def test_dummy_video_driver_still_gives_frames() -> None:
     )
     environ = dict(os.environ, SDL_VIDEODRIVER="dummy")
     environ["PYTHONPATH"] = os.pathsep.join([str(REPO), environ.get("PYTHONPATH", "")])
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=environ, cwd=REPO, timeout=120)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=environ,
+        cwd=REPO,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     stats = json.loads(proc.stdout.strip().splitlines()[-1])
     assert stats["mean"] > 30.0 and stats["std"] > 20.0
@@ -97,8 +109,11 @@ def test_winding_road_is_drawn_under_and_ahead_of_the_ego() -> None:
         while base.t < k * base.dt - 1e-9:
             x = base.state
             # a crude lane keeper is enough: stay near the centre
-            u = np.clip(0.5 * (base.preview.values[0, 0] / 10.0) * 2.7 - 0.05 * x[0] - 0.5 * x[2],
-                        -0.18, 0.18)  # fmt: skip
+            u = np.clip(
+                0.5 * (base.preview.values[0, 0] / 10.0) * 2.7 - 0.05 * x[0] - 0.5 * x[2],
+                -0.18,
+                0.18,
+            )
             _, _, terminated, truncated, _ = env.step(np.array([u]))
             assert not terminated
             if truncated:
@@ -188,11 +203,25 @@ def test_both_branches_of_a_hairpin_are_drawn() -> None:
 
     radius, straight = 12.0, 60.0
     arc = math.pi * radius - 8.0
-    s = [0.0, straight, straight + 8.0, straight + 8.0 + arc, straight + 16.0 + arc,
-         2 * straight + 16.0 + arc]  # fmt: skip
+    s = [
+        0.0,
+        straight,
+        straight + 8.0,
+        straight + 8.0 + arc,
+        straight + 16.0 + arc,
+        2 * straight + 16.0 + arc,
+    ]
     road = Road(CurvatureProfile(s, [0.0, 0.0, 1 / radius, 1 / radius, 0.0, 0.0]))
-    env = make_env(road=road, v0=5.0, screen_width=480, screen_height=480, hud=False,
-                   overlays=False, camera_lead=0.0, scaling=8.0)  # fmt: skip
+    env = make_env(
+        road=road,
+        v0=5.0,
+        screen_width=480,
+        screen_height=480,
+        hud=False,
+        overlays=False,
+        camera_lead=0.0,
+        scaling=8.0,
+    )
     base = env.unwrapped
     env.reset(seed=0)
     for _ in range(400):  # 20 m along the outbound straight

@@ -27,8 +27,11 @@ def probe(path) -> tuple[dict, list[np.ndarray]]:
 
 
 def make_panel(lqr_policy, width=320, height=240, wrapper=None, **config):
-    env = gym.make(penvs.ENV_ID, render_mode="rgb_array",
-                   config={"screen_width": width, "screen_height": height, **config})  # fmt: skip
+    env = gym.make(
+        penvs.ENV_ID,
+        render_mode="rgb_array",
+        config={"screen_width": width, "screen_height": height, **config},
+    )
     if wrapper:
         env = penvs.SafetyFilterWrapper(env, wrapper)
     return Panel(env, lqr_policy(env), reset={"seed": 0})
@@ -36,8 +39,9 @@ def make_panel(lqr_policy, width=320, height=240, wrapper=None, **config):
 
 def test_record_one_panel(tmp_path, lqr_policy) -> None:
     path = tmp_path / "one.mp4"
-    result = record([make_panel(lqr_policy, wrapper="prev")], path, duration=1.0, fps=25,
-                    progress=False)  # fmt: skip
+    result = record(
+        [make_panel(lqr_policy, wrapper="prev")], path, duration=1.0, fps=25, progress=False
+    )
     assert result["frames"] == 25 and result["size"] == (320, 240)
     meta, frames = probe(path)
     assert len(frames) == 25
@@ -84,8 +88,10 @@ def test_video_writer_checks(tmp_path) -> None:
 def test_video_writer_reports_ffmpeg_failures(tmp_path) -> None:
     """ffmpeg failing to open its output (bad option, or a directory) is an error, not a
     silent success without a file."""
-    with pytest.raises(PrevlaneRuntimeError, match="wrote no video"), \
-            VideoWriter(tmp_path / "bad.mp4", (32, 16), 5, params=("-crf", "bogus")) as writer:
+    with (
+        pytest.raises(PrevlaneRuntimeError, match="wrote no video"),
+        VideoWriter(tmp_path / "bad.mp4", (32, 16), 5, params=("-crf", "bogus")) as writer,
+    ):
         for _ in range(3):
             writer.write(np.zeros((16, 32, 3), dtype=np.uint8))
     (tmp_path / "dir.mp4").mkdir()
@@ -95,8 +101,21 @@ def test_video_writer_reports_ffmpeg_failures(tmp_path) -> None:
 
 def test_render_command_side_by_side(tmp_path, capsys) -> None:
     out = tmp_path / "video.mp4"
-    status = cli.main(["render", "--side-by-side", "--duration", "1", "--fps", "10", "--size",
-                       "320x180", "--out", str(out), "--no-progress"])  # fmt: skip
+    status = cli.main(
+        [
+            "render",
+            "--side-by-side",
+            "--duration",
+            "1",
+            "--fps",
+            "10",
+            "--size",
+            "320x180",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert status == 0
     meta, frames = probe(out)
     assert len(frames) == 10 and meta["size"] == (320, 180)
@@ -106,9 +125,25 @@ def test_render_command_side_by_side(tmp_path, capsys) -> None:
 
 def test_render_command_one_video_per_filter(tmp_path, capsys) -> None:
     out = tmp_path / "v.mp4"
-    status = cli.main(["render", "--filters", "none", "standard", "--duration", "0.4",
-                       "--size", "160x96", "--out", str(out), "--no-progress", "--lanes", "2",
-                       "--traffic", "2"])  # fmt: skip
+    status = cli.main(
+        [
+            "render",
+            "--filters",
+            "none",
+            "standard",
+            "--duration",
+            "0.4",
+            "--size",
+            "160x96",
+            "--out",
+            str(out),
+            "--no-progress",
+            "--lanes",
+            "2",
+            "--traffic",
+            "2",
+        ]
+    )
     assert status == 0
     for name in ("none", "standard"):
         meta, frames = probe(tmp_path / f"v-{name}.mp4")
@@ -120,8 +155,21 @@ def test_render_command_one_video_per_filter(tmp_path, capsys) -> None:
 def test_render_command_simulates_the_whole_duration(tmp_path, capsys) -> None:
     """``--duration D``: D s of simulation (D / dt steps) and D * fps frames (D s of video)."""
     out = tmp_path / "d.mp4"
-    status = cli.main(["render", "--side-by-side", "--duration", "0.4", "--fps", "25", "--size",
-                       "128x96", "--out", str(out), "--no-progress"])  # fmt: skip
+    status = cli.main(
+        [
+            "render",
+            "--side-by-side",
+            "--duration",
+            "0.4",
+            "--fps",
+            "25",
+            "--size",
+            "128x96",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
     assert status == 0
     meta, frames = probe(out)
     assert len(frames) == 10 and meta["fps"] == pytest.approx(25.0)
@@ -156,8 +204,14 @@ def test_render_help_shows_the_default_output(capsys, monkeypatch) -> None:
 def test_bench_env_small(capsys) -> None:
     assert bench_env.main(["--steps", "100", "--frames", "10", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
-    for key in ("step_ms_median", "step_ms_p99", "wrapped_prev_step_ms_median", "render_fps",
-                "draw_ms_median", "traffic_step_ms_median"):  # fmt: skip
+    for key in (
+        "step_ms_median",
+        "step_ms_p99",
+        "wrapped_prev_step_ms_median",
+        "render_fps",
+        "draw_ms_median",
+        "traffic_step_ms_median",
+    ):
         assert result[key] > 0.0, key
     assert result["size"] == [1280, 720] and result["targets"]["render_fps_ge"] == 40.0
     text = bench_env.format_report(result)

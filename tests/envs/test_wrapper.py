@@ -34,8 +34,9 @@ def test_random_policy_stays_in_the_lane_where_feasible(seed: int) -> None:
     """A random steering policy: alone it leaves the road; through the Prev-CBF wrapper it stays
     within |y| <= y_max at every step where the filter is feasible (here: all of them)."""
     u_max = 0.18
-    alone = run_episode(gym.make(penvs.ENV_ID, config={"u_max": u_max}),
-                        random_policy(seed, u_max), seed=seed)  # fmt: skip
+    alone = run_episode(
+        gym.make(penvs.ENV_ID, config={"u_max": u_max}), random_policy(seed, u_max), seed=seed
+    )
     assert alone["terminated"]  # off the road
     env = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID, config={"u_max": u_max}), "prev")
     episode = run_episode(env, random_policy(seed, u_max), seed=seed)
@@ -158,10 +159,12 @@ def test_filter_instance_must_match_the_control_period() -> None:
     with pytest.raises(ConfigurationError, match=r"period = 0\.01 s .* dt = 0\.02 s"):
         slow.check_filter(right)
     base.check_filter(right)  # its own LinearSystem instance, the same model
-    by_instance = run_episode(penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), right),
-                              random_policy(0, 0.18), seed=0)  # fmt: skip
-    by_name = run_episode(penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), "prev"),
-                          random_policy(0, 0.18), seed=0)  # fmt: skip
+    by_instance = run_episode(
+        penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), right), random_policy(0, 0.18), seed=0
+    )
+    by_name = run_episode(
+        penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID), "prev"), random_policy(0, 0.18), seed=0
+    )
     np.testing.assert_array_equal(by_instance["obs"], by_name["obs"])
 
 

@@ -82,10 +82,21 @@ def test_prev_cbf_intervenes_later_with_shorter_stops(paper_runs):
 
 
 def test_cli_writes_table_json_and_figures(tmp_path, capsys):
-    status = main([
-        "exoskeleton", "--u-max", "1.0", "1.115", "1.8", "--duration", "4", "--dt", "0.002",
-        "--out", str(tmp_path),
-    ])  # fmt: skip
+    status = main(
+        [
+            "exoskeleton",
+            "--u-max",
+            "1.0",
+            "1.115",
+            "1.8",
+            "--duration",
+            "4",
+            "--dt",
+            "0.002",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert status == 0
     out = capsys.readouterr().out
     for key in ("standard", "prev", "none", "max|e|"):
@@ -114,9 +125,12 @@ def test_full_twenty_seconds_prev_cbf_safe_everywhere():
 def test_custom_interaction_torque_is_previewed_and_bounds_eq18():
     """Any callable torque is accepted; eq. (18) then uses its largest magnitude."""
     experiment = ExoskeletonExperiment(
-        u_max_values=(1.5,), filters=("none", "prev"), duration=6.0, dt=2e-3,
+        u_max_values=(1.5,),
+        filters=("none", "prev"),
+        duration=6.0,
+        dt=2e-3,
         interaction=lambda t: 0.5 * np.sign(np.sin(0.5 * np.asarray(t))),
-    )  # fmt: skip
+    )
     assert experiment.tau_max == pytest.approx(0.5)
     records, trajectories = experiment.run()
     by_filter = {r["filter"]: r for r in records}
@@ -148,7 +162,7 @@ def test_custom_interaction_torque_is_previewed_and_bounds_eq18():
         ({"interaction": 3.0}, r"^interaction: disturbance must be a callable"),
         ({"duration": 1e9}, r"^duration .*1e\+09 s.*dt.*0\.001 s.*steps"),
     ],
-)  # fmt: skip
+)
 def test_bad_parameters_are_reported_at_construction(kwargs, pattern):
     """Every parameter is checked when the experiment is built, before the first run."""
     with pytest.raises(ConfigurationError, match=pattern) as info:
@@ -158,17 +172,19 @@ def test_bad_parameters_are_reported_at_construction(kwargs, pattern):
 
 def test_real_number_types_are_accepted():
     experiment = ExoskeletonExperiment(
-        u_max_values=(np.float32(1.5), np.int64(2)), alpha=np.int64(10), duration=np.float64(1.0),
-        edot_max=np.float32(0.5), tau_amplitude=np.int64(0), filters=["none"],
-    )  # fmt: skip
+        u_max_values=(np.float32(1.5), np.int64(2)),
+        alpha=np.int64(10),
+        duration=np.float64(1.0),
+        edot_max=np.float32(0.5),
+        tau_amplitude=np.int64(0),
+        filters=["none"],
+    )
     assert experiment.u_max_values == (1.5, 2.0) and experiment.filters == ("none",)
     assert type(experiment.alpha) is float and experiment.alpha == 10.0
     assert experiment.edot_max == 0.5 and experiment.tau_amplitude == 0.0
 
 
-@pytest.mark.parametrize(
-    ("option", "value"), [("--alpha", "-1"), ("--duration", "1e9")]
-)
+@pytest.mark.parametrize(("option", "value"), [("--alpha", "-1"), ("--duration", "1e9")])
 def test_cli_refuses_bad_parameters_before_any_run(tmp_path, capsys, option, value):
     out = tmp_path / "out"
     assert main(["exoskeleton", option, value, "--out", str(out)]) == 2

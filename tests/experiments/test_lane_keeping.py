@@ -97,8 +97,11 @@ def test_lqr_alone_matches_zoh_ode_oracle(default_runs):
 
         sol = solve_ivp(
             rhs,
-            (k * dt, (k + 1) * dt), x, rtol=1e-11, atol=1e-13,
-        )  # fmt: skip
+            (k * dt, (k + 1) * dt),
+            x,
+            rtol=1e-11,
+            atol=1e-13,
+        )
         x = sol.y[:, -1]
 
 
@@ -149,9 +152,13 @@ def test_standard_cbf_feasibility_under_both_f0_bounds(default_runs, trajectory_
             else:
                 assert r["feasible"] and r["max_abs_y"] <= Y_MAX + TOL
     assert feasible == {
-        ("state-bounds", 0.1): False, ("state-bounds", 0.18): True, ("state-bounds", 0.5): True,
-        ("trajectory", 0.1): True, ("trajectory", 0.18): True, ("trajectory", 0.5): True,
-    }  # fmt: skip
+        ("state-bounds", 0.1): False,
+        ("state-bounds", 0.18): True,
+        ("state-bounds", 0.5): True,
+        ("trajectory", 0.1): True,
+        ("trajectory", 0.18): True,
+        ("trajectory", 0.5): True,
+    }
     assert ("standard", 0.1) not in trajectories and ("standard", 0.18) in trajectories
     # the tight bound by hand from the LQR-alone states: F0 = Cf (nu + a r)/v0 + Cr (nu - b r)/v0
     # + M v0 r_d
@@ -215,9 +222,12 @@ def _random_road_runs(seeds, length, straight_length):
         u_max = PAPER_U_MAX[seed % 3]
         params = {"length": length, "design_speed": 10.0, "straight_length": straight_length}
         experiment = LaneKeepingExperiment(
-            road="random", road_seed=seed, road_params=params, u_max_values=(u_max,),
+            road="random",
+            road_seed=seed,
+            road_params=params,
+            u_max_values=(u_max,),
             filters=("prev",),
-        )  # fmt: skip
+        )
         (record,), trajectories = experiment.run()
         results.append((seed, record, trajectories[("prev", u_max)]))
     return results
@@ -292,12 +302,15 @@ def test_bad_parameters_name_the_field(kwargs, pattern):
 @pytest.mark.parametrize(
     ("q", "r", "pattern"),
     [
-        ((0.0, 1.0, 0.0, 0.0), 200.0,
-         r"LqrWeights\(q=\[0\.0, 1\.0, 0\.0, 0\.0\], r=200\.0\).*LqrWeights\.q\[0\] \(the weight "
-         r"on y\) must be > 0"),
+        (
+            (0.0, 1.0, 0.0, 0.0),
+            200.0,
+            r"LqrWeights\(q=\[0\.0, 1\.0, 0\.0, 0\.0\], r=200\.0\).*"
+            r"LqrWeights\.q\[0\] \(the weight on y\) must be > 0",
+        ),
         ((1.0, 0.0, 0.0, 0.0), 1e-300, r"LqrWeights\(q=\[1\.0, 0\.0, 0\.0, 0\.0\], r=1e-300\)"),
     ],
-)  # fmt: skip
+)
 def test_lqr_weights_without_a_stabilising_gain_fail_at_construction(q, r, pattern):
     """The gain is computed when the experiment is built: no run starts with weights that
     python-control cannot turn into a stabilising LQR. The message tells q[0] = 0 (no weight on
@@ -313,8 +326,12 @@ def test_lqr_weights_without_a_stabilising_gain_fail_at_construction(q, r, patte
 
 def test_a_road_name_in_the_road_params_names_the_road():
     """``name`` is a road option of every generator, not make_road's generator argument."""
-    experiment = LaneKeepingExperiment(road="arc", road_params={"radius": 90.0, "name": "bend"},
-                                       u_max_values=(0.5,), filters=("none",))  # fmt: skip
+    experiment = LaneKeepingExperiment(
+        road="arc",
+        road_params={"radius": 90.0, "name": "bend"},
+        u_max_values=(0.5,),
+        filters=("none",),
+    )
     assert experiment.road_geometry.name == "bend"
     assert experiment.road_geometry == arc(radius=90.0, name="bend")
     assert experiment.base_record("none", 0.5)["road_name"] == "bend"
@@ -330,8 +347,9 @@ def test_a_run_too_long_to_record_is_refused_at_construction(tmp_path, capsys):
 
 
 def test_lowest_allowed_speed_runs():
-    experiment = LaneKeepingExperiment(v0=V0_MIN, duration=1.0, filters=("none", "prev"),
-                                       u_max_values=(0.18,))  # fmt: skip
+    experiment = LaneKeepingExperiment(
+        v0=V0_MIN, duration=1.0, filters=("none", "prev"), u_max_values=(0.18,)
+    )
     records, _ = experiment.run()
     assert all(r["max_abs_y"] < Y_MAX for r in records)
 
@@ -352,8 +370,9 @@ def test_bad_road_parameters_name_the_field():
 
 def test_road_files(tmp_path):
     good = tmp_path / "arc.json"
-    save_road(arc(radius=80.0, angle=1.5, transition_length=40.0, lead_in=40.0, name="my arc"),
-              good)  # fmt: skip
+    save_road(
+        arc(radius=80.0, angle=1.5, transition_length=40.0, lead_in=40.0, name="my arc"), good
+    )
     e = LaneKeepingExperiment(road_file=str(good), u_max_values=(0.18,), filters=("none",))
     assert e.road_geometry.name == "my arc" and "my arc" in e.road_label
     (record,), _ = e.run()
@@ -377,8 +396,9 @@ def test_road_files(tmp_path):
 
 
 def test_from_dict_rejects_unknown_keys():
-    e = LaneKeepingExperiment.from_dict({"v0": 25.0, "lqr": {"q": [1, 0, 1, 0], "r": 50},
-                                         "u_max_values": [0.2]})  # fmt: skip
+    e = LaneKeepingExperiment.from_dict(
+        {"v0": 25.0, "lqr": {"q": [1, 0, 1, 0], "r": 50}, "u_max_values": [0.2]}
+    )
     assert e.v0 == 25.0 and e.lqr.r == 50.0 and e.u_max_values == (0.2,)
     with pytest.raises(ConfigurationError, match=r"did you mean 'f0_bound'.*valid fields"):
         LaneKeepingExperiment.from_dict({"f0bound": "trajectory"})
@@ -421,8 +441,15 @@ def test_table_has_units_a_legend_and_the_reasons(default_runs):
     _, records, _ = default_runs
     text = lane_keeping_table(list(records.values()))
     header, rows = _table_rows(text)
-    for label in ("u_max (rad)", "a_max (m/s^2)", "|u-k| L1 (rad s)", "filter (us)",
-                  "toggles (count)", "infeasible (steps)", "max|y| (m)"):  # fmt: skip
+    for label in (
+        "u_max (rad)",
+        "a_max (m/s^2)",
+        "|u-k| L1 (rad s)",
+        "filter (us)",
+        "toggles (count)",
+        "infeasible (steps)",
+        "max|y| (m)",
+    ):
         assert label in header, label
     legend = text.split("legend:")[1]
     for column in LANE_KEEPING_COLUMNS:
@@ -445,8 +472,13 @@ def test_steady_state_on_a_curve_is_an_equilibrium_of_the_model(v0):
     p = BicycleParams(v0=v0)
     kappa = 1.0 / 80.0
     x_ss, u_ss = steady_state_on_curve(p, kappa)
-    traj = simulate(lateral_system(p), x_ss, lambda t: v0 * kappa + 0.0 * np.asarray(t),
-                    lambda t, x, preview: [u_ss], SimulationConfig(duration=5.0))  # fmt: skip
+    traj = simulate(
+        lateral_system(p),
+        x_ss,
+        lambda t: v0 * kappa + 0.0 * np.asarray(t),
+        lambda t, x, preview: [u_ss],
+        SimulationConfig(duration=5.0),
+    )
     np.testing.assert_allclose(traj.x, np.tile(x_ss, (traj.x.shape[0], 1)), atol=1e-12)
     assert x_ss[LateralState.Y] == 0.0 and x_ss[LateralState.R] == pytest.approx(v0 * kappa)
     wheelbase = p.a + p.b
@@ -461,8 +493,9 @@ def test_a_road_beyond_the_input_bound_warns_when_it_runs_and_is_marked():
     road = {"radius": 2.0, "angle": 1.0, "transition_length": 1.0, "lead_in": 5.0}
     with warnings.catch_warnings():
         warnings.simplefilter("error", BeyondInputBoundWarning)
-        experiment = LaneKeepingExperiment(road="arc", road_params=road, duration=1.0,
-                                           u_max_values=(0.5, 3.0), filters=("none",))  # fmt: skip
+        experiment = LaneKeepingExperiment(
+            road="arc", road_params=road, duration=1.0, u_max_values=(0.5, 3.0), filters=("none",)
+        )
     with pytest.warns(BeyondInputBoundWarning) as caught:
         records, _ = experiment.run()
     (warning,) = caught
@@ -500,8 +533,9 @@ def test_state_bounds_come_from_the_lqr_run_unless_given(default_runs):
     assert nu == np.max(np.abs(x[:, LateralState.NU])) and r == np.max(np.abs(x[:, LateralState.R]))
     given = LaneKeepingExperiment(nu_max=0.5, r_max=0.3, filters=("standard",))
     assert given.state_bounds == (0.5, 0.3)
-    assert given.f0_max == pytest.approx(231800 / 20 * 0.5 + abs(1.11 * 98800 - 1.59 * 133000)
-                                         / 20 * 0.3 + 1650 * 20 * 0.25)  # fmt: skip
+    assert given.f0_max == pytest.approx(
+        231800 / 20 * 0.5 + abs(1.11 * 98800 - 1.59 * 133000) / 20 * 0.3 + 1650 * 20 * 0.25
+    )
     assert LaneKeepingExperiment(f0_bound=15000).f0_max == 15000.0
 
 
@@ -515,8 +549,23 @@ def _non_blank_png(path) -> bool:
 
 def test_cli_writes_records_and_figures(tmp_path, capsys):
     out = tmp_path / "lk"
-    status = main(["lane-keeping", "--u-max", "0.1", "0.18", "--filters", "none", "standard",
-                   "prev", "--duration", "8", "--out", str(out), "--json"])  # fmt: skip
+    status = main(
+        [
+            "lane-keeping",
+            "--u-max",
+            "0.1",
+            "0.18",
+            "--filters",
+            "none",
+            "standard",
+            "prev",
+            "--duration",
+            "8",
+            "--out",
+            str(out),
+            "--json",
+        ]
+    )
     assert status == 0
     printed = json.loads(capsys.readouterr().out)
     saved = json.loads((out / "records.json").read_text())
@@ -531,9 +580,30 @@ def test_cli_writes_records_and_figures(tmp_path, capsys):
 
 
 def test_cli_table_and_header(tmp_path, capsys):
-    status = main(["lane-keeping", "--u-max", "0.18", "--filters", "none", "prev", "--duration",
-                   "3", "--f0-bound", "trajectory", "--lqr-q", "1", "0", "0.1", "0",
-                   "--lqr-r", "200", "--out", str(tmp_path), "--no-figures"])  # fmt: skip
+    status = main(
+        [
+            "lane-keeping",
+            "--u-max",
+            "0.18",
+            "--filters",
+            "none",
+            "prev",
+            "--duration",
+            "3",
+            "--f0-bound",
+            "trajectory",
+            "--lqr-q",
+            "1",
+            "0",
+            "0.1",
+            "0",
+            "--lqr-r",
+            "200",
+            "--out",
+            str(tmp_path),
+            "--no-figures",
+        ]
+    )
     assert status == 0
     out = capsys.readouterr().out
     assert "F0 bound trajectory" in out and "F0_max =" in out and "v0 = 20 m/s" in out
@@ -544,8 +614,10 @@ def test_cli_table_and_header(tmp_path, capsys):
 def test_cli_reports_bad_parameters(tmp_path, capsys):
     assert main(["lane-keeping", "--f0-bound", "loose", "--out", str(tmp_path)]) == 2
     assert "f0_bound" in capsys.readouterr().err
-    assert main(["lane-keeping", "--road", "arc", "--road-param", "radius=-1",
-                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    assert (
+        main(["lane-keeping", "--road", "arc", "--road-param", "radius=-1", "--out", str(tmp_path)])
+        == 2
+    )
     assert "radius" in capsys.readouterr().err
 
 

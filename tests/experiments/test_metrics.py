@@ -13,13 +13,22 @@ def _trajectory(u, u_nominal, y, h, stop, feasible, dt=0.1):
     k = len(u)
     u = np.asarray(u, float).reshape(k, 1)
     return Trajectory(
-        t=dt * np.arange(k), x=np.zeros((k + 1, 2)), y=np.asarray(y, float), u=u,
+        t=dt * np.arange(k),
+        x=np.zeros((k + 1, 2)),
+        y=np.asarray(y, float),
+        u=u,
         u_legacy=np.asarray(u_nominal, float).reshape(k, 1),
-        u_nominal=np.asarray(u_nominal, float).reshape(k, 1), h_up=np.asarray(h, float),
-        h_lo=np.full(k, 10.0), stopping_time=np.asarray(stop, float),
-        intervened=np.zeros(k, bool), feasible=np.asarray(feasible, bool),
-        status=np.full(k, "ok"), filter_time=np.full(k, 2e-5), d=np.zeros((k, 1)), dt=dt,
-    )  # fmt: skip
+        u_nominal=np.asarray(u_nominal, float).reshape(k, 1),
+        h_up=np.asarray(h, float),
+        h_lo=np.full(k, 10.0),
+        stopping_time=np.asarray(stop, float),
+        intervened=np.zeros(k, bool),
+        feasible=np.asarray(feasible, bool),
+        status=np.full(k, "ok"),
+        filter_time=np.full(k, 2e-5),
+        d=np.zeros((k, 1)),
+        dt=dt,
+    )
 
 
 def test_hand_computed_metrics():
@@ -43,15 +52,19 @@ def test_hand_computed_metrics():
     assert m["intervention_toggles"] == 3  # on at 1, off at 2, on at 4
     assert m["infeasible_steps"] == 1
     assert (m["stopping_time_min"], m["stopping_time_median"], m["stopping_time_max"]) == (
-        pytest.approx(0.1), pytest.approx(0.2), pytest.approx(0.3))
+        pytest.approx(0.1),
+        pytest.approx(0.2),
+        pytest.approx(0.3),
+    )
     assert m["input_tv"] == pytest.approx(0.5 + 0.0 + 0.5 + 0.2)
     assert m["tracking_rms"] == pytest.approx(np.sqrt(np.mean(np.square(traj.y))))
     assert m["filter_us_median"] == pytest.approx(20.0)
 
 
 def test_saturation_is_not_an_intervention():
-    traj = _trajectory(u=[0.1, 0.1], u_nominal=[0.1, 0.1], y=[0, 0], h=[1, 1], stop=[0, 0],
-                       feasible=[True, True])  # fmt: skip
+    traj = _trajectory(
+        u=[0.1, 0.1], u_nominal=[0.1, 0.1], y=[0, 0], h=[1, 1], stop=[0, 0], feasible=[True, True]
+    )
     m = trajectory_metrics(traj, y_max=0.6)
     assert m["first_intervention_time"] is None and m["intervention_l1"] == 0.0
     assert m["safe"] is True and m["first_violation_time"] is None

@@ -56,8 +56,7 @@ def _max_between_samples(system, traj, sub: int = 10) -> float:
         x = traj.x[k]
         d0, d1 = traj.d[k], traj.d[min(k + 1, traj.n_steps - 1)]
         for j in range(sub):
-            x = stepper.step(x, traj.u[k], d0 + (d1 - d0) * j / sub,
-                             d0 + (d1 - d0) * (j + 1) / sub)  # fmt: skip
+            x = stepper.step(x, traj.u[k], d0 + (d1 - d0) * j / sub, d0 + (d1 - d0) * (j + 1) / sub)
             worst = max(worst, abs(float(system.C[0] @ x)))
     return worst
 
@@ -70,12 +69,24 @@ def _episode(seed: int) -> dict:
     params, road_seed = _road(name, rng, v0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # roads beyond the input bound warn; they are meant
-        exp = LaneKeepingExperiment(road=name, road_seed=road_seed, road_params=params, v0=v0,
-                                    u_max_values=(u_max,), filters=("prev",))  # fmt: skip
+        exp = LaneKeepingExperiment(
+            road=name,
+            road_seed=road_seed,
+            road_params=params,
+            v0=v0,
+            u_max_values=(u_max,),
+            filters=("prev",),
+        )
         duration = min(exp.road_geometry.length / v0, MAX_DURATION)
-        exp = LaneKeepingExperiment(road=name, road_seed=road_seed, road_params=params, v0=v0,
-                                    u_max_values=(u_max,), filters=("prev",),
-                                    duration=duration)  # fmt: skip
+        exp = LaneKeepingExperiment(
+            road=name,
+            road_seed=road_seed,
+            road_params=params,
+            v0=v0,
+            u_max_values=(u_max,),
+            filters=("prev",),
+            duration=duration,
+        )
     comp = exp.composition("prev", u_max)
     cbf = comp.safety_filter.barrier
     grid = exp.config().grid
@@ -90,9 +101,15 @@ def _episode(seed: int) -> dict:
     violations = np.flatnonzero(excess > AT_SAMPLES_TOL)
     flagged = np.flatnonzero(~traj.feasible)
     return {
-        "seed": seed, "road": name, "v0": v0, "u_max": u_max, "traj": traj,
-        "system": comp.system, "violations": violations, "flagged": flagged,
-    }  # fmt: skip
+        "seed": seed,
+        "road": name,
+        "v0": v0,
+        "u_max": u_max,
+        "traj": traj,
+        "system": comp.system,
+        "violations": violations,
+        "flagged": flagged,
+    }
 
 
 def _check(episodes: list[dict]) -> dict:
@@ -104,13 +121,17 @@ def _check(episodes: list[dict]) -> dict:
     for e in episodes:
         if e["violations"].size:
             assert e["flagged"].size and e["flagged"][0] < e["violations"][0], (
-                e["seed"], e["road"], e["v0"], e["u_max"],
-            )  # fmt: skip
+                e["seed"],
+                e["road"],
+                e["v0"],
+                e["u_max"],
+            )
     return {
-        "episodes": len(episodes), "feasible": len(feasible),
+        "episodes": len(episodes),
+        "feasible": len(feasible),
         "violating": sum(e["violations"].size > 0 for e in episodes),
         "roads": {name: sum(e["road"] == name for e in episodes) for name in GENERATORS},
-    }  # fmt: skip
+    }
 
 
 def test_reliability_sweep_fast():

@@ -281,8 +281,14 @@ def test_road_is_frozen_comparable_hashable_and_picklable():
     with pytest.raises(dataclasses.FrozenInstanceError):
         road.x0 = 3.0  # type: ignore[misc]
     assert [f.name for f in dataclasses.fields(road)] == [
-        "profile", "x0", "y0", "heading0", "lane_width", "n_lanes", "name",
-    ]  # fmt: skip
+        "profile",
+        "x0",
+        "y0",
+        "heading0",
+        "lane_width",
+        "n_lanes",
+        "name",
+    ]
     clone = pickle.loads(pickle.dumps(RANDOM))
     assert clone == RANDOM
     assert clone.position(1234.5, 1.0) == RANDOM.position(1234.5, 1.0)

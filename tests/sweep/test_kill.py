@@ -56,8 +56,17 @@ def tmp_files(out: Path) -> list[Path]:
 
 
 def sweep_command(spec_path: Path, out: Path, *options: str) -> list[str]:
-    return [sys.executable, "-m", "prevlane.experiments.cli", "sweep", str(spec_path), "--out", str(out),
-            "--no-progress", *options]  # fmt: skip
+    return [
+        sys.executable,
+        "-m",
+        "prevlane.experiments.cli",
+        "sweep",
+        str(spec_path),
+        "--out",
+        str(out),
+        "--no-progress",
+        *options,
+    ]
 
 
 def lock_holders(processes: list[psutil.Process], lock: Path) -> list[int]:
@@ -82,12 +91,19 @@ def alive(processes: list[psutil.Process]) -> list[psutil.Process]:
     return out
 
 
-def kill_driver(command: list[str], ready: Callable[[subprocess.Popen], bool],
-                env: dict[str, str] | None = None) -> list[psutil.Process]:  # fmt: skip
+def kill_driver(
+    command: list[str], ready: Callable[[subprocess.Popen], bool], env: dict[str, str] | None = None
+) -> list[psutil.Process]:
     """Start the sweep ``command`` in a session of its own, wait until ``ready(driver)``, then
     SIGKILL the driver alone; return its descendants as listed just before the kill."""
-    proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True, env=env)  # fmt: skip
+    proc = subprocess.Popen(
+        command,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+        env=env,
+    )
     try:
         deadline = time.monotonic() + 120.0
         while not ready(proc):
@@ -151,8 +167,9 @@ def test_pool_workers_end_with_their_driver(tmp_path: Path) -> None:
 
     def ready(proc: subprocess.Popen) -> bool:
         assert proc.stdout.readline(), "the driver printed nothing"  # the pool ran its tasks
-        holders.extend(lock_holders(psutil.Process(proc.pid).children(recursive=True),
-                                    out / ".lock"))  # fmt: skip
+        holders.extend(
+            lock_holders(psutil.Process(proc.pid).children(recursive=True), out / ".lock")
+        )
         with pytest.raises(SweepLockedError):
             ResultStore(out).lock()  # the driver holds it
         return True
@@ -210,8 +227,9 @@ def test_killed_pool_sweep_leaves_no_worker_and_resumes(kill_spec, uninterrupted
     def ready(proc: subprocess.Popen) -> bool:
         if not part_files(out):
             return False
-        holders.extend(lock_holders(psutil.Process(proc.pid).children(recursive=True),
-                                    out / ".lock"))  # fmt: skip
+        holders.extend(
+            lock_holders(psutil.Process(proc.pid).children(recursive=True), out / ".lock")
+        )
         return True
 
     children = kill_driver(command, ready)

@@ -12,8 +12,7 @@ from prevlane.experiments.sweep import load_spec, read_results, run_sweep
 
 from .conftest import SMALL_SPEC, load_with_missing_road, write_spec
 
-FIGURES = ("safe_fraction", "intervention_l1", "first_intervention", "stopping_time",
-           "filter_time")  # fmt: skip
+FIGURES = ("safe_fraction", "intervention_l1", "first_intervention", "stopping_time", "filter_time")
 
 
 @pytest.fixture(scope="module")
@@ -66,8 +65,9 @@ def test_report_of_a_missing_directory(tmp_path: Path, capsys) -> None:
 
 
 def test_report_with_conditions_makes_panels(tmp_path: Path) -> None:
-    text = SMALL_SPEC.replace('filters = ["standard", "prev"]',
-                              'filters = ["standard"]\nalpha = [5.0, 20.0]')  # fmt: skip
+    text = SMALL_SPEC.replace(
+        'filters = ["standard", "prev"]', 'filters = ["standard"]\nalpha = [5.0, 20.0]'
+    )
     spec = load_spec(write_spec(tmp_path, text))
     run_sweep(spec, tmp_path / "out", progress=False)
     assert cli.main(["report", str(tmp_path / "out")]) == 0

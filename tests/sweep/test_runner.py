@@ -30,10 +30,28 @@ def test_in_process_rows(inline_result: Path, small_spec: Path) -> None:
     spec = load_spec(small_spec)
     assert sorted(frame["run_id"]) == sorted(r.run_id for r in spec.runs())
     assert (frame["status"] == "ok").all()
-    for column in ("plant", "road", "road_seed", "v0", "u_max", "filter", "alpha", "dt",
-                   "duration", "preview_horizon", "safe", "max_abs_y", "first_intervention_time",
-                   "intervention_l1", "stopping_time_median", "filter_us_median", "feasible",
-                   "wall_time_s", "worker", "error"):  # fmt: skip
+    for column in (
+        "plant",
+        "road",
+        "road_seed",
+        "v0",
+        "u_max",
+        "filter",
+        "alpha",
+        "dt",
+        "duration",
+        "preview_horizon",
+        "safe",
+        "max_abs_y",
+        "first_intervention_time",
+        "intervention_l1",
+        "stopping_time_median",
+        "filter_us_median",
+        "feasible",
+        "wall_time_s",
+        "worker",
+        "error",
+    ):
         assert column in frame, column
     prev = frame[frame["filter"] == "prev"]
     assert prev["safe"].astype(bool).all()
@@ -52,19 +70,35 @@ def test_rerun_skips_finished_runs(inline_result: Path, small_spec: Path) -> Non
 
 @pytest.mark.slow
 def test_dask_equals_in_process_row_for_row(inline_result, small_spec, tmp_path, dask_cluster):
-    result = run_sweep(load_spec(small_spec), tmp_path / "dask",
-                       scheduler=dask_cluster.scheduler_address, progress=False)  # fmt: skip
+    result = run_sweep(
+        load_spec(small_spec),
+        tmp_path / "dask",
+        scheduler=dask_cluster.scheduler_address,
+        progress=False,
+    )
     assert result.mode.startswith("Dask cluster") and result.ok == 8
     workers = set(read_results(tmp_path / "dask")["worker"])
     assert len(workers) == 2  # both workers took part
-    pd.testing.assert_frame_equal(comparable(tmp_path / "dask"), comparable(inline_result),
-                                  check_exact=True)  # fmt: skip
+    pd.testing.assert_frame_equal(
+        comparable(tmp_path / "dask"), comparable(inline_result), check_exact=True
+    )
 
 
 def test_cli_with_scheduler_address(inline_result, small_spec, tmp_path, dask_cluster) -> None:
     out = tmp_path / "cli"
-    status = cli.main(["sweep", str(small_spec), "--out", str(out), "--scheduler",
-                       dask_cluster.scheduler_address, "--no-progress", "--batch-size", "1"])
+    status = cli.main(
+        [
+            "sweep",
+            str(small_spec),
+            "--out",
+            str(out),
+            "--scheduler",
+            dask_cluster.scheduler_address,
+            "--no-progress",
+            "--batch-size",
+            "1",
+        ]
+    )
     assert status == 0
     pd.testing.assert_frame_equal(comparable(out), comparable(inline_result), check_exact=True)
 
@@ -72,8 +106,9 @@ def test_cli_with_scheduler_address(inline_result, small_spec, tmp_path, dask_cl
 def test_process_pool_equals_in_process(inline_result, small_spec, tmp_path) -> None:
     result = run_sweep(load_spec(small_spec), tmp_path / "pool", workers=2, progress=False)
     assert result.ok == 8
-    pd.testing.assert_frame_equal(comparable(tmp_path / "pool"), comparable(inline_result),
-                                  check_exact=True)  # fmt: skip
+    pd.testing.assert_frame_equal(
+        comparable(tmp_path / "pool"), comparable(inline_result), check_exact=True
+    )
 
 
 def test_failing_runs_are_recorded_and_can_be_retried(tmp_path: Path, capsys) -> None:
@@ -132,20 +167,27 @@ def test_batches_share_an_experiment_and_balance(small_spec: Path) -> None:
 @pytest.mark.slow
 def test_cli_dask_local(inline_result: Path, small_spec: Path, tmp_path: Path) -> None:
     out = tmp_path / "local"
-    assert cli.main(["sweep", str(small_spec), "--out", str(out), "--dask-local", "2",
-                     "--no-progress"]) == 0  # fmt: skip
+    assert (
+        cli.main(
+            ["sweep", str(small_spec), "--out", str(out), "--dask-local", "2", "--no-progress"]
+        )
+        == 0
+    )
     pd.testing.assert_frame_equal(comparable(out), comparable(inline_result), check_exact=True)
 
 
 def test_exoskeleton_sweep(tmp_path: Path) -> None:
-    spec_path = write_spec(tmp_path, """
+    spec_path = write_spec(
+        tmp_path,
+        """
         plant = "exoskeleton"
         duration = 1.0
         [grid]
         u_max = [1.0, 2.0]
         filters = ["standard", "prev"]
         dt = 0.002
-    """)
+    """,
+    )
     result = run_sweep(load_spec(spec_path), tmp_path / "out", progress=False)
     assert result.ok == 4
     frame = read_results(tmp_path / "out")
@@ -174,10 +216,18 @@ def test_bench_sweep_is_registered(capsys) -> None:
 def test_bench_sweep_json(capsys) -> None:
     import json
 
-    assert cli.main(["bench", "sweep", "--json", "--roads", "2", "--duration", "1",
-                     "--repeats", "1"]) == 0  # fmt: skip
+    assert (
+        cli.main(["bench", "sweep", "--json", "--roads", "2", "--duration", "1", "--repeats", "1"])
+        == 0
+    )
     result = json.loads(capsys.readouterr().out)
-    for key in ("episodes_per_s_in_process", "episodes_per_s_dask", "ratio",
-                "episode_prev_s_median", "cpu_capacity", "identical_results"):  # fmt: skip
+    for key in (
+        "episodes_per_s_in_process",
+        "episodes_per_s_dask",
+        "ratio",
+        "episode_prev_s_median",
+        "cpu_capacity",
+        "identical_results",
+    ):
         assert key in result
     assert result["identical_results"] and result["failed_runs"] == 0

@@ -22,9 +22,12 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "experiments" / "sweep_example.t
 
 
 def lane(**extra):
-    data = {"plant": "lane-keeping", "duration": 5.0,
-            "road": {"generator": "random", "seeds": [0, 1]},
-            "grid": {"u_max": [0.1, 0.2], "filters": ["none", "prev"]}}  # fmt: skip
+    data = {
+        "plant": "lane-keeping",
+        "duration": 5.0,
+        "road": {"generator": "random", "seeds": [0, 1]},
+        "grid": {"u_max": [0.1, 0.2], "filters": ["none", "prev"]},
+    }
     data.update(extra)
     return data
 
@@ -44,15 +47,20 @@ def test_example_spec_loads_and_expands() -> None:
         ({**lane(), "durations": 3.0}, "durations", "duration"),
         ({**lane(), "grid": {"u_mx": [0.1]}}, "grid.u_mx", "u_max"),
         ({**lane(), "road": {"generator": "random", "seed": [1]}}, "road[0].seed", "seeds"),
-        ({**lane(), "road": {"generator": "random", "seeds": [1], "params": {"lenght": 5.0}}},
-         "road[0].params.lenght", "length"),
-        ({**lane(), "options": {"lqr": {"q": [1, 0, 0, 0], "rr": 3.0}}}, "options[0].lqr.rr",
-         "r"),
-        ({**lane(), "road": {"generator": "random", "seeds": {"start": 0, "cnt": 3}}},
-         "road[0].seeds.cnt", "count"),
+        (
+            {**lane(), "road": {"generator": "random", "seeds": [1], "params": {"lenght": 5.0}}},
+            "road[0].params.lenght",
+            "length",
+        ),
+        ({**lane(), "options": {"lqr": {"q": [1, 0, 0, 0], "rr": 3.0}}}, "options[0].lqr.rr", "r"),
+        (
+            {**lane(), "road": {"generator": "random", "seeds": {"start": 0, "cnt": 3}}},
+            "road[0].seeds.cnt",
+            "count",
+        ),
         ({**lane(), "options": {"f0bound": "trajectory"}}, "options[0].f0bound", "f0_bound"),
     ],
-)  # fmt: skip
+)
 def test_unknown_key_is_named_with_the_valid_ones(data, bad, hint) -> None:
     with pytest.raises(UnknownSpecKeyError) as info:
         parse_spec(data)
@@ -78,17 +86,23 @@ def test_broken_toml_file_names_the_key(tmp_path: Path) -> None:
     [
         ({"plant": "lane-kepping"}, r"plant must be one of .*did you mean 'lane-keeping'"),
         ({**lane(), "grid": {"filters": ["prev", "prevv"]}}, r"unknown filter 'prevv'"),
-        ({**lane(), "grid": {"u_max": [0.1, -0.2]}},
-         r"grid.u_max = \[0.1, -0.2\]: u_max must be > 0, got -0.2"),
+        (
+            {**lane(), "grid": {"u_max": [0.1, -0.2]}},
+            r"grid.u_max = \[0.1, -0.2\]: u_max must be > 0, got -0.2",
+        ),
         ({**lane(), "grid": {"u_max": [0.1, 0.1]}}, r"twice"),
         ({**lane(), "grid": {"v0": "fast"}}, r"grid.v0 must be a finite number"),
-        ({**lane(), "road": {"generator": "randm", "seeds": [1]}},
-         r"unknown road generator 'randm' \(did you mean 'random'\?\)"),
+        (
+            {**lane(), "road": {"generator": "randm", "seeds": [1]}},
+            r"unknown road generator 'randm' \(did you mean 'random'\?\)",
+        ),
         ({**lane(), "road": {"generator": "random"}}, r"is random and needs seeds"),
         ({**lane(), "road": {"generator": "arc", "seeds": [1]}}, r"deterministic"),
         ({**lane(), "road": {"generator": "random", "seeds": [1, -2]}}, r"integer >= 0"),
-        ({**lane(), "road": {"generator": "random", "seeds": {"start": 0, "count": 0}}},
-         r"count must be an integer >= 1"),
+        (
+            {**lane(), "road": {"generator": "random", "seeds": {"start": 0, "count": 0}}},
+            r"count must be an integer >= 1",
+        ),
         ({**lane(), "road": {"files": ["missing.json"]}}, r"missing.json.*No such file"),
         ({**lane(), "road": {"files": ["none/*.json"]}}, r"matches no file"),
         ({**lane(), "road": {"files": ["a.json"], "generator": "arc"}}, r"either generator"),
@@ -99,7 +113,7 @@ def test_broken_toml_file_names_the_key(tmp_path: Path) -> None:
         ({"plant": "exoskeleton", "grid": {"v0": 3.0}}, r"'grid.v0'"),
         ({"plant": "exoskeleton", "grid": {"filters": ["prev-ct"]}}, r"unknown filter"),
     ],
-)  # fmt: skip
+)
 def test_bad_values_are_named(data, match, tmp_path: Path) -> None:
     with pytest.raises(SpecError, match=match):
         parse_spec(data, base_dir=tmp_path)
@@ -118,25 +132,44 @@ def test_run_id_is_a_hash_of_the_canonical_parameters() -> None:
     assert run.run_id == run_id_of(run.params)
     assert run.run_id == run_id_of(json.loads(json.dumps(run.params)))  # JSON round trip
     # ints for floats, defaults written out, other key order: the same runs
-    same = parse_spec({
-        "grid": {"filters": ["none", "prev"], "u_max": [0.1, 0.2], "v0": 20, "dt": 0.01,
-                 "alpha": 10, "preview_horizon": 3},
-        "road": {"seeds": [0, 1], "generator": "random"},
-        "options": {"f0_bound": "state-bounds", "lqr": {"q": [1, 0, 0.1, 0], "r": 200}},
-        "duration": 5, "plant": "lane-keeping", "name": "other name",
-    })  # fmt: skip
+    same = parse_spec(
+        {
+            "grid": {
+                "filters": ["none", "prev"],
+                "u_max": [0.1, 0.2],
+                "v0": 20,
+                "dt": 0.01,
+                "alpha": 10,
+                "preview_horizon": 3,
+            },
+            "road": {"seeds": [0, 1], "generator": "random"},
+            "options": {"f0_bound": "state-bounds", "lqr": {"q": [1, 0, 0.1, 0], "r": 200}},
+            "duration": 5,
+            "plant": "lane-keeping",
+            "name": "other name",
+        }
+    )
     assert [r.run_id for r in same.runs()] == [r.run_id for r in spec.runs()]
-    changed = parse_spec(lane(grid={"u_max": [0.1, 0.2], "filters": ["none", "prev"],
-                                    "alpha": 5.0}))  # fmt: skip
+    changed = parse_spec(
+        lane(grid={"u_max": [0.1, 0.2], "filters": ["none", "prev"], "alpha": 5.0})
+    )
     assert not {r.run_id for r in changed.runs()} & {r.run_id for r in spec.runs()}
 
 
 def test_axes_multiply(tmp_path: Path) -> None:
-    spec = parse_spec(lane(
-        grid={"v0": [15.0, 20.0], "u_max": [0.1, 0.2, 0.3], "filters": ["none", "prev"],
-              "alpha": [5.0, 10.0], "dt": [0.01, 0.02], "preview_horizon": [2.0, 3.0]},
-        options=[{"f0_bound": "state-bounds"}, {"f0_bound": "trajectory"}],
-    ))  # fmt: skip
+    spec = parse_spec(
+        lane(
+            grid={
+                "v0": [15.0, 20.0],
+                "u_max": [0.1, 0.2, 0.3],
+                "filters": ["none", "prev"],
+                "alpha": [5.0, 10.0],
+                "dt": [0.01, 0.02],
+                "preview_horizon": [2.0, 3.0],
+            },
+            options=[{"f0_bound": "state-bounds"}, {"f0_bound": "trajectory"}],
+        )
+    )
     runs = spec.runs()
     assert len(runs) == spec.n_runs == 2 * 2 * 3 * 2 * 2 * 2 * 2 * 2
     assert len({r.run_id for r in runs}) == len(runs)
@@ -169,9 +202,14 @@ def test_road_files_enter_the_id_by_name_and_content(tmp_path: Path) -> None:
 
 
 def test_exoskeleton_spec() -> None:
-    spec = parse_spec({"plant": "exoskeleton", "duration": 2.0,
-                       "grid": {"u_max": [1.1, 2.0], "filters": ["none", "prev"]},
-                       "options": {"edot_max": "derived"}})  # fmt: skip
+    spec = parse_spec(
+        {
+            "plant": "exoskeleton",
+            "duration": 2.0,
+            "grid": {"u_max": [1.1, 2.0], "filters": ["none", "prev"]},
+            "options": {"edot_max": "derived"},
+        }
+    )
     runs = spec.runs()
     assert len(runs) == 4 and spec.roads == ()
     assert "v0" not in runs[0].params and "road" not in runs[0].params
@@ -187,16 +225,37 @@ REJECTED = [
     ({"preview_step": 0.07}, "grid.preview_horizon = 3, preview_step = 0.07: "),
     ({"grid": {"filters": ["prev"], "dt": [0.01, 5.0]}}, "grid.dt = 5, grid.preview_horizon = 3: "),
     ({"grid": {"filters": ["prev"], "v0": 1e-6}}, "grid.v0 = 1e-06: "),
-    ({"road": [{"generator": "random", "seeds": [0]},
-               {"generator": "arc", "params": {"radius": -5.0}}]},
-     'road[1].generator = "arc", road[1].params.radius = -5: radius must be > 0'),
-    ({"road": {"generator": "random", "seeds": [3, 4],
-               "params": {"length": 320.0, "straight_length": [40.0, 10.0]}}},
-     'road[0].generator = "random", road[0].seeds (seed 3), '
-     "road[0].params.straight_length = [40, 10]: "),
-    ({"road": {"generator": "random", "seeds": [0], "params": {"length": 320.0, "x0": math.nan}}},
-     "road[0].params.x0 must be finite, got nan"),
-]  # fmt: skip
+    (
+        {
+            "road": [
+                {"generator": "random", "seeds": [0]},
+                {"generator": "arc", "params": {"radius": -5.0}},
+            ]
+        },
+        'road[1].generator = "arc", road[1].params.radius = -5: radius must be > 0',
+    ),
+    (
+        {
+            "road": {
+                "generator": "random",
+                "seeds": [3, 4],
+                "params": {"length": 320.0, "straight_length": [40.0, 10.0]},
+            }
+        },
+        'road[0].generator = "random", road[0].seeds (seed 3), '
+        "road[0].params.straight_length = [40, 10]: ",
+    ),
+    (
+        {
+            "road": {
+                "generator": "random",
+                "seeds": [0],
+                "params": {"length": 320.0, "x0": math.nan},
+            }
+        },
+        "road[0].params.x0 must be finite, got nan",
+    ),
+]
 
 
 @pytest.mark.parametrize(("change", "named"), REJECTED)
@@ -209,8 +268,9 @@ def test_every_run_is_checked_when_the_spec_loads(change, named) -> None:
 
 def test_an_exoskeleton_run_is_checked_when_the_spec_loads() -> None:
     with pytest.raises(SpecError, match=r"^grid.preview_horizon = 2, preview_step = 0.3: "):
-        parse_spec({"plant": "exoskeleton", "preview_step": 0.3,
-                    "grid": {"preview_horizon": [3.0, 2.0]}})  # fmt: skip
+        parse_spec(
+            {"plant": "exoskeleton", "preview_step": 0.3, "grid": {"preview_horizon": [3.0, 2.0]}}
+        )
 
 
 @pytest.mark.parametrize(
@@ -219,10 +279,12 @@ def test_an_exoskeleton_run_is_checked_when_the_spec_loads() -> None:
         ("preview_step = 0.07", "grid.preview_horizon = 3, preview_step = 0.07: "),
         ("[grid]\ndt = [5.0]", "grid.dt = 5, grid.preview_horizon = 3: "),
         ("[grid]\nv0 = 1e-6", "grid.v0 = 1e-06: "),
-        ('[[road]]\ngenerator = "arc"\nparams = {radius = -5.0}',
-         'road[0].generator = "arc", road[0].params.radius = -5: radius must be > 0'),
+        (
+            '[[road]]\ngenerator = "arc"\nparams = {radius = -5.0}',
+            'road[0].generator = "arc", road[0].params.radius = -5: radius must be > 0',
+        ),
     ],
-)  # fmt: skip
+)
 def test_dry_run_rejects_a_bad_run_in_one_line(toml, named, tmp_path: Path, capsys) -> None:
     from prevlane.experiments import cli
 
@@ -237,22 +299,40 @@ def test_dry_run_rejects_a_bad_run_in_one_line(toml, named, tmp_path: Path, caps
 
 
 def test_numpy_numbers_are_taken_for_floats_and_ints() -> None:
-    plain = parse_spec(lane(
-        duration=5, preview_step=0.25,
-        road={"generator": "random", "seeds": {"start": 0, "count": 2},
-              "params": {"length": 320.0, "design_speed": 12}},
-        grid={"u_max": [0.125, 0.25], "filters": ["prev"], "v0": 20, "alpha": 10.0},
-        options={"nu_max": 0.5, "lqr": {"q": [1, 0, 0.125, 0], "r": 200}},
-    ))  # fmt: skip
-    numpy = parse_spec(lane(
-        duration=np.int64(5), preview_step=np.float32(0.25),
-        road={"generator": "random", "seeds": {"start": np.int64(0), "count": np.int32(2)},
-              "params": {"length": np.float64(320.0), "design_speed": np.int64(12)}},
-        grid={"u_max": [np.float32(0.125), np.float64(0.25)], "filters": ["prev"],
-              "v0": np.int64(20), "alpha": np.float32(10.0)},
-        options={"nu_max": np.float32(0.5),
-                 "lqr": {"q": [np.int64(1), 0, np.float32(0.125), 0], "r": np.int64(200)}},
-    ))  # fmt: skip
+    plain = parse_spec(
+        lane(
+            duration=5,
+            preview_step=0.25,
+            road={
+                "generator": "random",
+                "seeds": {"start": 0, "count": 2},
+                "params": {"length": 320.0, "design_speed": 12},
+            },
+            grid={"u_max": [0.125, 0.25], "filters": ["prev"], "v0": 20, "alpha": 10.0},
+            options={"nu_max": 0.5, "lqr": {"q": [1, 0, 0.125, 0], "r": 200}},
+        )
+    )
+    numpy = parse_spec(
+        lane(
+            duration=np.int64(5),
+            preview_step=np.float32(0.25),
+            road={
+                "generator": "random",
+                "seeds": {"start": np.int64(0), "count": np.int32(2)},
+                "params": {"length": np.float64(320.0), "design_speed": np.int64(12)},
+            },
+            grid={
+                "u_max": [np.float32(0.125), np.float64(0.25)],
+                "filters": ["prev"],
+                "v0": np.int64(20),
+                "alpha": np.float32(10.0),
+            },
+            options={
+                "nu_max": np.float32(0.5),
+                "lqr": {"q": [np.int64(1), 0, np.float32(0.125), 0], "r": np.int64(200)},
+            },
+        )
+    )
     assert [r.run_id for r in numpy.runs()] == [r.run_id for r in plain.runs()]
     for value in (True, "20", None):
         with pytest.raises(SpecError, match=r"^grid.v0 must be a finite number"):

@@ -42,8 +42,10 @@ def test_compaction_merges_files_and_keeps_the_rows(tmp_path: Path) -> None:
         store.compact()
     assert len(store.part_files()) == 1
     after = read_results(tmp_path)
-    assert after.sort_values("run_id").reset_index(drop=True).equals(
-        before.sort_values("run_id").reset_index(drop=True)
+    assert (
+        after.sort_values("run_id")
+        .reset_index(drop=True)
+        .equals(before.sort_values("run_id").reset_index(drop=True))
     )
     assert len(read_results(tmp_path, dedupe=False)) == 5
 
