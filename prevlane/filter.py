@@ -152,16 +152,16 @@ class SafetyFilter:
                 return self._fallback(k, ev, self._empty_status(ev), start, x, preview)
         intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
         return FilterResult(
-            u,
-            k,
-            intervened,
-            True,
-            FilterStatus.OK,
-            ev.h_up,
-            ev.h_lo,
-            ev.stopping_time,
-            time.perf_counter() - start,
-            ev,
+            u=u,
+            u_legacy=k,
+            intervened=intervened,
+            feasible=True,
+            status=FilterStatus.OK,
+            h_up=ev.h_up,
+            h_lo=ev.h_lo,
+            stopping_time=ev.stopping_time,
+            solve_time=time.perf_counter() - start,
+            evaluation=ev,
         )
 
     def _step_exact(self, x: np.ndarray, preview: Preview, k0: float, start: float) -> FilterResult:
@@ -183,16 +183,16 @@ class SafetyFilter:
             status = self._empty_status(ev)
             return self._fallback_exact(k, saturated, ev, status, start, x, preview)
         return FilterResult(
-            np.array((u0,)),
-            k,
-            abs(u0 - saturated) > self.intervention_tol,
-            True,
-            FilterStatus.OK,
-            ev.h_up,
-            ev.h_lo,
-            ev.stopping_time,
-            time.perf_counter() - start,
-            ev,
+            u=np.array((u0,)),
+            u_legacy=k,
+            intervened=abs(u0 - saturated) > self.intervention_tol,
+            feasible=True,
+            status=FilterStatus.OK,
+            h_up=ev.h_up,
+            h_lo=ev.h_lo,
+            stopping_time=ev.stopping_time,
+            solve_time=time.perf_counter() - start,
+            evaluation=ev,
         )
 
     def _fallback_exact(
@@ -208,16 +208,16 @@ class SafetyFilter:
         """:meth:`_fallback` for one input (scalar arithmetic)."""
         u = self.recovery_input(ev, status, x, preview)
         return FilterResult(
-            u,
-            k,
-            abs(float(u[0]) - saturated) > self.intervention_tol,
-            False,
-            status,
-            ev.h_up,
-            ev.h_lo,
-            ev.stopping_time,
-            time.perf_counter() - start,
-            ev,
+            u=u,
+            u_legacy=k,
+            intervened=abs(float(u[0]) - saturated) > self.intervention_tol,
+            feasible=False,
+            status=status,
+            h_up=ev.h_up,
+            h_lo=ev.h_lo,
+            stopping_time=ev.stopping_time,
+            solve_time=time.perf_counter() - start,
+            evaluation=ev,
         )
 
     @staticmethod
@@ -267,16 +267,16 @@ class SafetyFilter:
         saturated = np.minimum(np.maximum(k, self._lower), self._u_max)
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(
-            u,
-            k,
-            intervened,
-            False,
-            status,
-            ev.h_up,
-            ev.h_lo,
-            ev.stopping_time,
-            time.perf_counter() - start,
-            ev,
+            u=u,
+            u_legacy=k,
+            intervened=intervened,
+            feasible=False,
+            status=status,
+            h_up=ev.h_up,
+            h_lo=ev.h_lo,
+            stopping_time=ev.stopping_time,
+            solve_time=time.perf_counter() - start,
+            evaluation=ev,
         )
 
     def __repr__(self) -> str:

@@ -313,7 +313,7 @@ class ClosedLoop:
         self._x = x_next
         self._d_now = d_next
         self._preview = self._preview_at(k + 1)
-        return StepRecord(k, t, x, raw, u, x_next, result)
+        return StepRecord(k=k, t=t, x=x, u_legacy=raw, u=u, x_next=x_next, result=result)
 
     def _as_input(self, u_legacy: Any) -> np.ndarray:
         """``u_legacy`` as a float vector, or :class:`~prevlane.errors.ShapeError`."""

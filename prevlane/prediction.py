@@ -420,38 +420,38 @@ class BrakingPlan:
             c_t = result.c_t  # NaN unless the response has one column (then the kernel has it)
             c_T = np.array((c_t,)) if c_t == c_t else self._c_T(result.cell, result.sigma)
             return BrakingPrediction(
-                s,
-                result.y,
-                result.ydot,
-                StopStatus.FOUND,
-                result.stopping_time,
-                result.y_stop,
-                c_T,
-                self._brake[s],
+                direction=s,
+                y=result.y,
+                ydot=result.ydot,
+                status=StopStatus.FOUND,
+                stopping_time=result.stopping_time,
+                y_stop=result.y_stop,
+                c_T=c_T,
+                u_brake=self._brake[s],
             )
         if code is _NOT_IN_PREVIEW:
             s = result.direction
             return BrakingPrediction(
-                s,
-                result.y,
-                result.ydot,
-                StopStatus.NOT_IN_PREVIEW,
-                math.nan,
-                math.nan,
-                np.full(self._q, math.nan),
-                self._brake[s],
+                direction=s,
+                y=result.y,
+                ydot=result.ydot,
+                status=StopStatus.NOT_IN_PREVIEW,
+                stopping_time=math.nan,
+                y_stop=math.nan,
+                c_T=np.full(self._q, math.nan),
+                u_brake=self._brake[s],
             )
         if code is _AT_REST:
             y = result.y
             return BrakingPrediction(
-                0,
-                y,
-                result.ydot,
-                StopStatus.AT_REST,
-                0.0,
-                y,
-                self._c_response.copy(),
-                np.zeros(self._m),
+                direction=0,
+                y=y,
+                ydot=result.ydot,
+                status=StopStatus.AT_REST,
+                stopping_time=0.0,
+                y_stop=y,
+                c_T=self._c_response.copy(),
+                u_brake=np.zeros(self._m),
             )
         raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
 
@@ -469,7 +469,14 @@ class BrakingPlan:
         if ydot == 0.0:
             y = float(self._first_rows[size + 1].dot(z))
             return BrakingPrediction(
-                0, y, ydot, StopStatus.AT_REST, 0.0, y, self._c_response.copy(), np.zeros(self._m)
+                direction=0,
+                y=y,
+                ydot=ydot,
+                status=StopStatus.AT_REST,
+                stopping_time=0.0,
+                y_stop=y,
+                c_T=self._c_response.copy(),
+                u_brake=np.zeros(self._m),
             )
         s = 1 if ydot > 0.0 else -1
         z[-1] = s
@@ -513,7 +520,14 @@ class BrakingPlan:
             x_end = product[size + 2 : acc]
         nan = math.nan
         return BrakingPrediction(
-            s, y, ydot, StopStatus.NOT_IN_PREVIEW, nan, nan, np.full(self._q, nan), self._brake[s]
+            direction=s,
+            y=y,
+            ydot=ydot,
+            status=StopStatus.NOT_IN_PREVIEW,
+            stopping_time=nan,
+            y_stop=nan,
+            c_T=np.full(self._q, nan),
+            u_brake=self._brake[s],
         )
 
     def end_state(self, x: np.ndarray, d: np.ndarray, direction: int) -> np.ndarray:
@@ -563,7 +577,16 @@ class BrakingPlan:
         else:
             c_t = self._c_T(cell, sigma)
         t_stop = self._knot_list[cell] + sigma
-        return BrakingPrediction(s, y, ydot, StopStatus.FOUND, t_stop, y_stop, c_t, self._brake[s])
+        return BrakingPrediction(
+            direction=s,
+            y=y,
+            ydot=ydot,
+            status=StopStatus.FOUND,
+            stopping_time=t_stop,
+            y_stop=y_stop,
+            c_T=c_t,
+            u_brake=self._brake[s],
+        )
 
     def _c_T(self, cell: int, sigma: float) -> np.ndarray:
         """``c_T`` (q,) at ``sigma`` into internal ``cell``, from its Taylor table."""

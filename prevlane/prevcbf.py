@@ -147,18 +147,18 @@ class PreviewCBF(BarrierBase):
             h_free = y_max + s * y  # the side that is not braking
             h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
             return BarrierEvaluation(
-                BarrierStatus.NO_STOPPING_TIME,
-                h_up,
-                h_lo,
-                np.zeros((0, m)),
-                np.zeros(0),
-                (nan, nan),
-                pred.u_brake,
-                y,
-                ydot,
-                nan,
-                pred.status,
-                nan,
+                status=BarrierStatus.NO_STOPPING_TIME,
+                h_up=h_up,
+                h_lo=h_lo,
+                rows=np.zeros((0, m)),
+                bounds=np.zeros(0),
+                hdot_offset=(nan, nan),
+                u_brake=pred.u_brake,
+                y=y,
+                ydot=ydot,
+                stopping_time=nan,
+                stop_status=pred.status,
+                y_stop=nan,
             )
         speed = abs(ydot)
         if s > 0:
@@ -187,18 +187,18 @@ class PreviewCBF(BarrierBase):
         else:
             bounds = (alpha(h_up) + offsets[0], alpha(h_lo) + offsets[1])
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED,
-            h_up,
-            h_lo,
-            g_rows,
-            bounds,
-            offsets,
-            pred.u_brake,
-            y,
-            ydot,
-            pred.stopping_time,
-            pred.status,
-            pred.y_stop,
+            status=BarrierStatus.CERTIFIED,
+            h_up=h_up,
+            h_lo=h_lo,
+            rows=g_rows,
+            bounds=bounds,
+            hdot_offset=offsets,
+            u_brake=pred.u_brake,
+            y=y,
+            ydot=ydot,
+            stopping_time=pred.stopping_time,
+            stop_status=pred.status,
+            y_stop=pred.y_stop,
         )
 
     def __repr__(self) -> str:

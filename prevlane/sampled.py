@@ -110,9 +110,9 @@ def _projection(code: ProjectionCode, u: float, values, active: int) -> Projecti
     hold does not stop inside the preview (the barriers are then NaN)."""
     if values is None:
         nan = math.nan
-        return Projection(code, u, nan, nan, nan, nan, active)
+        return Projection(code=code, u=u, H_up=nan, dH_up=nan, H_lo=nan, dH_lo=nan, active=active)
     (H_up, g_up), (H_lo, g_lo) = values
-    return Projection(code, u, H_up, g_up, H_lo, g_lo, active)
+    return Projection(code=code, u=u, H_up=H_up, dH_up=g_up, H_lo=H_lo, dH_lo=g_lo, active=active)
 
 
 # bound once: reading a member off an Enum class is a descriptor call, slow on the hot path
@@ -333,18 +333,18 @@ class SampledPreviewCBF(BarrierBase):
         h_free = self.y_max + s * y
         h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
         return BarrierEvaluation(
-            BarrierStatus.NO_STOPPING_TIME,
-            h_up,
-            h_lo,
-            np.zeros((0, 1)),
-            np.zeros(0),
-            (nan, nan),
-            u_brake,
-            y,
-            ydot,
-            nan,
-            StopStatus.NOT_IN_PREVIEW,
-            nan,
+            status=BarrierStatus.NO_STOPPING_TIME,
+            h_up=h_up,
+            h_lo=h_lo,
+            rows=np.zeros((0, 1)),
+            bounds=np.zeros(0),
+            hdot_offset=(nan, nan),
+            u_brake=u_brake,
+            y=y,
+            ydot=ydot,
+            stopping_time=nan,
+            stop_status=StopStatus.NOT_IN_PREVIEW,
+            y_stop=nan,
         )
 
     def _evaluate_python(self, x: np.ndarray, values: np.ndarray, u0: float):
@@ -402,18 +402,18 @@ class SampledPreviewCBF(BarrierBase):
         if code is _NO_STOP_AFTER_HOLD:
             nan = math.nan
             return BarrierEvaluation(
-                BarrierStatus.NO_STOPPING_TIME,
-                h_up,
-                h_lo,
-                np.zeros((0, 1)),
-                np.zeros(0),
-                (nan, nan),
-                u_brake,
-                y,
-                ydot,
-                t_stop,
-                stop_status,
-                y_stop,
+                status=BarrierStatus.NO_STOPPING_TIME,
+                h_up=h_up,
+                h_lo=h_lo,
+                rows=np.zeros((0, 1)),
+                bounds=np.zeros(0),
+                hdot_offset=(nan, nan),
+                u_brake=u_brake,
+                y=y,
+                ydot=ydot,
+                stopping_time=t_stop,
+                stop_status=stop_status,
+                y_stop=y_stop,
             )
         H_up, H_lo = projection.H_up, projection.H_lo
         if code is _EMPTY:
@@ -434,18 +434,18 @@ class SampledPreviewCBF(BarrierBase):
         tau = self.period
         offsets = ((H_up - h_up) / tau, (H_lo - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED,
-            h_up,
-            h_lo,
-            rows,
-            bounds,
-            offsets,
-            u_brake,
-            y,
-            ydot,
-            t_stop,
-            stop_status,
-            y_stop,
+            status=BarrierStatus.CERTIFIED,
+            h_up=h_up,
+            h_lo=h_lo,
+            rows=rows,
+            bounds=bounds,
+            hdot_offset=offsets,
+            u_brake=u_brake,
+            y=y,
+            ydot=ydot,
+            stopping_time=t_stop,
+            stop_status=stop_status,
+            y_stop=y_stop,
         )
 
     def _free_step(self, x: np.ndarray, d0: np.ndarray, d_next: np.ndarray) -> np.ndarray:

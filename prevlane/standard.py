@@ -87,18 +87,18 @@ class StandardCBF(BarrierBase):
         if not self.a_max > 0.0:
             nan = math.nan
             return BarrierEvaluation(
-                BarrierStatus.NO_AUTHORITY,
-                nan,
-                nan,
-                np.zeros((0, m)),
-                np.zeros(0),
-                (nan, nan),
-                u_brake,
-                y,
-                ydot,
-                nan,
-                StopStatus.NOT_IN_PREVIEW,
-                nan,
+                status=BarrierStatus.NO_AUTHORITY,
+                h_up=nan,
+                h_lo=nan,
+                rows=np.zeros((0, m)),
+                bounds=np.zeros(0),
+                hdot_offset=(nan, nan),
+                u_brake=u_brake,
+                y=y,
+                ydot=ydot,
+                stopping_time=nan,
+                stop_status=StopStatus.NOT_IN_PREVIEW,
+                y_stop=nan,
             )
         if self._uses_rate:
             rate = (values[1] - values[0]) / preview.times[1]
@@ -137,18 +137,18 @@ class StandardCBF(BarrierBase):
         status = StopStatus.FOUND if s else StopStatus.AT_REST
         y_stop = y + s * ydot * ydot / (2.0 * a_max)
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED,
-            h_up,
-            h_lo,
-            rows + accel_rows,
-            bounds,
-            offsets,
-            u_brake,
-            y,
-            ydot,
-            stop,
-            status,
-            y_stop,
+            status=BarrierStatus.CERTIFIED,
+            h_up=h_up,
+            h_lo=h_lo,
+            rows=rows + accel_rows,
+            bounds=bounds,
+            hdot_offset=offsets,
+            u_brake=u_brake,
+            y=y,
+            ydot=ydot,
+            stopping_time=stop,
+            stop_status=status,
+            y_stop=y_stop,
         )
 
     def __repr__(self) -> str:
