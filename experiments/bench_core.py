@@ -16,7 +16,7 @@ to one thread (``threadpoolctl``); the first ``warmup`` cases are run but not ti
 (b) the straightforward implementation :func:`experiments.straightforward.prevcbf_step`;
 (c) ``prevlane`` standard CBF step (``SafetyFilter(StandardCBF(...), solver="exact").step``);
 (d) OSQP ``update`` + ``solve`` of the same one-input QP alone (set up once, polishing off);
-(e) (a) with the braking prediction in pure Python (``BrakingPlan.predict_python``, the
+(e) (a) with the braking prediction in pure Python (``BrakingPlan._predict_python``, the
     reference of the compiled kernel ``prevlane._kernel``), to show what the kernel buys.
 
 The standard CBF needs ``a_max = (Cf u_max - F0_max) / M``. Here ``F0_max = M v0^2 / R_min`` with
@@ -179,7 +179,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     # (e) (a) on the pure-Python prediction.
     class _PythonPreviewCBF(PreviewCBF):
         def predict_braking(self, x, preview):
-            return self.plan(preview).predict_python(x, preview.values)
+            return self.plan(preview)._predict_python(x, preview.values)
 
     python_filter = SafetyFilter(
         _PythonPreviewCBF(system, y_max=params.y_max, u_max=u_max, alpha=gamma), solver="exact"

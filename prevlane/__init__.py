@@ -27,7 +27,7 @@ from prevlane.errors import (
     UnknownKeyError,
 )
 from prevlane.filter import INTERVENTION_TOL, FilterResult, FilterStatus, SafetyFilter
-from prevlane.prediction import BrakingPlan, BrakingPrediction, StopStatus, predict_braking
+from prevlane.prediction import BrakingPrediction, StopStatus, predict_braking
 from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.sampled import SampledPreviewCBF
@@ -42,7 +42,6 @@ __all__ = [
     "Barrier",
     "BarrierEvaluation",
     "BarrierStatus",
-    "BrakingPlan",
     "BrakingPrediction",
     "ClassKError",
     "ConfigurationError",

@@ -1,7 +1,7 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, cdivision=True, initializedcheck=False
 """Compiled braking prediction: the per-step part of :meth:`prevlane.prediction.BrakingPlan.predict`.
 
-The same algorithm as the pure-Python reference ``BrakingPlan.predict_python`` (which the tests
+The same algorithm as the pure-Python reference ``BrakingPlan._predict_python`` (which the tests
 compare it with on random systems and previews), on the same precomputed matrices: the sign
 search over the knots of each chunk, the interior-minimum check for a crossing that enters and
 leaves inside one cell, the safeguarded Halley refinement on the cell's Taylor polynomial and

@@ -1,6 +1,6 @@
 """Outcome codes shared by the compiled kernel (``prevlane/_kernel.pyx``) and the pure-Python
-reference (:meth:`prevlane.prediction.BrakingPlan.predict_python`,
-:meth:`prevlane.sampled.SampledPreviewCBF.evaluate_python`).
+reference (:meth:`prevlane.prediction.BrakingPlan._predict_python`,
+:meth:`prevlane.sampled.SampledPreviewCBF._evaluate_python`).
 
 The kernel mirrors these values in C enums and returns these members in its results;
 ``tests/core/test_kernel.py`` checks that the two sets of values agree.

@@ -27,7 +27,7 @@ to 1e-13 s.
 
 The per-step search runs in the compiled kernel ``prevlane._kernel`` when it is built
 (:data:`KERNEL`), on the same precomputed matrices and with the same steps, evaluating rows
-knot by knot instead of as one product; :meth:`BrakingPlan.predict_python` is the pure-Python
+knot by knot instead of as one product; :meth:`BrakingPlan._predict_python` is the pure-Python
 reference it is tested against (``tests/core/test_kernel.py``: they differ only in the order
 of floating-point sums, so they agree to rounding). The outcome codes both use are in
 :mod:`prevlane._kernel_types`. Where the kernel is not built (no C compiler at install) the
@@ -403,13 +403,13 @@ class BrakingPlan:
         """Braking prediction from state ``x`` (n,) with preview samples ``d`` (N+1, l).
 
         Uses the compiled kernel when it is built (:data:`KERNEL`), else
-        :meth:`predict_python`; both run the same algorithm on the same matrices and agree to
+        :meth:`_predict_python`; both run the same algorithm on the same matrices and agree to
         rounding (``tests/core/test_kernel.py``). Raises :class:`NonFiniteError` if ``x`` is not
         finite.
         """
         kernel = self._kernel
         if kernel is None or not (_is_float_array(x) and _is_float_array(d)):
-            return self.predict_python(x, d)
+            return self._predict_python(x, d)
         return self._from_kernel(kernel.predict(x, d), x)
 
     def _from_kernel(self, result, x: np.ndarray) -> BrakingPrediction:
@@ -455,7 +455,7 @@ class BrakingPlan:
             )
         raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
 
-    def predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
+    def _predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
         """:meth:`predict` in pure Python and numpy: the reference for the compiled kernel."""
         n, nd = self._n, self._l
         d_flat = d.reshape(-1)

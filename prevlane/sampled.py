@@ -230,7 +230,7 @@ class SampledPreviewCBF(BarrierBase):
 
         The rows are the tangents of ``H_up`` and ``H_lo`` at the projection of ``u_nominal``
         onto the safe interval, so the filter's projection is exact. Runs in the compiled
-        kernel for ``alpha(h) = gamma h`` when it is built; :meth:`evaluate_python` is the
+        kernel for ``alpha(h) = gamma h`` when it is built; :meth:`_evaluate_python` is the
         reference (the same steps).
         """
         x = self._state(x, preview)
@@ -238,7 +238,7 @@ class SampledPreviewCBF(BarrierBase):
             self._prepare(preview)
         u0 = self._nominal(u_nominal)
         if not self._compiled:
-            return self._evaluate_python(x, preview.values, u0)
+            return self._evaluate_values(x, preview.values, u0)
         step = self._kernel_step(x, preview.values, u0)
         now, projection = step.prediction, step.projection
         code = now.code
@@ -300,14 +300,14 @@ class SampledPreviewCBF(BarrierBase):
             f"({self.period:g} s); x = {x.tolist()} overflows"
         )
 
-    def evaluate_python(
+    def _evaluate_python(
         self, x: np.ndarray, preview: Preview, u_nominal: np.ndarray | float | None = None
     ) -> BarrierEvaluation:
         """:meth:`evaluate` in Python and numpy (any class-K ``alpha``): the reference."""
         x = self._check_inputs(x, preview, finite=False)
         if self._grid_state[0] is not preview.grid:
             self._prepare(preview)
-        return self._evaluate_python(x, preview.values, self._nominal(u_nominal))
+        return self._evaluate_values(x, preview.values, self._nominal(u_nominal))
 
     def _nominal(self, u_nominal: np.ndarray | float | None) -> float:
         u_max = self._u_max_scalar
@@ -347,9 +347,9 @@ class SampledPreviewCBF(BarrierBase):
             y_stop=nan,
         )
 
-    def _evaluate_python(self, x: np.ndarray, values: np.ndarray, u0: float):
+    def _evaluate_values(self, x: np.ndarray, values: np.ndarray, u0: float):
         _, now_plan, plan1, index, lam = self._grid_state
-        now = now_plan.predict_python(x, values)  # raises NonFiniteError for a non-finite x
+        now = now_plan._predict_python(x, values)  # raises NonFiniteError for a non-finite x
         if now.status is StopStatus.NOT_IN_PREVIEW:
             return self._no_stop_now(now.direction, now.y, now.ydot, now.u_brake)
         s, y_max = now.direction, self.y_max
@@ -360,7 +360,7 @@ class SampledPreviewCBF(BarrierBase):
         context = (self._free_step(x, values[0], d_next), plan1, values1)
         try:
             projection = self._project_python(u0, targets, context, self._u_max_scalar)
-        except NonFiniteError:  # x is finite (predict_python checked it): a hold overflows
+        except NonFiniteError:  # x is finite (_predict_python checked it): a hold overflows
             raise self._not_finite_after_hold(x) from None
         return self._certified(
             h_up,
@@ -458,7 +458,7 @@ class SampledPreviewCBF(BarrierBase):
         target = h - self.period * self.alpha(h)
         return max(target, 0.0) if h >= 0.0 else target
 
-    def barriers_after_hold(self, u: float, x: np.ndarray, preview: Preview):
+    def _barriers_after_hold(self, u: float, x: np.ndarray, preview: Preview):
         """``((H_up, dH_up/du), (H_lo, dH_lo/du))`` for input ``u`` held one period from ``x``
         (None if a braked stop after the hold is not inside the preview)."""
         return self._after_hold(u, self._hold_context(x, preview))
@@ -478,7 +478,7 @@ class SampledPreviewCBF(BarrierBase):
 
     def recovery_margin(self, u: float, x: np.ndarray, preview: Preview) -> float:
         """The smaller barrier (m) after holding ``u`` for one period from ``x``:
-        ``min(H_up, H_lo)`` of :meth:`barriers_after_hold`, where, if the output braked after
+        ``min(H_up, H_lo)`` of :meth:`_barriers_after_hold`, where, if the output braked after
         the hold does not stop inside the preview, its braked extreme is its value at the end
         of the preview (the farthest the preview lets the prediction go)."""
         return self._recovery_margin(u, self._hold_context(x, preview))
@@ -506,7 +506,7 @@ class SampledPreviewCBF(BarrierBase):
 
     def _after_hold(self, u: float, context):
         base, plan1, values1 = context
-        pred = plan1.predict_python(base + self._gamma_u * u, values1)
+        pred = plan1._predict_python(base + self._gamma_u * u, values1)
         if pred.status is StopStatus.NOT_IN_PREVIEW:
             return None
         y_max = self.y_max

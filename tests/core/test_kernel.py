@@ -1,4 +1,4 @@
-"""The compiled prediction kernel against the pure-Python reference (``predict_python``).
+"""The compiled prediction kernel against the pure-Python reference (``_predict_python``).
 
 Both run the same algorithm on the same precomputed matrices; they differ only in the order of
 floating-point sums (BLAS products against lazy C loops). Expected agreement: the same status,
@@ -163,7 +163,7 @@ def test_kernel_codes_match_the_enums() -> None:
 
 def _assert_same(plan: BrakingPlan, x: np.ndarray, d: np.ndarray) -> None:
     fast = plan.predict(x, d)
-    ref = plan.predict_python(x, d)
+    ref = plan._predict_python(x, d)
     assert fast.status is ref.status, (fast, ref)
     assert fast.direction == ref.direction
     np.testing.assert_array_equal(fast.u_brake, ref.u_brake)
@@ -296,9 +296,9 @@ def test_reference_gives_every_prediction_code(code: PredictionCode, lane_system
     plan, x, d = _prediction_case(code, lane_system)
     if code is PredictionCode.NOT_FINITE:
         with pytest.raises(NonFiniteError, match="x must be finite"):
-            plan.predict_python(x, d)
+            plan._predict_python(x, d)
     else:
-        assert plan.predict_python(x, d).status is StopStatus[code.name]
+        assert plan._predict_python(x, d).status is StopStatus[code.name]
 
 
 @compiled
@@ -307,7 +307,7 @@ def test_kernel_gives_every_prediction_code_as_the_reference(
     code: PredictionCode, lane_system: LinearSystem
 ) -> None:
     """Each outcome code from the kernel, and what :meth:`BrakingPlan.predict` makes of it,
-    against :meth:`BrakingPlan.predict_python`."""
+    against :meth:`BrakingPlan._predict_python`."""
     plan, x, d = _prediction_case(code, lane_system)
     result = plan._kernel.predict(x, d)
     assert result.code is code, result
@@ -331,7 +331,7 @@ def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
     pv = Preview(grid, 0.01 * np.sin(grid.times))
     plan = cbf.plan(pv)
     x = np.array([0.4, 0.1, 0.02, 0.05])
-    expected = plan.predict_python(x, pv.values)
+    expected = plan._predict_python(x, pv.values)
     strided = np.repeat(x, 2)[::2]
     for xi, di in (
         (strided, pv.values),
@@ -342,7 +342,7 @@ def test_kernel_accepts_any_layout(lane_system: LinearSystem) -> None:
         assert got.stopping_time == pytest.approx(expected.stopping_time, abs=1e-12)
     x_int = np.array([0, 1, 0, 0])
     got = plan.predict(x_int, pv.values)
-    assert got.stopping_time == plan.predict_python(x_int.astype(float), pv.values).stopping_time
+    assert got.stopping_time == plan._predict_python(x_int.astype(float), pv.values).stopping_time
 
 
 @compiled
@@ -353,12 +353,12 @@ def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypa
     plan = BrakingPlan(lane_system, grid, np.array([0.18]))
     values = (0.01 * np.sin(grid.times))[:, None]
     x = np.array([0.4, 0.1, 0.02, 0.05])
-    expected = plan.predict_python(x, values)
+    expected = plan._predict_python(x, values)
 
     def refuse(*args, **kwargs):
         raise AssertionError("fell back to the Python path")
 
-    monkeypatch.setattr(plan, "predict_python", refuse)
+    monkeypatch.setattr(plan, "_predict_python", refuse)
     for got in (
         plan.predict(x, values),
         plan.predict(np.repeat(x, 2)[::2], np.repeat(values, 2, axis=0)[::2]),
@@ -372,7 +372,7 @@ def test_float_arrays_take_the_compiled_path(lane_system: LinearSystem, monkeypa
 
 def _assert_same_evaluation(cbf, x, pv, u0) -> None:
     fast = cbf.evaluate(x, pv, np.array([u0]))
-    ref = cbf.evaluate_python(x, pv, np.array([u0]))
+    ref = cbf._evaluate_python(x, pv, np.array([u0]))
     assert fast.status is ref.status and fast.stop_status is ref.stop_status, (fast, ref)
     for name in ("h_up", "h_lo", "y", "ydot", "stopping_time", "y_stop"):
         a, b = getattr(fast, name), getattr(ref, name)
@@ -423,9 +423,9 @@ def _projection_case(code: ProjectionCode, lane: LinearSystem):
 
 
 def _reference_projection(cbf: SampledPreviewCBF, x, pv: Preview, u0: float):
-    """The reference's projection for this step: targets from :meth:`evaluate_python`'s
+    """The reference's projection for this step: targets from :meth:`_evaluate_python`'s
     barriers, the state after the hold from :meth:`_hold_context`."""
-    ref = cbf.evaluate_python(x, pv, np.array([u0]))
+    ref = cbf._evaluate_python(x, pv, np.array([u0]))
     targets = (cbf._target(ref.h_up), cbf._target(ref.h_lo))
     context = cbf._hold_context(x, pv)
     return targets, cbf._project_python(u0, targets, context, cbf._u_max_scalar)
@@ -441,9 +441,9 @@ def test_reference_gives_every_projection_code(code: ProjectionCode, lane_system
             np.errstate(over="ignore", invalid="ignore"),
             pytest.raises(NonFiniteError, match="finite state after holding the input"),
         ):
-            cbf.evaluate_python(x, pv, np.array([u0]))
+            cbf._evaluate_python(x, pv, np.array([u0]))
         return
-    ev = cbf.evaluate_python(x, pv, np.array([u0]))
+    ev = cbf._evaluate_python(x, pv, np.array([u0]))
     assert ev.stop_status in (StopStatus.AT_REST, StopStatus.FOUND)  # barriers now exist
     _, projection = _reference_projection(cbf, x, pv, u0)
     assert projection.code is code, projection
@@ -528,7 +528,7 @@ def test_sampled_filter_with_a_nonlinear_alpha_uses_the_reference(lane_system) -
     x = np.array([0.5, 0.2, 0.0, 0.0])
     ev = cbf.evaluate(x, pv, np.array([0.0]))
     assert not cbf._compiled
-    ref = cbf.evaluate_python(x, pv, np.array([0.0]))
+    ref = cbf._evaluate_python(x, pv, np.array([0.0]))
     assert ev.bounds == ref.bounds and ev.rows == ref.rows
 
 

@@ -102,7 +102,7 @@ def test_barriers_after_hold_match_ode(lane):
         )
         preview = _curve_preview(grid, params.v0, rng)
         u = rng.uniform(-0.18, 0.18)
-        values = cbf.barriers_after_hold(u, x, preview)
+        values = cbf._barriers_after_hold(u, x, preview)
         oracle = _ode_barriers_after_hold(system, x, preview, u, PERIOD, 0.18, 0.6)
         for (H, _), H_ode in zip(values, oracle, strict=True):
             worst = max(worst, abs(H - H_ode))
@@ -120,9 +120,9 @@ def test_gradient_matches_central_differences(lane):
         )
         preview = _curve_preview(grid, params.v0, rng)
         u, du = rng.uniform(-0.15, 0.15), 1e-6
-        centre = cbf.barriers_after_hold(u, x, preview)
-        plus = cbf.barriers_after_hold(u + du, x, preview)
-        minus = cbf.barriers_after_hold(u - du, x, preview)
+        centre = cbf._barriers_after_hold(u, x, preview)
+        plus = cbf._barriers_after_hold(u + du, x, preview)
+        minus = cbf._barriers_after_hold(u - du, x, preview)
         for i in (0, 1):
             fd = (plus[i][0] - minus[i][0]) / (2 * du)
             grad = centre[i][1]
@@ -145,7 +145,7 @@ def test_barrier_is_concave_in_the_input(lane):
             [rng.uniform(-0.5, 0.5), rng.normal(0, 0.3), rng.normal(0, 0.02), rng.normal(0, 0.05)]
         )
         preview = _curve_preview(grid, params.v0, rng)
-        H = np.array([[v[0] for v in cbf.barriers_after_hold(u, x, preview)] for u in us])
+        H = np.array([[v[0] for v in cbf._barriers_after_hold(u, x, preview)] for u in us])
         second = H[2:] - 2 * H[1:-1] + H[:-2]
         assert np.all(second <= 1e-12), second.max()
 
@@ -179,7 +179,7 @@ def test_filter_projection_matches_brute_force(lane):
             [
                 all(
                     v[0] >= t - 1e-12
-                    for v, t in zip(cbf.barriers_after_hold(u, x, preview), targets, strict=True)
+                    for v, t in zip(cbf._barriers_after_hold(u, x, preview), targets, strict=True)
                 )
                 for u in us
             ]
@@ -196,7 +196,7 @@ def test_filter_projection_matches_brute_force(lane):
         best = us[ok][np.argmin(np.abs(us[ok] - k))]
         # the exact projection lies within one grid spacing of the best grid point
         assert abs(res.u[0] - best) <= spacing + 1e-12
-        values = cbf.barriers_after_hold(res.u[0], x, preview)
+        values = cbf._barriers_after_hold(res.u[0], x, preview)
         assert all(v[0] >= t - 1e-10 for v, t in zip(values, targets, strict=True))
         active += res.intervened
     assert active >= 10 and infeasible >= 1, (active, infeasible)

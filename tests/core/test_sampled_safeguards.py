@@ -25,8 +25,8 @@ GRID = PreviewGrid.uniform(3.0, 0.01)
 
 def _sampled_margins(cbf: SampledPreviewCBF, x, preview, u: float) -> tuple[float, float]:
     """``H_i(u) - target_i`` of the sampled condition for input ``u`` (>= -BOUNDARY_TOL: met)."""
-    now = cbf.evaluate_python(x, preview, u)
-    after = cbf.barriers_after_hold(u, x, preview)
+    now = cbf._evaluate_python(x, preview, u)
+    after = cbf._barriers_after_hold(u, x, preview)
     assert after is not None
     targets = (cbf._target(now.h_up), cbf._target(now.h_lo))
     return after[0][0] - targets[0], after[1][0] - targets[1]
@@ -38,7 +38,7 @@ def _assert_ok_means_met(flt: SafetyFilter, x, preview, k: float) -> bool:
     u_max = float(flt.barrier.u_max[0])
     nominal = min(max(k, -u_max), u_max)
     inputs = []
-    for ev in (flt.barrier.evaluate(x, preview, k), flt.barrier.evaluate_python(x, preview, k)):
+    for ev in (flt.barrier.evaluate(x, preview, k), flt.barrier._evaluate_python(x, preview, k)):
         inputs.append(solve_interval(nominal, ev.rows, ev.bounds, u_max))
     assert (inputs[0] is None) == (inputs[1] is None)
     if inputs[0] is not None:
