@@ -7,7 +7,6 @@ previews share one grid (and the precomputed prediction matrices keyed on it).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -117,25 +116,6 @@ class Preview:
         v.setflags(write=False)
         object.__setattr__(self, "grid", grid)
         object.__setattr__(self, "values", v)
-
-    @classmethod
-    def from_fresh_samples(cls, grid: PreviewGrid, values: np.ndarray) -> Preview:
-        """A preview from a float64 array (N+1, l) that nobody else holds (as a simulation
-        loop samples it): checked for shape and finiteness, not copied."""
-        if (
-            type(values) is not np.ndarray
-            or values.dtype != np.float64
-            or values.ndim != 2
-            or values.shape[0] != grid.n_samples
-        ):
-            return cls(grid, values)
-        if not math.isfinite(values.sum()):
-            raise NonFiniteError("values must be finite; the preview contains NaN or infinity")
-        values.setflags(write=False)
-        preview = object.__new__(cls)
-        object.__setattr__(preview, "grid", grid)
-        object.__setattr__(preview, "values", values)
-        return preview
 
     @classmethod
     def _trusted(cls, grid: PreviewGrid, values: np.ndarray) -> Preview:

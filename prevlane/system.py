@@ -136,10 +136,6 @@ class LinearSystem:
         """``y = C x``."""
         return float(self.C[0] @ x)
 
-    def output_rate(self, x: np.ndarray, d: np.ndarray) -> float:
-        """``ydot = C A x + C Bd d`` (``C B = 0``)."""
-        return float(self.CA[0] @ x + self.C[0] @ (self.Bd @ d))
-
     def __repr__(self) -> str:
         return (
             f"LinearSystem(n_states={self.n_states}, n_inputs={self.n_inputs}, "
