@@ -513,7 +513,7 @@ cdef int _project(
         result[0] = u
         return _hold_failure(code)
     for it in range(2 * max_newton):
-        i = _violated(values, targets, tol)
+        i = _violated(values, targets, 0.0)
         if i < 0:
             outcome = FEASIBLE_C
             break
@@ -526,7 +526,7 @@ cdef int _project(
         if direction_sign != 0 and step_sign != direction_sign:
             break  # the two conditions pull apart: empty set
         direction_sign = step_sign
-        u_new = u + (targets[i] - H) / g
+        u_new = u + (targets[i] + 0.5 * tol - H) / g
         if u_new > u_max or u_new < -u_max:
             u_new = copysign(u_max, u_new)
             if u_new == u:
@@ -552,7 +552,7 @@ cdef int _project(
                 result[0] = mid
                 active_out[0] = active
                 return HOLD_NOT_FINITE_C
-            if code != NOT_IN_PREVIEW_C and _violated(values, targets, tol) < 0:
+            if code != NOT_IN_PREVIEW_C and _violated(values, targets, 0.0) < 0:
                 u = mid
                 for i in range(4):
                     good[i] = values[i]

@@ -74,8 +74,9 @@ from prevlane.preview import Preview, PreviewGrid
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
-#: An input meets a sampled condition when ``H - target >= -BOUNDARY_TOL`` (units of y); the
-#: projection stops on a boundary once ``H - target`` is within this of zero.
+#: An input meets a sampled condition when ``H >= target``; the projection aims at
+#: ``target + BOUNDARY_TOL / 2`` and stops on a boundary once ``0 <= H - target <= BOUNDARY_TOL``
+#: (units of y), so that the input it returns never breaks the condition.
 BOUNDARY_TOL = 1e-10
 #: Largest number of Newton steps on one boundary.
 MAX_NEWTON = 30
@@ -130,11 +131,11 @@ _FEASIBLE, _EMPTY, _NO_STOP_AFTER_HOLD, _HOLD_NOT_FINITE = (
 
 
 def _violated(values, targets: tuple[float, float]) -> int:
-    """Index of the first condition ``H_i >= target_i`` violated by more than
-    :data:`BOUNDARY_TOL` (0 upper, 1 lower), or -1."""
-    if values[0][0] - targets[0] < -BOUNDARY_TOL:
+    """Index of the first condition ``H_i >= target_i`` that ``values`` break (0 upper, 1
+    lower), or -1."""
+    if values[0][0] < targets[0]:
         return 0
-    if values[1][0] - targets[1] < -BOUNDARY_TOL:
+    if values[1][0] < targets[1]:
         return 1
     return -1
 
@@ -246,7 +247,8 @@ class SampledPreviewCBF(BarrierBase):
             raise NonFiniteError(f"x must be finite, got {x.tolist()}")
         if code is _NOW_NOT_IN_PREVIEW:
             s = now.direction
-            return self._no_stop_now(s, now.y, now.ydot, self._grid_state[1]._brake[s])
+            u_brake = self._grid_state[1]._brake[s]
+            return BarrierEvaluation.not_in_preview(self.y_max, s, 1, u_brake, now.y, now.ydot)
         if projection.code is _HOLD_NOT_FINITE:
             raise self._not_finite_after_hold(x)
         if code is _NOW_FOUND:
@@ -328,30 +330,13 @@ class SampledPreviewCBF(BarrierBase):
         d_next = (1.0 - lam) * values[j - 1] + lam * values[j]
         return np.vstack([d_next[None, :], values[j:]]), d_next
 
-    def _no_stop_now(self, s: int, y: float, ydot: float, u_brake: np.ndarray):
-        nan = math.nan
-        h_free = self.y_max + s * y
-        h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
-        return BarrierEvaluation(
-            status=BarrierStatus.NO_STOPPING_TIME,
-            h_up=h_up,
-            h_lo=h_lo,
-            rows=np.zeros((0, 1)),
-            bounds=np.zeros(0),
-            hdot_offset=(nan, nan),
-            u_brake=u_brake,
-            y=y,
-            ydot=ydot,
-            stopping_time=nan,
-            stop_status=StopStatus.NOT_IN_PREVIEW,
-            y_stop=nan,
-        )
-
     def _evaluate_values(self, x: np.ndarray, values: np.ndarray, u0: float):
         _, now_plan, plan1, index, lam = self._grid_state
         now = now_plan._predict_python(x, values)  # raises NonFiniteError for a non-finite x
         if now.status is StopStatus.NOT_IN_PREVIEW:
-            return self._no_stop_now(now.direction, now.y, now.ydot, now.u_brake)
+            return BarrierEvaluation.not_in_preview(
+                self.y_max, now.direction, 1, now.u_brake, now.y, now.ydot
+            )
         s, y_max = now.direction, self.y_max
         h_up = y_max - (now.y_stop if s > 0 else now.y)
         h_lo = y_max + (now.y_stop if s < 0 else now.y)
@@ -400,20 +385,9 @@ class SampledPreviewCBF(BarrierBase):
         slack below zero, within the tolerance, counts as zero)."""
         code = projection.code
         if code is _NO_STOP_AFTER_HOLD:
-            nan = math.nan
-            return BarrierEvaluation(
-                status=BarrierStatus.NO_STOPPING_TIME,
-                h_up=h_up,
-                h_lo=h_lo,
-                rows=np.zeros((0, 1)),
-                bounds=np.zeros(0),
-                hdot_offset=(nan, nan),
-                u_brake=u_brake,
-                y=y,
-                ydot=ydot,
-                stopping_time=t_stop,
-                stop_status=stop_status,
-                y_stop=y_stop,
+            status = BarrierStatus.NO_STOPPING_TIME
+            return BarrierEvaluation.uncertified(
+                status, h_up, h_lo, 1, u_brake, y, ydot, t_stop, stop_status, y_stop
             )
         H_up, H_lo = projection.H_up, projection.H_lo
         if code is _EMPTY:
@@ -552,7 +526,7 @@ class SampledPreviewCBF(BarrierBase):
             if direction and step_dir != direction:
                 return _projection(_EMPTY, u, values, i)  # the two conditions pull apart
             direction, active = step_dir, i
-            u_new = u + (targets[i] - H) / g
+            u_new = u + (targets[i] + 0.5 * BOUNDARY_TOL - H) / g
             if u_new > u_max or u_new < -u_max:
                 u_new = math.copysign(u_max, u_new)
                 if u_new == u:

@@ -13,7 +13,7 @@ from scipy.integrate import solve_ivp
 from prevlane import FilterStatus, Preview, PreviewGrid, SafetyFilter
 from prevlane.plants import bicycle, exoskeleton
 from prevlane.qp import solve_interval
-from prevlane.sampled import BOUNDARY_TOL, SampledPreviewCBF
+from prevlane.sampled import SampledPreviewCBF
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
 
@@ -21,10 +21,13 @@ PERIOD = 0.01
 LANE = bicycle.lateral_system(bicycle.BicycleParams(v0=20.0))
 EXO = exoskeleton.joint_system()
 GRID = PreviewGrid.uniform(3.0, 0.01)
+#: The compiled filter and the pure-Python reference agree to this (m) on a barrier value.
+ROUNDING = 1e-13
 
 
 def _sampled_margins(cbf: SampledPreviewCBF, x, preview, u: float) -> tuple[float, float]:
-    """``H_i(u) - target_i`` of the sampled condition for input ``u`` (>= -BOUNDARY_TOL: met)."""
+    """``H_i(u) - target_i`` of the sampled condition for input ``u`` (>= 0: met; the reference
+    recomputes it, so equal to rounding, ROUNDING)."""
     now = cbf._evaluate_python(x, preview, u)
     after = cbf._barriers_after_hold(u, x, preview)
     assert after is not None
@@ -46,7 +49,7 @@ def _assert_ok_means_met(flt: SafetyFilter, x, preview, k: float) -> bool:
     if res.status is not FilterStatus.OK:
         return False
     margins = _sampled_margins(flt.barrier, x, preview, float(res.u[0]))
-    assert min(margins) >= -BOUNDARY_TOL, (margins, res.u, k, x.tolist())
+    assert min(margins) >= -ROUNDING, (margins, res.u, k, x.tolist())
     return res.intervened
 
 
@@ -83,14 +86,14 @@ def test_reliability_sweep_case_b1_ok_inputs_meet_their_condition():
         if traj.status[k] != "ok":
             continue
         margins = _sampled_margins(cbf, traj.x[k], schedule.preview(k), float(traj.u[k, 0]))
-        assert min(margins) >= -BOUNDARY_TOL, (k, margins)
+        assert min(margins) >= -ROUNDING, (k, margins)
         checked += 1
     assert checked > 40
     h = np.minimum(traj.h_up, traj.h_lo)
     flagged = np.flatnonzero(~traj.feasible)
     assert flagged.size, "u_max 0.1 cannot hold this arc: the run must end flagged"
     # h stays >= 0 (to the tolerance) at every step before the first flag
-    assert np.all(h[: flagged[0]] >= -BOUNDARY_TOL), h[: flagged[0]].min()
+    assert np.all(h[: flagged[0]] >= -ROUNDING), h[: flagged[0]].min()
     violations = np.flatnonzero(np.abs(traj.y) > 0.6 + 1e-9)
     assert violations.size == 0 or flagged[0] < violations[0]
 
