@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -45,6 +46,22 @@ def target_lines(checks: list[TargetCheck]) -> list[str]:
         f"target: {text}: {'PASS' if passed else 'FAIL'} ({measured})"
         for text, passed, measured in checks
     ]
+
+
+def report(lines: list[str], checks: list[TargetCheck]) -> str:
+    """A report: ``lines``, a blank line, then :func:`target_lines` of ``checks``."""
+    return "\n".join([*lines, "", *target_lines(checks)])
+
+
+def software(**versions: Any) -> dict[str, Any]:
+    """The versions a result records: ``python``, ``numpy``, then ``versions`` (name: version)
+    in their order, then ``machine`` (``platform.machine()``)."""
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        **versions,
+        "machine": platform.machine(),
+    }
 
 
 def add_output_arguments(parser: argparse.ArgumentParser) -> None:

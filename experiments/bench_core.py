@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import platform
 import time
 from typing import Any
 
@@ -38,8 +37,9 @@ from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
+    report,
     single_threaded_blas,
-    target_lines,
+    software,
 )
 from prevlane.experiments.straightforward import prevcbf_step
 
@@ -298,11 +298,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         "gamma": gamma,
         "F0_max": f0_max,
         "standard_a_max": a_max,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "osqp": getattr(osqp, "__version__", "unknown"),
-        "machine": platform.machine(),
+        **software(scipy=scipy.__version__, osqp=getattr(osqp, "__version__", "unknown")),
     }
 
 
@@ -365,10 +361,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"infeasible in {100 * result['prevcbf_infeasible_fraction']:.1f} %; standard CBF "
         f"(a_max = {result['standard_a_max']:.3f} m/s^2 from F0_max = {result['F0_max']:.0f} N) "
         f"intervened in {100 * result['standard_intervened_fraction']:.0f} %",
-        "",
     ]
-    lines += target_lines(target_checks(result))
-    return "\n".join(lines)
+    return report(lines, target_checks(result))
 
 
 def _run(args: argparse.Namespace) -> int:

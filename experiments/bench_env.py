@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import platform
 import sys
 import tempfile
 import time
@@ -32,8 +31,9 @@ from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
+    report,
     single_threaded_blas,
-    target_lines,
+    software,
 )
 
 #: Targets printed with PASS/FAIL.
@@ -179,14 +179,13 @@ def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -
         "fps": FPS,
         "dt": base.dt,
         "preview_samples": base.grid.n_samples,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "gymnasium": gymnasium.__version__,
-        "highway_env": getattr(highway_env, "__version__", "unknown"),
-        "pygame": pygame.version.ver,
-        "kernel": KERNEL_DESCRIPTION,
-        "ffmpeg": imageio_ffmpeg.get_ffmpeg_version(),
-        "machine": platform.machine(),
+        **software(
+            gymnasium=gymnasium.__version__,
+            highway_env=getattr(highway_env, "__version__", "unknown"),
+            pygame=pygame.version.ver,
+            kernel=KERNEL_DESCRIPTION,
+            ffmpeg=imageio_ffmpeg.get_ffmpeg_version(),
+        ),
     }
 
 
@@ -233,9 +232,7 @@ def format_report(result: dict[str, Any]) -> str:
         f"{'>= ' + format(TARGET_RENDER_FPS, 'g'):>12}"
     )
     lines.append(f"video size: {result['video_bytes_per_frame'] / 1e3:.1f} kB per frame")
-    lines.append("")
-    lines += target_lines(target_checks(result))
-    return "\n".join(lines)
+    return report(lines, target_checks(result))
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -32,8 +32,8 @@ from prevlane.experiments.bench_common import (
     add_output_arguments,
     check_counts,
     emit,
+    report,
     single_threaded_blas,
-    target_lines,
 )
 
 from prevlane.plants.bicycle import DEFAULT_U_MAX
@@ -267,9 +267,7 @@ def format_report(result: dict[str, Any]) -> str:
         )
     full = r["episode_prev_run_one_s_median"]
     lines.append(f"    {'prev with metrics (run_one)':<32}{full:.3f} s")
-    lines.append("")
-    lines += target_lines(target_checks(r))
-    return "\n".join(lines)
+    return report(lines, target_checks(r))
 
 
 def _run(args: argparse.Namespace) -> int:

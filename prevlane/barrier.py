@@ -53,6 +53,49 @@ class BarrierEvaluation(NamedTuple):
     stop_status: StopStatus | None = None
     y_stop: float = math.nan
 
+    @classmethod
+    def uncertified(
+        cls,
+        status: BarrierStatus,
+        h_up: float,
+        h_lo: float,
+        m: int,
+        u_brake: np.ndarray,
+        y: float,
+        ydot: float,
+        stopping_time: float = math.nan,
+        stop_status: StopStatus | None = StopStatus.NOT_IN_PREVIEW,
+        y_stop: float = math.nan,
+    ) -> BarrierEvaluation:
+        """An evaluation with no condition to impose (``status`` is not CERTIFIED): no rows
+        (shape (0, m)), no bounds, NaN offsets; the filter falls back to its recovery input."""
+        nan = math.nan
+        return cls(
+            status=status,
+            h_up=h_up,
+            h_lo=h_lo,
+            rows=np.zeros((0, m)),
+            bounds=np.zeros(0),
+            hdot_offset=(nan, nan),
+            u_brake=u_brake,
+            y=y,
+            ydot=ydot,
+            stopping_time=stopping_time,
+            stop_status=stop_status,
+            y_stop=y_stop,
+        )
+
+    @classmethod
+    def not_in_preview(
+        cls, y_max: float, s: int, m: int, u_brake: np.ndarray, y: float, ydot: float
+    ) -> BarrierEvaluation:
+        """NO_STOPPING_TIME for a braking prediction that finds no stop in the preview, braking
+        in direction ``s`` (+1: toward ``+y_max``): the braking side's barrier is NaN, the other
+        side keeps ``y_max + s y``."""
+        h_free = y_max + s * y
+        h_up, h_lo = (math.nan, h_free) if s > 0 else (h_free, math.nan)
+        return cls.uncertified(BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, m, u_brake, y, ydot)
+
     @property
     def G(self) -> np.ndarray:
         """Constraint matrix (k, m) of ``G u <= b``."""

@@ -69,6 +69,25 @@ class FilterResult(NamedTuple):
     evaluation: BarrierEvaluation
 
 
+def _result(
+    u: np.ndarray,
+    k: np.ndarray,
+    intervened: bool,
+    feasible: bool,
+    status: FilterStatus,
+    ev: BarrierEvaluation,
+    start: float,
+) -> FilterResult:
+    """The step's :class:`FilterResult`: input ``u`` (m,) for the legacy input ``k`` (m,), the
+    barrier values of ``ev``; ``solve_time`` (s) runs from ``start`` (``time.perf_counter()``)."""
+    # positional, in the order of FilterResult's fields: every step ends here, and a NamedTuple
+    # built from keywords costs more than the rest of this function
+    solve_time = time.perf_counter() - start
+    return FilterResult(
+        u, k, intervened, feasible, status, ev.h_up, ev.h_lo, ev.stopping_time, solve_time, ev
+    )
+
+
 _STATUS_OF_BARRIER = {
     BarrierStatus.NO_STOPPING_TIME: FilterStatus.NO_STOPPING_TIME,
     BarrierStatus.NO_AUTHORITY: FilterStatus.NO_AUTHORITY,
@@ -141,28 +160,21 @@ class SafetyFilter:
         else:
             ev = self.barrier.evaluate(x, preview)
         if ev.status is not BarrierStatus.CERTIFIED:
-            return self._fallback(k, ev, _STATUS_OF_BARRIER[ev.status], start, x, preview)
+            return self._fallback(
+                k, saturated_k, ev, _STATUS_OF_BARRIER[ev.status], start, x, preview
+            )
         if np.all(ev.G @ saturated_k <= ev.b):
             u = saturated_k
         else:
             u, outcome = self._osqp.solve(k, ev.G, ev.b)
             if outcome == "failed":
-                return self._fallback(k, ev, FilterStatus.SOLVER_FAILED, start, x, preview)
+                return self._fallback(
+                    k, saturated_k, ev, FilterStatus.SOLVER_FAILED, start, x, preview
+                )
             if u is None:
-                return self._fallback(k, ev, self._empty_status(ev), start, x, preview)
+                return self._fallback(k, saturated_k, ev, self._empty_status(ev), start, x, preview)
         intervened = bool(np.max(np.abs(u - saturated_k)) > self.intervention_tol)
-        return FilterResult(
-            u=u,
-            u_legacy=k,
-            intervened=intervened,
-            feasible=True,
-            status=FilterStatus.OK,
-            h_up=ev.h_up,
-            h_lo=ev.h_lo,
-            stopping_time=ev.stopping_time,
-            solve_time=time.perf_counter() - start,
-            evaluation=ev,
-        )
+        return _result(u, k, intervened, True, FilterStatus.OK, ev, start)
 
     def _step_exact(self, x: np.ndarray, preview: Preview, k0: float, start: float) -> FilterResult:
         """:meth:`step` for one input with the exact solver: the closed-form interval clip."""
@@ -177,48 +189,13 @@ class SafetyFilter:
         k = np.array((k0,))
         if ev.status is not BarrierStatus.CERTIFIED:
             status = _STATUS_OF_BARRIER[ev.status]
-            return self._fallback_exact(k, saturated, ev, status, start, x, preview)
+            return self._fallback(k, saturated, ev, status, start, x, preview)
         u0 = solve_interval(saturated, ev.rows, ev.bounds, u_max)
         if u0 is None:
             status = self._empty_status(ev)
-            return self._fallback_exact(k, saturated, ev, status, start, x, preview)
-        return FilterResult(
-            u=np.array((u0,)),
-            u_legacy=k,
-            intervened=abs(u0 - saturated) > self.intervention_tol,
-            feasible=True,
-            status=FilterStatus.OK,
-            h_up=ev.h_up,
-            h_lo=ev.h_lo,
-            stopping_time=ev.stopping_time,
-            solve_time=time.perf_counter() - start,
-            evaluation=ev,
-        )
-
-    def _fallback_exact(
-        self,
-        k: np.ndarray,
-        saturated: float,
-        ev: BarrierEvaluation,
-        status: FilterStatus,
-        start: float,
-        x: np.ndarray,
-        preview: Preview,
-    ) -> FilterResult:
-        """:meth:`_fallback` for one input (scalar arithmetic)."""
-        u = self.recovery_input(ev, status, x, preview)
-        return FilterResult(
-            u=u,
-            u_legacy=k,
-            intervened=abs(float(u[0]) - saturated) > self.intervention_tol,
-            feasible=False,
-            status=status,
-            h_up=ev.h_up,
-            h_lo=ev.h_lo,
-            stopping_time=ev.stopping_time,
-            solve_time=time.perf_counter() - start,
-            evaluation=ev,
-        )
+            return self._fallback(k, saturated, ev, status, start, x, preview)
+        intervened = abs(u0 - saturated) > self.intervention_tol
+        return _result(np.array((u0,)), k, intervened, True, FilterStatus.OK, ev, start)
 
     @staticmethod
     def _empty_status(ev: BarrierEvaluation) -> FilterStatus:
@@ -257,27 +234,21 @@ class SafetyFilter:
     def _fallback(
         self,
         k: np.ndarray,
+        saturated: float | np.ndarray,
         ev: BarrierEvaluation,
         status: FilterStatus,
         start: float,
         x: np.ndarray,
         preview: Preview,
     ) -> FilterResult:
+        """The result with the recovery input, for the legacy input ``k`` (m,) saturated to
+        the box (``saturated``: a float for the exact solver, else (m,))."""
         u = self.recovery_input(ev, status, x, preview)
-        saturated = np.minimum(np.maximum(k, self._lower), self._u_max)
-        intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
-        return FilterResult(
-            u=u,
-            u_legacy=k,
-            intervened=intervened,
-            feasible=False,
-            status=status,
-            h_up=ev.h_up,
-            h_lo=ev.h_lo,
-            stopping_time=ev.stopping_time,
-            solve_time=time.perf_counter() - start,
-            evaluation=ev,
-        )
+        if type(saturated) is float:
+            intervened = abs(float(u[0]) - saturated) > self.intervention_tol
+        else:
+            intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
+        return _result(u, k, intervened, False, status, ev, start)
 
     def __repr__(self) -> str:
         return f"SafetyFilter({self.barrier!r}, solver={self.solver!r})"

@@ -143,23 +143,7 @@ class PreviewCBF(BarrierBase):
         y_max, alpha, m = self.y_max, self.alpha, self._m
         s, y, ydot = pred.direction, pred.y, pred.ydot
         if pred.status is StopStatus.NOT_IN_PREVIEW:
-            nan = math.nan
-            h_free = y_max + s * y  # the side that is not braking
-            h_up, h_lo = (nan, h_free) if s > 0 else (h_free, nan)
-            return BarrierEvaluation(
-                status=BarrierStatus.NO_STOPPING_TIME,
-                h_up=h_up,
-                h_lo=h_lo,
-                rows=np.zeros((0, m)),
-                bounds=np.zeros(0),
-                hdot_offset=(nan, nan),
-                u_brake=pred.u_brake,
-                y=y,
-                ydot=ydot,
-                stopping_time=nan,
-                stop_status=pred.status,
-                y_stop=nan,
-            )
+            return BarrierEvaluation.not_in_preview(y_max, s, m, pred.u_brake, y, ydot)
         speed = abs(ydot)
         if s > 0:
             h_up, h_lo = y_max - pred.y_stop, y_max + y

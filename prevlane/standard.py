@@ -86,20 +86,8 @@ class StandardCBF(BarrierBase):
         m = self._m
         if not self.a_max > 0.0:
             nan = math.nan
-            return BarrierEvaluation(
-                status=BarrierStatus.NO_AUTHORITY,
-                h_up=nan,
-                h_lo=nan,
-                rows=np.zeros((0, m)),
-                bounds=np.zeros(0),
-                hdot_offset=(nan, nan),
-                u_brake=u_brake,
-                y=y,
-                ydot=ydot,
-                stopping_time=nan,
-                stop_status=StopStatus.NOT_IN_PREVIEW,
-                y_stop=nan,
-            )
+            status = BarrierStatus.NO_AUTHORITY
+            return BarrierEvaluation.uncertified(status, nan, nan, m, u_brake, y, ydot)
         if self._uses_rate:
             rate = (values[1] - values[0]) / preview.times[1]
             f0 += float(self._cbd @ rate)

@@ -123,8 +123,25 @@ class _Builder:
         return CurvatureProfile(np.array(self.s), np.array(self.kappa))
 
 
-def _road(profile: CurvatureProfile, **options: Any) -> Road:
-    return Road(profile, **options)
+def _road(
+    profile: CurvatureProfile,
+    x0: float,
+    y0: float,
+    heading0: float,
+    lane_width: float,
+    n_lanes: int,
+    name: str | None,
+) -> Road:
+    """The :class:`Road` on ``profile`` with the road options every generator takes."""
+    return Road(
+        profile,
+        x0=x0,
+        y0=y0,
+        heading0=heading0,
+        lane_width=lane_width,
+        n_lanes=n_lanes,
+        name=name,
+    )
 
 
 def straight(
@@ -139,15 +156,8 @@ def straight(
 ) -> Road:
     """A straight road of ``length`` (m). Deterministic."""
     length = positive_float("length", length)
-    return _road(
-        CurvatureProfile([0.0, length], [0.0, 0.0]),
-        x0=x0,
-        y0=y0,
-        heading0=heading0,
-        lane_width=lane_width,
-        n_lanes=n_lanes,
-        name=name,
-    )
+    profile = CurvatureProfile([0.0, length], [0.0, 0.0])
+    return _road(profile, x0, y0, heading0, lane_width, n_lanes, name)
 
 
 def _curve_lengths(
@@ -235,15 +245,7 @@ def arc(
     builder.add(arc_length, kappa)
     builder.add(lt, 0.0)
     builder.add(lead_out, 0.0)
-    return _road(
-        builder.profile(),
-        x0=x0,
-        y0=y0,
-        heading0=heading0,
-        lane_width=lane_width,
-        n_lanes=n_lanes,
-        name=name,
-    )
+    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
 
 
 def s_curve(
@@ -309,15 +311,7 @@ def s_curve(
     builder.add(arc_length, -kappa)
     builder.add(lt, 0.0)
     builder.add(lead_out, 0.0)
-    return _road(
-        builder.profile(),
-        x0=x0,
-        y0=y0,
-        heading0=heading0,
-        lane_width=lane_width,
-        n_lanes=n_lanes,
-        name=name,
-    )
+    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
 
 
 def random_road(
@@ -407,15 +401,7 @@ def random_road(
     # Final straight, ending exactly at ``length``.
     builder.s.append(total)
     builder.kappa.append(0.0)
-    return _road(
-        builder.profile(),
-        x0=x0,
-        y0=y0,
-        heading0=heading0,
-        lane_width=lane_width,
-        n_lanes=n_lanes,
-        name=name,
-    )
+    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
 
 
 #: Road generators by name (read-only).
