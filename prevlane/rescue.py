@@ -1,0 +1,340 @@
+r"""The physical limits a safety filter is measured against: the latest rescue time of a
+legacy-alone run and the early departure warning.
+
+Both rest on one feasibility problem. From a state ``x0`` at a control instant, is there an
+input sequence ``u_0 .. u_{j-1}`` with ``|u_i| <= u_max``, each held for one control period
+``dt``, that keeps ``|y_i| <= y_max`` at the instants ``i = 1 .. j``? The plant is advanced with
+the exact discretisation of :class:`prevlane.sim.ExactStepper` (input held, disturbance linear
+between the instants, the model the closed loop runs), so the problem is a linear program:
+the states are variables tied by the ``j n`` dynamics equalities, the outputs are two-sided
+rows on them, and the inputs are boxed. :class:`FeasibilityLP` solves it with HiGHS
+(:func:`scipy.optimize.linprog`, ``method="highs"``) as the least excess of ``|y|`` over
+``y_max`` that an admissible input achieves, to a primal feasibility tolerance of
+:data:`FEASIBILITY_TOL`; the band can be kept when that excess is within the tolerance. Like
+the filters, it constrains the instants only (between them the output may pass a turning point
+inside a hold, see :mod:`prevlane.sampled`).
+
+Latest rescue time
+------------------
+For a recorded run of the legacy controller alone that leaves the band,
+:func:`latest_rescue_time` is the latest control instant ``t*`` from which some admissible input
+sequence still keeps ``|y| <= y_max`` for the next ``horizon`` seconds, stated on the control
+grid (to ``dt``): ``t* = t_{k*}`` with ``k* + 1`` the first start that cannot be rescued. A
+filter that first changes the legacy input after ``t*`` cannot keep the output in the band.
+
+*Monotonicity.* Let ``v`` be the first recorded instant with ``|y_v| > y_max``. If for ``k < v``
+the recorded step from ``x_k`` to ``x_{k+1}`` is one the plant makes under an admissible input
+(true of a legacy run saturated at ``u_max`` on the filter's model), a rescue from ``x_{k+1}``
+preceded by that input is a rescue from ``x_k`` (``H`` the horizon in periods): it keeps
+``|y_{k+2}| .. |y_{k+1+H}|`` in the band, and ``|y_{k+1}|`` is the recorded output, inside when
+``k + 1 < v``; that covers steps ``1 .. H`` from ``k``. So the starts that can be rescued form a
+prefix ``0 .. k*`` of ``0 .. v - 1`` (``v`` itself is outside the band) and bisection on the
+start index finds ``k*`` in about ``log2 v`` LPs. The premise is checked on the data: the
+input of each recorded step is recovered by least squares through the model
+(``x_{k+1} - free step = Gu u``) and must reproduce the step to rounding and lie in the box.
+Where it does not (a run with inputs beyond ``u_max``, or states that are not from this model)
+the starts are scanned in order up to the first that cannot be rescued.
+
+Early departure warning
+-----------------------
+:func:`departure_warning_time` asks the same question from the current state over the preview:
+it is the smallest ``j dt`` (s from now) for which no admissible input keeps ``|y_i| <= y_max``
+for ``i = 1 .. j``, i.e. the time by which the output leaves the band whatever the input; None
+if some input keeps it in the band as far as the preview reaches. Feasibility is monotone in
+``j`` (a sequence that works for ``j`` works for every shorter horizon), so bisection on ``j``
+finds it exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.optimize import linprog
+
+from prevlane._validation import _describe, positive_float, positive_vector
+from prevlane.errors import ConfigurationError, NonFiniteError, PrevlaneRuntimeError, ShapeError
+from prevlane.mpc import period_samples
+from prevlane.preview import Preview
+from prevlane.signals import as_signal
+from prevlane.sim import ExactStepper
+from prevlane.system import LinearSystem
+
+__all__ = [
+    "FEASIBILITY_TOL",
+    "FeasibilityLP",
+    "departure_warning_time",
+    "latest_rescue_time",
+]
+
+#: HiGHS's primal feasibility tolerance for the LP (units of ``y`` on the output rows, of ``x``
+#: on the dynamics); an output within this of the band (recorded, or the LP's excess) counts as
+#: inside it.
+FEASIBILITY_TOL = 1e-9
+#: A recorded step ``x_k -> x_{k+1}`` is reproduced by the model when the least-squares input
+#: leaves a residual below this, relative to ``1 + |x_{k+1}|``, and lies in the box to this.
+STEP_RTOL = 1e-9
+#: Spacing of the recorded instants must equal ``dt`` to this, relative.
+_TIME_RTOL = 1e-9
+
+
+class FeasibilityLP:
+    """Whether some admissible input keeps the output in the band for ``j`` periods.
+
+    ``system``: the plant (``n`` states, ``m`` inputs, ``l`` disturbances); ``u_max``: the
+    input box, scalar or (m,); ``y_max``: the output bound; ``dt``: the control period (s).
+
+    The LP asks for the least excess ``e >= 0`` such that ``|y_i| <= y_max + e`` for
+    ``i = 1 .. j`` under some admissible input (:meth:`excess`); the band can be kept when it
+    is at most :data:`FEASIBILITY_TOL`. This LP is always feasible, so HiGHS answers it with an
+    optimal point rather than an infeasibility certificate, which it fails to produce for the
+    long chains of dynamics equalities of a plant with integrators. The matrices for ``j``
+    periods are the leading block of the longest built so far (variables per period: ``u_i``
+    then ``x_{i+1}``, and ``e`` last).
+    """
+
+    def __init__(self, system: LinearSystem, u_max: Any, y_max: float, dt: float) -> None:
+        if not isinstance(system, LinearSystem):
+            raise ShapeError(f"system must be a prevlane.LinearSystem, got {type(system).__name__}")
+        self.system = system
+        self.u_max = positive_vector("u_max", u_max, system.n_inputs)
+        self.y_max = positive_float("y_max", y_max)
+        self.stepper = ExactStepper(system, dt)
+        self.dt = self.stepper.dt
+        self._built = 0
+        self._eq = self._ub = None
+        self._width = system.n_inputs + system.n_states
+
+    def _build(self, steps: int) -> None:
+        """The matrices for ``steps`` periods: dynamics ``x_{i+1} - Phi x_i - Gu u_i = drive_i``
+        and the rows ``+-C x_{i+1} - e <= y_max``."""
+        st, system = self.stepper, self.system
+        n, m = system.n_states, system.n_inputs
+        block = sp.hstack([-st.Gu, sp.identity(n)])  # u_i, x_{i+1}
+        previous = sp.hstack([sp.csr_matrix((n, m)), -st.Phi])  # x_i, in the block before
+        self._eq = (
+            sp.kron(sp.identity(steps), block) + sp.kron(sp.eye(steps, k=-1), previous)
+        ).tocsc()
+        row = sp.hstack([sp.csr_matrix((1, m)), system.C])
+        self._ub = sp.kron(sp.identity(steps), sp.vstack([row, -row])).tocsc()
+        self._built = steps
+
+    def excess(self, x0: np.ndarray, d: np.ndarray) -> float:
+        """The least ``e >= 0`` (units of y) such that some admissible input sequence keeps
+        ``|y_i| <= y_max + e``, ``i = 1 .. j``, from ``x0`` (n,) with disturbance samples ``d``
+        (j + 1, l) at the instants (``j >= 1``). Raises
+        :class:`~prevlane.errors.PrevlaneRuntimeError` if HiGHS does not solve the LP."""
+        steps = d.shape[0] - 1
+        if steps > self._built:
+            self._build(steps)
+        st, n = self.stepper, self.system.n_states
+        drive = d[:-1] @ (st.Gd - st.Gs).T + d[1:] @ st.Gs.T
+        drive[0] += st.Phi @ x0
+        cols = steps * self._width
+        A_eq = sp.hstack([self._eq[: steps * n, :cols], sp.csc_matrix((steps * n, 1))])
+        A_ub = sp.hstack([self._ub[: 2 * steps, :cols], -np.ones((2 * steps, 1))])
+        box = np.concatenate([self.u_max, np.full(n, np.inf)])
+        upper = np.append(np.tile(box, steps), np.inf)
+        lower = np.append(np.tile(-box, steps), 0.0)
+        cost = np.zeros(cols + 1)
+        cost[-1] = 1.0
+        result = linprog(
+            cost, A_ub=A_ub, b_ub=np.full(2 * steps, self.y_max), A_eq=A_eq,
+            b_eq=drive.reshape(-1), bounds=np.column_stack([lower, upper]), method="highs",
+            options={"primal_feasibility_tolerance": FEASIBILITY_TOL},
+        )  # fmt: skip
+        if result.status != 0:
+            raise PrevlaneRuntimeError(
+                f"HiGHS did not solve the band-excess LP ({steps} periods of {self.dt:g} s): "
+                f"status {result.status}, {result.message}"
+            )
+        return float(result.x[-1])
+
+    def feasible(self, x0: np.ndarray, d: np.ndarray) -> bool:
+        """True if an admissible input sequence keeps ``|y_i| <= y_max``, ``i = 1 .. j``
+        (:meth:`excess` at most :data:`FEASIBILITY_TOL`)."""
+        return self.excess(x0, d) <= FEASIBILITY_TOL
+
+
+@lru_cache(maxsize=16)
+def _cached_lp(system: LinearSystem, u_max: tuple[float, ...], y_max: float, dt: float):
+    return FeasibilityLP(system, np.array(u_max), y_max, dt)
+
+
+def _feasibility_lp(system: Any, u_max: Any, y_max: Any, dt: Any) -> FeasibilityLP:
+    """A :class:`FeasibilityLP` for these parameters (checked here), shared between calls."""
+    if not isinstance(system, LinearSystem):
+        raise ShapeError(f"system must be a prevlane.LinearSystem, got {type(system).__name__}")
+    bound = tuple(positive_vector("u_max", u_max, system.n_inputs).tolist())
+    return _cached_lp(system, bound, positive_float("y_max", y_max), positive_float("dt", dt))
+
+
+def _states(x: Any, n: int, count: int) -> np.ndarray:
+    try:
+        states = np.array(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"x must be a numeric array of states, got {_describe(x)}") from exc
+    if states.ndim != 2 or states.shape[1] != n or states.shape[0] not in (count, count + 1):
+        raise ShapeError(
+            f"x must have shape ({count}, {n}) or ({count + 1}, {n}) (the states at the {count} "
+            f"times t, optionally with the state after the last step), got {states.shape}"
+        )
+    if not np.all(np.isfinite(states)):
+        raise NonFiniteError("x must be finite; the recorded states contain NaN or infinity")
+    return states
+
+
+def _times(t: Any, dt: float) -> np.ndarray:
+    try:
+        times = np.array(t, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"t must be a numeric array of times (s), got {_describe(t)}") from exc
+    if times.ndim != 1 or times.size < 2:
+        raise ShapeError(f"t must be a 1-D array of at least 2 times (s), got shape {times.shape}")
+    if not np.all(np.isfinite(times)):
+        raise NonFiniteError("t must be finite; the recorded times contain NaN or infinity")
+    steps = np.diff(times)
+    if np.max(np.abs(steps - dt)) > _TIME_RTOL * dt:
+        k = int(np.argmax(np.abs(steps - dt)))
+        raise ConfigurationError(
+            f"t must be spaced by dt = {dt:g} s (the control period), got t[{k + 1}] - t[{k}] "
+            f"= {steps[k]:g} s"
+        )
+    return times
+
+
+def _admissible_steps(lp: FeasibilityLP, x: np.ndarray, d: np.ndarray, count: int) -> bool:
+    """Whether each recorded step ``x_k -> x_{k+1}``, ``k < count``, is made by the model under
+    an input in the box (recovered by least squares, see the module docstring)."""
+    st = lp.stepper
+    free = x[:count] @ st.Phi.T + d[:count] @ (st.Gd - st.Gs).T + d[1 : count + 1] @ st.Gs.T
+    change = x[1 : count + 1] - free
+    u, *_ = np.linalg.lstsq(st.Gu, change.T, rcond=None)
+    residual = np.abs(change - (st.Gu @ u).T).max(axis=1)
+    scale = 1.0 + np.abs(x[1 : count + 1]).max(axis=1)
+    inside = np.all(np.abs(u.T) <= lp.u_max * (1.0 + STEP_RTOL), axis=1)
+    return bool(np.all(residual <= STEP_RTOL * scale) and np.all(inside))
+
+
+def latest_rescue_time(
+    system: LinearSystem,
+    x: Any,
+    t: Any,
+    disturbance: Any,
+    u_max: Any,
+    y_max: float,
+    dt: float,
+    horizon: float,
+) -> float | None:
+    """The latest rescue time ``t*`` (s) of a recorded run (see the module docstring).
+
+    Parameters
+    ----------
+    system : the plant the run was recorded on.
+    x : the states (K, n) at the times ``t``, or (K + 1, n) with the state after the last step
+        (a :class:`prevlane.sim.Trajectory`'s ``x``).
+    t : the control instants (K,) (s), spaced by ``dt``.
+    disturbance : the disturbance ``d(t)``: a :class:`prevlane.signals.Signal`, a callable or
+        ``(times, values)`` samples; sampled at ``t_0 + i dt``, also past the run's end.
+    u_max : the input box, scalar or (m,), > 0.
+    y_max : the output bound, > 0.
+    dt : the control period (s), > 0.
+    horizon : how long (s) a rescue must keep ``|y| <= y_max``; ``ceil(horizon / dt)``
+        periods, at least one.
+
+    Returns None when the recorded output never leaves the band (``|y| <= y_max`` at every
+    instant ``t``, to :data:`FEASIBILITY_TOL`), NaN when it leaves it and not even the first
+    state can be rescued, else ``t*``: the latest instant before the first start that cannot
+    be rescued.
+    """
+    lp = _feasibility_lp(system, u_max, y_max, dt)
+    dt = lp.dt
+    horizon = positive_float("horizon", horizon)
+    times = _times(t, dt)
+    count = times.size
+    states = _states(x, system.n_states, count)
+    signal = as_signal(disturbance)
+    steps = max(1, math.ceil(horizon / dt - _TIME_RTOL))
+    y = states[:count] @ system.C[0]
+    outside = np.flatnonzero(np.abs(y) > lp.y_max + FEASIBILITY_TOL)
+    if outside.size == 0:
+        return None
+    first = int(outside[0])
+    grid = times[0] + dt * np.arange(count + steps + 1)
+    d = np.asarray(signal.sample(grid), dtype=float).reshape(grid.size, -1)
+    if d.shape[1] != system.n_disturbances:
+        raise ShapeError(
+            f"disturbance must give {system.n_disturbances} value(s) per time to match Bd, got "
+            f"{d.shape[1]}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise NonFiniteError("disturbance must be finite; it returned NaN or infinity")
+
+    def rescued(k: int) -> bool:
+        return lp.feasible(states[k], d[k : k + steps + 1])
+
+    if first > 0 and _admissible_steps(lp, states, d, first):
+        if not rescued(0):
+            return math.nan
+        good, bad = 0, first  # rescued(good), not rescued(bad)
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            if rescued(mid):
+                good = mid
+            else:
+                bad = mid
+        return float(times[good])
+    for k in range(first):
+        if not rescued(k):
+            return math.nan if k == 0 else float(times[k - 1])
+    return math.nan if first == 0 else float(times[first - 1])
+
+
+def departure_warning_time(
+    system: LinearSystem, x: Any, preview: Preview, u_max: Any, y_max: float, dt: float
+) -> float | None:
+    """The earliest time (s from now, a multiple of ``dt``) by which the output leaves
+    ``|y| <= y_max`` whatever admissible input is applied, from state ``x`` (n,) with the
+    ``preview``; 0 if it is outside now (by more than :data:`FEASIBILITY_TOL`); None if some
+    input sequence keeps it inside at every instant the preview reaches
+    (``floor(preview.horizon / dt)`` periods). See the module docstring."""
+    lp = _feasibility_lp(system, u_max, y_max, dt)
+    if not isinstance(preview, Preview):
+        raise ConfigurationError(
+            f"preview must be a prevlane.Preview, got {type(preview).__name__}"
+        )
+    if preview.n_disturbances != system.n_disturbances:
+        raise ShapeError(
+            f"preview must carry {system.n_disturbances} disturbance(s) per sample to match Bd, "
+            f"got {preview.n_disturbances}"
+        )
+    try:
+        state = np.array(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"x must be a numeric state vector, got {_describe(x)}") from exc
+    if state.shape != (system.n_states,):
+        raise ShapeError(f"x must have shape ({system.n_states},), got {state.shape}")
+    if not np.all(np.isfinite(state)):
+        raise NonFiniteError(f"x must be finite, got {state.tolist()}")
+    steps = math.floor(preview.horizon / lp.dt * (1.0 + _TIME_RTOL))
+    if steps < 1:
+        raise ConfigurationError(
+            f"preview horizon ({preview.horizon:g} s) must reach at least one period dt "
+            f"({lp.dt:g} s)"
+        )
+    if abs(system.output(state)) > lp.y_max + FEASIBILITY_TOL:
+        return 0.0
+    d = period_samples(preview, lp.dt, steps + 1)
+    if lp.feasible(state, d):
+        return None
+    good, bad = 0, steps  # kept inside for `good` periods, not for `bad`
+    while bad - good > 1:
+        mid = (good + bad) // 2
+        if lp.feasible(state, d[: mid + 1]):
+            good = mid
+        else:
+            bad = mid
+    return bad * lp.dt

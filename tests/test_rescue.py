@@ -1,0 +1,317 @@
+"""The latest rescue time and the early departure warning (:mod:`prevlane.rescue`) against
+brute-force scans, the filters' first interventions and the roads they are meant for.
+
+The brute force builds its own LP in this file (the output as free response plus a Toeplitz
+matrix of impulse responses, both simulated with :class:`prevlane.sim.ExactStepper`, and the
+least band excess over the inputs) and scans every start, without assuming monotonicity.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+from scipy.optimize import linprog
+
+from prevlane import ConfigurationError, NonFiniteError, Preview, PreviewGrid, ShapeError
+from prevlane.mpc import MpcSafetyFilter
+from prevlane.rescue import (
+    FEASIBILITY_TOL,
+    FeasibilityLP,
+    _admissible_steps,
+    departure_warning_time,
+    latest_rescue_time,
+)
+from prevlane.schedule import PreviewSchedule
+from prevlane.sim import ExactStepper
+
+Y_MAX = 0.6
+DT = 0.01
+#: The sampled Prev-CBF keeps |y| <= y_max at the instants to the tolerance of its condition
+#: (the one tests/experiments/test_reliability.py uses).
+PREV_AT_INSTANTS_TOL = 1e-9
+#: A curve of radius 80 m reached after 10 m: the soft LQR leaves the band at about 2.2 s.
+SHORT_ROAD = {"radius": 80.0, "angle": 1.0, "transition_length": 30.0, "lead_in": 10.0,
+              "lead_out": 20.0}  # fmt: skip
+#: kappa = 0.05 1/m at 25 m/s: 31 m/s^2, far beyond what u_max = 0.1 rad can hold.
+SHARP_ROAD = {"radius": 20.0, "angle": 1.5, "transition_length": 20.0, "lead_in": 50.0,
+              "lead_out": 30.0}  # fmt: skip
+
+
+def _short_experiment() -> LaneKeepingExperiment:
+    return LaneKeepingExperiment(road="arc", road_params=SHORT_ROAD, duration=4.0)
+
+
+def _sharp_experiment() -> LaneKeepingExperiment:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # beyond the input bound: the point of this road
+        return LaneKeepingExperiment(road="arc", road_params=SHARP_ROAD, v0=25.0,
+                                     u_max_values=(0.1,), duration=4.0)  # fmt: skip
+
+
+def _legacy_alone(exp: LaneKeepingExperiment, u_max: float):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return exp.run_trajectory("none", u_max)
+
+
+class BruteForce:
+    """The least excess ``max_i |y_i| - y_max`` over admissible inputs held for one period
+    each, ``i = 1 .. steps``: an LP over the inputs with the outputs simulated here."""
+
+    def __init__(self, system, u_max: float, steps: int) -> None:
+        self.stepper = ExactStepper(system, DT)
+        self.u_max, self.steps = u_max, steps
+        zero = np.zeros((steps + 1, system.n_disturbances))
+        pulse = self._outputs(np.zeros(system.n_states), np.r_[1.0, np.zeros(steps - 1)], zero)
+        self.toeplitz = np.zeros((steps, steps))
+        for i in range(steps):
+            self.toeplitz[i:, i] = pulse[1 : steps + 1 - i]
+
+    def _outputs(self, x, inputs, d):
+        ys = []
+        for i, u in enumerate(inputs):
+            x = self.stepper.step(x, np.array([u]), d[i], d[i + 1])
+            ys.append(float(x[0]))
+        return np.r_[0.0, ys]
+
+    def excess(self, x0, d, steps: int | None = None) -> float:
+        steps = self.steps if steps is None else steps
+        free = self._outputs(np.asarray(x0, float), np.zeros(steps), d)[1:]
+        G = self.toeplitz[:steps, :steps]
+        ones = np.ones((steps, 1))
+        A = np.vstack([np.hstack([G, -ones]), np.hstack([-G, -ones])])
+        b = np.r_[Y_MAX - free, Y_MAX + free]
+        cost = np.r_[np.zeros(steps), 1.0]
+        bounds = [(-self.u_max, self.u_max)] * steps + [(None, None)]
+        res = linprog(cost, A_ub=A, b_ub=b, bounds=bounds, method="highs")
+        assert res.status == 0, res.message
+        return float(res.x[-1])
+
+
+def _brute_force_rescue_time(exp, traj, u_max: float, horizon: float) -> float:
+    """Scan every start from the first: t* is the instant before the first start from which
+    the best admissible sequence leaves the band within ``horizon``."""
+    steps = round(horizon / DT)
+    brute = BruteForce(exp.system, u_max, steps)
+    d = exp.disturbance.sample(traj.t[0] + DT * np.arange(traj.n_steps + steps + 1))
+    for k in range(traj.n_steps):
+        outside = abs(traj.y[k]) > Y_MAX + FEASIBILITY_TOL
+        if outside or brute.excess(traj.x[k], d[k : k + steps + 1]) > FEASIBILITY_TOL:
+            return math.nan if k == 0 else float(traj.t[k - 1])
+    raise AssertionError("the run never leaves the band")
+
+
+def _first(t, mask):
+    hits = np.flatnonzero(mask)
+    return float(t[hits[0]]) if hits.size else None
+
+
+# -- latest rescue time ---------------------------------------------------------------------------
+
+
+def test_latest_rescue_time_against_a_brute_force_scan_of_the_switching_instant():
+    exp = _short_experiment()
+    traj = _legacy_alone(exp, 0.1)  # the LQR saturated at u_max: admissible steps, bisection
+    assert _admissible_steps(FeasibilityLP(exp.system, 0.1, Y_MAX, DT), traj.x,
+                             exp.disturbance.sample(DT * np.arange(traj.n_steps + 1)),
+                             traj.n_steps)  # fmt: skip
+    t_star = latest_rescue_time(exp.system, traj.x, traj.t, exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    departure = _first(traj.t, np.abs(traj.y) > Y_MAX)
+    assert t_star == _brute_force_rescue_time(exp, traj, 0.1, 1.0)
+    assert 0.0 < t_star < departure
+
+
+def test_the_scan_where_the_recorded_inputs_exceed_the_bound():
+    """The unsaturated LQR steers beyond u_max = 0.05 before it leaves the band, so the
+    rescue from a later state need not extend to an earlier one: no bisection."""
+    exp = _short_experiment()
+    traj = exp.reference
+    assert np.abs(traj.u_legacy[: np.flatnonzero(np.abs(traj.y) > Y_MAX)[0]]).max() > 0.05
+    d = exp.disturbance.sample(DT * np.arange(traj.n_steps + 1))
+    assert not _admissible_steps(FeasibilityLP(exp.system, 0.05, Y_MAX, DT), traj.x, d,
+                                 traj.n_steps)  # fmt: skip
+    t_star = latest_rescue_time(exp.system, traj.x, traj.t, exp.disturbance, 0.05, Y_MAX, DT,
+                                1.0)  # fmt: skip
+    assert t_star == _brute_force_rescue_time(exp, traj, 0.05, 1.0)
+
+
+def test_the_filters_first_intervene_no_later_than_the_latest_rescue_time():
+    """Before its first intervention a filter's run is the legacy run; intervening after t*
+    would leave it where no input keeps the car inside."""
+    exp = _short_experiment()
+    u_max = 0.18
+    legacy = _legacy_alone(exp, u_max)
+    t_star = latest_rescue_time(exp.system, legacy.x, legacy.t, exp.disturbance, u_max, Y_MAX,
+                                DT, exp.preview_horizon)  # fmt: skip
+    prev = exp.run_trajectory("prev", u_max)
+    assert np.abs(prev.y).max() <= Y_MAX + PREV_AT_INSTANTS_TOL
+    assert _first(prev.t, prev.intervened) <= t_star
+    cfg = exp.config()
+    stepper = ExactStepper(exp.system, DT)
+    schedule = PreviewSchedule(exp.disturbance, cfg.grid, 0.0, DT, cfg.n_steps)
+    mpc = MpcSafetyFilter(exp.system, Y_MAX, u_max, DT)
+    x = np.zeros(4)
+    for k in range(cfg.n_steps):
+        preview = schedule.preview(k)
+        res = mpc.step(x, preview, exp.legacy(schedule.step_times[k], x, preview))
+        assert res.feasible
+        if res.intervened:
+            assert schedule.step_times[k] <= t_star
+            break
+        x = stepper.step(x, res.u, schedule.at_steps[k], schedule.at_steps[k + 1])
+    else:
+        raise AssertionError("the MPC filter never intervened")
+
+
+def test_a_run_that_stays_inside_has_no_rescue_time_and_one_lost_at_once_has_nan():
+    exp = LaneKeepingExperiment(road="straight", duration=2.0)
+    traj = exp.run_trajectory("none", 0.1)
+    args = (exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    assert latest_rescue_time(exp.system, traj.x, traj.t, *args) is None
+    lost = np.tile([0.7, 3.0, 0.2, 0.0], (traj.n_steps, 1))  # outside and flying out
+    assert math.isnan(latest_rescue_time(exp.system, lost, traj.t, *args))
+
+
+# -- early departure warning ----------------------------------------------------------------------
+
+
+def test_warning_fires_a_second_before_the_legacy_run_leaves_a_curve_too_sharp_to_follow():
+    exp = _sharp_experiment()
+    assert exp.steering_demand > 0.1  # the road needs more than the actuator has
+    legacy = _legacy_alone(exp, 0.1)
+    departure = _first(legacy.t, np.abs(legacy.y) > Y_MAX)
+    prev = exp.run_trajectory("prev", 0.1)  # the Prev-CBF cannot keep it inside either
+    prev_departure = _first(prev.t, np.abs(prev.y) > Y_MAX)
+    assert departure is not None and prev_departure is not None
+    cfg = exp.config()
+    schedule = PreviewSchedule(exp.disturbance, cfg.grid, 0.0, DT, cfg.n_steps)
+    first_legacy = first_prev = None
+    for k in range(0, round(departure / DT), 5):  # every 50 ms: a later first warning at worst
+        preview = schedule.preview(k)
+        if first_legacy is None:
+            w = departure_warning_time(exp.system, legacy.x[k], preview, 0.1, Y_MAX, DT)
+            first_legacy = None if w is None else legacy.t[k]
+        if first_prev is None:
+            w = departure_warning_time(exp.system, prev.x[k], preview, 0.1, Y_MAX, DT)
+            if w is not None:
+                first_prev = prev.t[k]
+                assert prev_departure <= prev.t[k] + w + 1e-9  # "by then, whatever the input"
+        if first_legacy is not None and first_prev is not None:
+            break
+    assert first_legacy is not None and departure - first_legacy >= 1.0
+    assert first_prev is not None and prev_departure - first_prev >= 1.0
+
+
+def _warnings_along_prev(u_max: float, every: int) -> list[float]:
+    exp = LaneKeepingExperiment()
+    traj = exp.run_trajectory("prev", u_max)
+    assert np.abs(traj.y).max() <= Y_MAX + PREV_AT_INSTANTS_TOL
+    cfg = exp.config()
+    schedule = PreviewSchedule(exp.disturbance, cfg.grid, 0.0, DT, cfg.n_steps)
+    fired = []
+    for k in range(0, traj.n_steps, every):
+        w = departure_warning_time(exp.system, traj.x[k], schedule.preview(k), u_max, Y_MAX, DT)
+        if w is not None:
+            fired.append(float(traj.t[k]))
+    return fired
+
+
+@pytest.mark.parametrize("u_max", [0.18, 0.5])
+def test_warning_never_fires_on_the_default_road(u_max):
+    assert _warnings_along_prev(u_max, every=25) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("u_max", [0.18, 0.5])
+def test_warning_never_fires_on_the_default_road_at_any_step(u_max):
+    assert _warnings_along_prev(u_max, every=1) == []
+
+
+def test_warning_time_is_the_first_horizon_no_input_can_hold():
+    """Bisection on the horizon against the brute-force LP at the answer and one period
+    before it, at states along the legacy run on the sharp road."""
+    exp = _sharp_experiment()
+    legacy = _legacy_alone(exp, 0.1)
+    cfg = exp.config()
+    schedule = PreviewSchedule(exp.disturbance, cfg.grid, 0.0, DT, cfg.n_steps)
+    steps = round(cfg.preview_horizon / DT)
+    brute = BruteForce(exp.system, 0.1, steps)
+    checked = 0
+    for k in (0, 20, 80, 150):
+        preview = schedule.preview(k)
+        w = departure_warning_time(exp.system, legacy.x[k], preview, 0.1, Y_MAX, DT)
+        d = exp.disturbance.sample(DT * (k + np.arange(steps + 1)))
+        if w is None:
+            assert brute.excess(legacy.x[k], d) <= FEASIBILITY_TOL
+            continue
+        j = round(w / DT)
+        assert w == pytest.approx(j * DT, abs=1e-12) and 1 <= j <= steps
+        assert brute.excess(legacy.x[k], d, j) > FEASIBILITY_TOL
+        if j > 1:
+            assert brute.excess(legacy.x[k], d, j - 1) <= FEASIBILITY_TOL
+        checked += 1
+    assert checked >= 3
+
+
+def test_warning_is_zero_outside_the_band():
+    exp = _short_experiment()
+    grid = PreviewGrid.uniform(1.0, DT)
+    preview = Preview(grid, np.zeros(grid.n_samples))
+    x = np.array([0.61, 0.0, 0.0, 0.0])
+    assert departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT) == 0.0
+
+
+# -- bad input ------------------------------------------------------------------------------------
+
+
+def _one_line(info, name):
+    message = str(info.value)
+    assert message.startswith(name) and "\n" not in message, message
+
+
+def test_rescue_time_bad_inputs_name_the_parameter():
+    exp = _short_experiment()
+    traj = _legacy_alone(exp, 0.1)
+    good = {"system": exp.system, "x": traj.x, "t": traj.t, "disturbance": exp.disturbance,
+            "u_max": 0.1, "y_max": Y_MAX, "dt": DT, "horizon": 1.0}  # fmt: skip
+    cases = [
+        ("system", "lane", ShapeError),
+        ("x", traj.x[:, :3], ShapeError),
+        ("x", np.full_like(traj.x, np.nan), NonFiniteError),
+        ("t", traj.t * 2.0, ConfigurationError),
+        ("t", [0.0], ShapeError),
+        ("u_max", -0.1, ConfigurationError),
+        ("y_max", "0.6", ConfigurationError),
+        ("dt", 0.0, ConfigurationError),
+        ("horizon", float("inf"), NonFiniteError),
+        ("horizon", False, ConfigurationError),
+        ("disturbance", 3.0, ConfigurationError),
+    ]
+    for name, value, error in cases:
+        with pytest.raises(error) as info:
+            latest_rescue_time(**{**good, name: value})
+        _one_line(info, name)
+
+
+def test_warning_bad_inputs_name_the_parameter():
+    exp = _short_experiment()
+    grid = PreviewGrid.uniform(1.0, DT)
+    preview = Preview(grid, np.zeros(grid.n_samples))
+    good = {"system": exp.system, "x": np.zeros(4), "preview": preview, "u_max": 0.1,
+            "y_max": Y_MAX, "dt": DT}  # fmt: skip
+    cases = [
+        ("x", np.zeros(3), ShapeError),
+        ("x", [np.nan] * 4, NonFiniteError),
+        ("preview", np.zeros(101), ConfigurationError),
+        ("u_max", np.int64(0), ConfigurationError),
+        ("dt", np.float32(-0.01), ConfigurationError),
+    ]
+    for name, value, error in cases:
+        with pytest.raises(error) as info:
+            departure_warning_time(**{**good, name: value})
+        _one_line(info, name)
+    assert departure_warning_time(**{**good, "u_max": np.float32(0.1), "dt": np.int64(1)}) is None
