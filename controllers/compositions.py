@@ -11,6 +11,9 @@ name          composition
               being held over the period and holds the car at the lane edge without chattering
 ``prev-ct``   LQR + the continuous-time Prev-CBF (:class:`prevlane.PreviewCBF`), the
               straightforward formulation; kept to show that it chatters in a sampled loop
+``mpc``       LQR + the MPC predictive safety filter (:class:`prevlane.mpc.MpcSafetyFilter`,
+              period = the control period): the reference for how late and how little a filter
+              can act
 ============  ==============================================================================
 
 The filters come from :func:`prevlane.factory.make_filter`, so a composition takes any plant: the
@@ -39,6 +42,7 @@ from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.factory import UnknownFilterError, check_filter_name, make_filter
 from prevlane.filter import SafetyFilter
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants.bicycle import BicycleParams, lateral_system
 from prevlane.sim import LegacyController, SimulationConfig, Trajectory, simulate
 from prevlane.system import LinearSystem
@@ -58,6 +62,7 @@ COMPOSITIONS: Mapping[str, str] = MappingProxyType(
         "standard": "LQR + standard CBF (Ames et al.)",
         "prev": "LQR + Prev-CBF (sampled-data)",
         "prev-ct": "LQR + Prev-CBF (continuous-time)",
+        "mpc": "LQR + MPC safety filter",
     }
 )
 
@@ -83,7 +88,7 @@ class Composition:
     name: str
     system: LinearSystem
     legacy: LegacyController
-    safety_filter: SafetyFilter | None
+    safety_filter: SafetyFilter | MpcSafetyFilter | None
     u_max: float
     a_max: float | None = None
 
@@ -140,7 +145,7 @@ def make_composition(
     legacy : the legacy controller; default :class:`~controllers.lqr.LaneKeepingLQR` with
         ``weights`` (default :class:`~controllers.lqr.LqrWeights`).
     alpha : class-K gain or function of the barrier condition.
-    period : control period (s); required by ``prev``.
+    period : control period (s); required by ``prev`` and ``mpc``.
     f0_max, a_max : for ``standard``, exactly one: ``F0_max`` (N, lane keeping only), giving
         ``a_max = (Cf u_max - F0_max) / M``, or ``a_max`` (units of y / s^2) directly.
         ``a_max <= 0`` gives a composition with :attr:`Composition.feasible` False (its filter

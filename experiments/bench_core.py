@@ -17,7 +17,12 @@ to one thread (``threadpoolctl``); the first ``warmup`` cases are run but not ti
 (c) ``prevlane`` standard CBF step (``SafetyFilter(StandardCBF(...), solver="exact").step``);
 (d) OSQP ``update`` + ``solve`` of the same one-input QP alone (set up once, polishing off);
 (e) (a) with the braking prediction in pure Python (``BrakingPlan._predict_python``, the
-    reference of the compiled kernel ``prevlane._kernel``), to show what the kernel buys.
+    reference of the compiled kernel ``prevlane._kernel``), to show what the kernel buys;
+(f) the MPC predictive safety filter step (:class:`prevlane.mpc.MpcSafetyFilter` at the control
+    period ``DT``, its default plan and terminal set) on the first :data:`MPC_STEPS` timed cases
+    of (a) (same states, previews and legacy inputs; after the same warm-up), with the ratio of
+    its median to (a)'s median on those cases. Its OSQP warm start carries over between the
+    unrelated cases, as it would not in a closed loop.
 
 The standard CBF needs ``a_max = (Cf u_max - F0_max) / M``. Here ``F0_max = M v0^2 / R_min`` with
 ``R_min = 100 m`` is the road term of ``F0`` alone at the sharpest curve of the benchmark: a
@@ -55,6 +60,8 @@ HORIZON = DEFAULT_PREVIEW_HORIZON
 DT = DEFAULT_DT
 R_MIN, R_MAX = 100.0, 400.0
 WARMUP = 50
+#: Most cases the MPC filter (f) is timed on: its step is a QP solve, a hundred times (a)'s.
+MPC_STEPS = 300
 
 #: Targets printed with PASS/FAIL.
 TARGET_MEDIAN_US = 25.0
@@ -140,7 +147,7 @@ def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
 def run_core_benchmark(
     steps: int = 2000, seed: int = 0, u_max: float = U_MAX, gamma: float = GAMMA
 ) -> dict[str, Any]:
-    """Time (a)-(e) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
+    """Time (a)-(f) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
     check_counts(steps=steps)
     with single_threaded_blas():
         result = _run_core_benchmark(steps, seed, u_max, gamma)
@@ -154,6 +161,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     import scipy.sparse as sp
 
     from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
+    from prevlane.mpc import MpcSafetyFilter
     from prevlane.plants import bicycle
     from prevlane.prediction import KERNEL_DESCRIPTION
 
@@ -233,6 +241,13 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
 
     res_d, ns_d = _time_calls(osqp_solve, total, warmup)
 
+    # (f) the MPC safety filter on the first timed cases of (a).
+    mpc_filter = MpcSafetyFilter(system, params.y_max, u_max, period=DT)
+    mpc_steps = min(steps, MPC_STEPS)
+    res_f, ns_f = _time_calls(
+        lambda i: mpc_filter.step(xs[i], previews[i], ks[i]), warmup + mpc_steps, warmup
+    )
+
     # Agreement of (a) and (b), over the timed cases.
     timed = range(warmup, total)
     du = [abs(float(np.ravel(res_a[i].u)[0]) - res_b[i].u) for i in timed]
@@ -256,6 +271,8 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     c_med, c_p99 = _stats(ns_c)
     d_med, d_p99 = _stats(ns_d)
     e_med, e_p99 = _stats(ns_e)
+    f_med, f_p99 = _stats(ns_f)
+    a_med_same, _ = _stats(ns_a[:mpc_steps])  # (a) on the cases of (f)
     du_python = [abs(float(res_a[i].u[0]) - float(res_e[i].u[0])) for i in timed]
     return {
         "prevcbf_us_median": a_med,
@@ -269,6 +286,13 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         "prevcbf_python_us_median": e_med,
         "prevcbf_python_us_p99": e_p99,
         "max_abs_du_compiled_vs_python": float(max(du_python)),
+        "mpc_us_median": f_med,
+        "mpc_us_p99": f_p99,
+        "mpc_steps": mpc_steps,
+        "mpc_horizon_steps": mpc_filter.horizon_steps,
+        "mpc_vs_prevcbf_median_ratio": f_med / a_med_same,
+        "mpc_intervened_fraction": float(np.mean([r.intervened for r in res_f[warmup:]])),
+        "mpc_infeasible_fraction": float(np.mean([not r.feasible for r in res_f[warmup:]])),
         "kernel": KERNEL_DESCRIPTION,
         "speedup_vs_straightforward": b_med / a_med,
         "max_abs_du_vs_straightforward": float(max(du)),
@@ -347,6 +371,7 @@ def format_report(result: dict[str, Any]) -> str:
         ("standard CBF step (prevlane)", "standard"),
         ("OSQP update+solve (1-D QP)", "osqp"),
         ("Prev-CBF step, pure-Python predict", "prevcbf_python"),
+        ("MPC safety filter step (OSQP)", "mpc"),
     ):
         lines.append(
             f"{label:<34}{result[key + '_us_median']:>12.1f}{result[key + '_us_p99']:>12.1f}"
@@ -361,6 +386,11 @@ def format_report(result: dict[str, Any]) -> str:
         f"infeasible in {100 * result['prevcbf_infeasible_fraction']:.1f} %; standard CBF "
         f"(a_max = {result['standard_a_max']:.3f} m/s^2 from F0_max = {result['F0_max']:.0f} N) "
         f"intervened in {100 * result['standard_intervened_fraction']:.0f} %",
+        f"MPC safety filter (N = {result['mpc_horizon_steps']} periods) on the first "
+        f"{result['mpc_steps']} cases: median {result['mpc_vs_prevcbf_median_ratio']:.0f}x the "
+        f"Prev-CBF's on the same cases; intervened in "
+        f"{100 * result['mpc_intervened_fraction']:.0f} %, infeasible in "
+        f"{100 * result['mpc_infeasible_fraction']:.1f} %",
     ]
     return report(lines, target_checks(result))
 
@@ -378,7 +408,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``core`` under ``prevlane bench``."""
     parser = subparsers.add_parser(
         "core",
-        help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP)",
+        help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP, MPC)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     parser.add_argument("--steps", type=int, default=2000, help="timed steps")

@@ -5,7 +5,9 @@ of :mod:`prevlane.plants.bicycle`, starting on the centre line (``x0 = 0``). The
 disturbance is the desired yaw rate ``d(t) = r_d(t) = v0 * kappa(v0 t)`` (rad/s); the preview
 covers ``[t, t + T_p]``, i.e. the road from ``s_ego`` to ``s_ego + v0 T_p``. For each input bound
 ``u_max`` and each composition (:mod:`controllers.compositions`: ``none``, ``standard``,
-``prev``, ``prev-ct``) one run gives one record: the metrics of docs/metrics.md plus the parameters.
+``prev``, ``prev-ct``, ``mpc``) one run gives one record: the metrics of docs/metrics.md plus the
+parameters, and the latest rescue time ``t*`` of the LQR alone at that bound with each filter's
+margin before it (:meth:`LaneKeepingExperiment.run_one`).
 
 Defaults (ours; the paper gives no road, speed or weights)
 ----------------------------------------------------------
@@ -45,6 +47,7 @@ more than ``u_max``, no controller can follow it within the bound: running the e
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -67,6 +70,7 @@ from prevlane.roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS, d
 from prevlane.roads.generators import takes_seed
 from prevlane.roads.preview import RoadCurvatureSignal
 
+from prevlane import rescue
 from prevlane._validation import (
     bounds,
     finite_float,
@@ -100,7 +104,7 @@ __all__ = [
 ]
 
 #: Every composition name (:data:`controllers.compositions.COMPOSITIONS`).
-FILTERS = ("none", "standard", "prev", "prev-ct")
+FILTERS = ("none", "standard", "prev", "prev-ct", "mpc")
 #: The compositions run by default (the paper's three).
 DEFAULT_FILTERS = ("none", "standard", "prev")
 #: The input bounds (rad) of the paper's Fig. 3.
@@ -444,20 +448,46 @@ class LaneKeepingExperiment:
         Every record has the same keys. ``feasible``: the filter met its condition at every step
         (None for ``none``, which has no filter); ``reason``: why not, when the run was not
         simulated (``"a_max <= 0"``: the standard CBF has no authority at this ``u_max``; then
-        the metrics are None). Warns (:class:`BeyondInputBoundWarning`) if the road needs more
-        steering than ``u_max``.
+        the metrics are None). ``latest_rescue_time``: :meth:`latest_rescue_time` at ``u_max``
+        (s), the same on every record of that bound; ``rescue_margin``: ``latest_rescue_time -
+        first_intervention_time`` (s; >= 0 when the filter intervened no later than the last
+        instant a rescue was possible), None where either is None. Warns
+        (:class:`BeyondInputBoundWarning`) if the road needs more steering than ``u_max``.
         """
         name = check_composition_name(name)
         u_max = positive_float("u_max", u_max)
         self._warn_beyond_input_bound((u_max,))
         return self._run_one(name, u_max)
 
+    def latest_rescue_time(self, u_max: float) -> float | None:
+        """The latest rescue time ``t*`` (s) of the LQR alone saturated at ``u_max`` (rad): the
+        latest instant of the ``none`` run from which some input ``|u| <= u_max`` still keeps
+        ``|y| <= y_max`` over the preview horizon (:func:`prevlane.rescue.latest_rescue_time`).
+        None when that run never leaves the band, or when not even its start can be rescued
+        (then its ``departure_time`` is not None). Computed once per ``u_max``."""
+        u_max = positive_float("u_max", u_max)
+        if u_max not in self._rescue_times:
+            traj = self.run_trajectory("none", u_max)
+            t_star = rescue.latest_rescue_time(
+                self.system, traj.x, traj.t, self.disturbance, u_max, self.params.y_max,
+                self.dt, self.preview_horizon,
+            )  # fmt: skip
+            self._rescue_times[u_max] = None if t_star is None or math.isnan(t_star) else t_star
+        return self._rescue_times[u_max]
+
+    @cached_property
+    def _rescue_times(self) -> dict[float, float | None]:
+        """:meth:`latest_rescue_time` by ``u_max`` (filled as the runs need it)."""
+        return {}
+
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)
+        t_star = self.latest_rescue_time(u_max)
         if name == "standard" and record["a_max"] <= 0.0:
             record.update(
                 feasible=False, reason="a_max <= 0", **empty_metrics(), departure_time=None
             )
+            record.update(latest_rescue_time=t_star, rescue_margin=None)
             return record, None
         traj = self.run_trajectory(name, u_max)
         y_max = self.params.y_max
@@ -465,6 +495,9 @@ class LaneKeepingExperiment:
         feasible = None if name == "none" else metrics["infeasible_steps"] == 0
         record.update(feasible=feasible, reason=None, **metrics)
         record["departure_time"] = first_time(traj.t, np.abs(traj.y) > y_max + DEPARTURE_TOL)
+        first = metrics["first_intervention_time"]
+        record["latest_rescue_time"] = t_star
+        record["rescue_margin"] = None if t_star is None or first is None else t_star - first
         return record, traj
 
     def pairs(self) -> list[tuple[float, str]]:

@@ -59,7 +59,7 @@ LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
         "filter",
         "filter",
         "none = LQR alone (saturated at u_max), standard = standard CBF, prev = sampled-data "
-        "Prev-CBF, prev-ct = continuous-time Prev-CBF",
+        "Prev-CBF, prev-ct = continuous-time Prev-CBF, mpc = MPC safety filter",
     ),
     ("u_max", "u_max (rad)", "steering bound"),
     (
@@ -72,6 +72,19 @@ LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
     ("max_abs_y", "max|y| (m)"),
     ("departure_time", "leaves (s)", f"first time |y| > y_max + {DEPARTURE_TOL:g} m; - never"),
     _FIRST,
+    (
+        "latest_rescue_time",
+        "t* (s)",
+        "latest rescue time: the last instant of the LQR-alone run (none) from which some "
+        "|u| <= u_max still keeps |y| <= y_max over the preview horizon; - if it stays inside "
+        "(or cannot be rescued even at the start)",
+    ),
+    (
+        "rescue_margin",
+        "margin (s)",
+        "t* - first interv.: how long before the last possible rescue the filter acted (< 0: "
+        "later than t*); - if either is -",
+    ),
     _l1("rad s"),
     _STOP,
     _INFEASIBLE,

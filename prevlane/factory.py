@@ -8,6 +8,8 @@ name          filter
 ``prev``      :class:`prevlane.SampledPreviewCBF` with ``period`` = the control period: the default
               Prev-CBF; it accounts for the input being held over the period
 ``prev-ct``   :class:`prevlane.PreviewCBF`, the continuous-time Prev-CBF (chatters when sampled)
+``mpc``       :class:`prevlane.mpc.MpcSafetyFilter` with ``period`` = the control period: the MPC
+              predictive safety filter, the reference for how late and how little a filter can act
 ============  ======================================================================================
 
 The plant is any :class:`prevlane.LinearSystem` of relative degree 2 with a previewed
@@ -34,6 +36,7 @@ from prevlane.barrier import BarrierBase
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.filter import SafetyFilter
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.prevcbf import PreviewCBF
 from prevlane.sampled import SampledPreviewCBF
 from prevlane.standard import StandardCBF
@@ -55,10 +58,11 @@ FILTER_LABELS: Mapping[str, str] = MappingProxyType(
         "standard": "standard CBF",
         "prev": "Prev-CBF (sampled-data)",
         "prev-ct": "Prev-CBF (continuous-time)",
+        "mpc": "MPC safety filter",
     }
 )
 
-#: Every filter name: ``("none", "standard", "prev", "prev-ct")``.
+#: Every filter name: ``("none", "standard", "prev", "prev-ct", "mpc")``.
 FILTER_NAMES: tuple[str, ...] = tuple(FILTER_LABELS)
 
 #: The barrier class each name builds (exactly: ``SampledPreviewCBF`` is also a ``PreviewCBF``).
@@ -98,7 +102,7 @@ def make_filter(
     period: float | None = None,
     a_max: float | None = None,
     solver: str = "auto",
-) -> SafetyFilter | None:
+) -> SafetyFilter | MpcSafetyFilter | None:
     """The safety filter ``name`` (one of :data:`FILTER_NAMES`) for ``system``; None for ``none``.
 
     Parameters
@@ -106,12 +110,17 @@ def make_filter(
     system : the plant, a :class:`prevlane.LinearSystem` (``y = C x`` of relative degree 2).
     y_max : output bound ``|y| <= y_max`` (units of y), > 0.
     u_max : input bound ``|u| <= u_max``, a number or (m,) numbers > 0.
-    alpha : class-K gain ``gamma`` (1/s) of ``alpha(h) = gamma h``, or a class-K function.
-    period : the control period (s): the sampled-data barrier of ``prev`` holds each input for
-        it, so ``prev`` requires it; the continuous-time barriers do not use it.
+    alpha : class-K gain ``gamma`` (1/s) of ``alpha(h) = gamma h``, or a class-K function
+        (the barriers' condition; ``mpc`` has none and does not use it).
+    period : the control period (s): the sampled-data barrier of ``prev`` and the plan of
+        ``mpc`` hold each input for it, so both require it; the continuous-time barriers do not
+        use it.
     a_max : ``standard`` only, required there: the deceleration bound of the output (units of
         y / s^2); ``a_max <= 0`` builds a filter without authority (it flags every step).
-    solver : :class:`prevlane.SafetyFilter` solver (``"auto"``: exact closed form for one input).
+    solver : :class:`prevlane.SafetyFilter` solver (``"auto"``: exact closed form for one input);
+        ``mpc`` always solves its plan with OSQP, with the defaults of
+        :class:`~prevlane.mpc.MpcSafetyFilter` (plan of :data:`prevlane.mpc.DEFAULT_HORIZON` s,
+        the Prev-CBF terminal set).
 
     Bad arguments raise :class:`~prevlane.errors.ConfigurationError` naming them.
     """
@@ -120,15 +129,17 @@ def make_filter(
         raise ConfigurationError(f"a_max applies to 'standard' only, not to {name!r}")
     if name == "none":
         return None
+    if name in ("prev", "mpc") and period is None:
+        raise ConfigurationError(
+            f"{FILTER_LABELS[name]} ({name!r}) needs period = the control period (s)"
+        )
+    if name == "mpc":
+        return MpcSafetyFilter(system, y_max, u_max, period)
     if name == "standard":
         if a_max is None:
             raise ConfigurationError("the standard CBF needs a_max (units of y / s^2)")
         barrier = StandardCBF(system, y_max, u_max, a_max, alpha)
     elif name == "prev":
-        if period is None:
-            raise ConfigurationError(
-                "the sampled-data Prev-CBF ('prev') needs period = the control period (s)"
-            )
         barrier = SampledPreviewCBF(system, y_max, u_max, period=period, alpha=alpha)
     else:
         barrier = PreviewCBF(system, y_max, u_max, alpha)

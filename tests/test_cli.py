@@ -36,6 +36,9 @@ BENCH_KEYS = {
     "standard_us_p99",
     "osqp_us_median",
     "osqp_us_p99",
+    "mpc_us_median",
+    "mpc_us_p99",
+    "mpc_vs_prevcbf_median_ratio",
     "speedup_vs_straightforward",
     "max_abs_du_vs_straightforward",
     "steps",
@@ -77,7 +80,8 @@ def test_bench_core_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["bench", "core", "--steps", "50", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert not BENCH_KEYS - set(result), BENCH_KEYS - set(result)
-    assert result["steps"] == 50 and result["N"] == 300
+    assert result["steps"] == 50 and result["N"] == 300 and result["mpc_steps"] == 50
+    assert result["mpc_vs_prevcbf_median_ratio"] > 0.0
     for key in BENCH_KEYS:
         if key.endswith(("_median", "_p99")):
             assert result[key] > 0.0, key
@@ -92,7 +96,8 @@ def test_bench_core_table(capsys: pytest.CaptureFixture[str]) -> None:
 
     assert cli.main(["bench", "core", "--steps", "20"]) == 0
     out = capsys.readouterr().out
-    assert "median us" in out
+    assert "median us" in out and "MPC safety filter step (OSQP)" in out
+    assert "on the first 20 cases: median" in out
     assert out.count("target: ") == 4
     assert "PASS" in out or "FAIL" in out
     assert f"kernel: {prediction.KERNEL_DESCRIPTION}" in out

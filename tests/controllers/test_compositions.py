@@ -1,4 +1,4 @@
-"""Compositions (none / standard / prev / prev-ct) and the standard CBF's F0 bound."""
+"""Compositions (none / standard / prev / prev-ct / mpc) and the standard CBF's F0 bound."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from prevlane.controllers import (
 
 from prevlane import PreviewCBF, StandardCBF
 from prevlane.errors import ConfigurationError
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants import exoskeleton as exo
 from prevlane.plants.bicycle import BicycleParams, lateral_system
 from prevlane.sampled import SampledPreviewCBF
@@ -30,7 +31,7 @@ def system():
 
 
 def test_names_and_barriers(system):
-    assert tuple(COMPOSITIONS) == ("none", "standard", "prev", "prev-ct")
+    assert tuple(COMPOSITIONS) == ("none", "standard", "prev", "prev-ct", "mpc")
     none = make_composition("none", system, PARAMS, 0.18)
     assert none.safety_filter is None and none.feasible and none.a_max is None
     std = make_composition("standard", system, PARAMS, 0.18, f0_max=5000.0)
@@ -44,7 +45,10 @@ def test_names_and_barriers(system):
     ct = make_composition("prev-ct", system, PARAMS, 0.18)
     assert isinstance(ct.safety_filter.barrier, PreviewCBF)
     assert not isinstance(ct.safety_filter.barrier, SampledPreviewCBF)
-    for comp in (std, prev, ct):
+    mpc = make_composition("mpc", system, PARAMS, 0.18, period=0.01)
+    assert isinstance(mpc.safety_filter, MpcSafetyFilter) and mpc.safety_filter.period == 0.01
+    assert mpc.a_max is None and mpc.feasible
+    for comp in (std, prev, ct, mpc):
         assert comp.safety_filter.barrier.y_max == PARAMS.y_max
         assert float(comp.safety_filter.barrier.u_max[0]) == 0.18
 
@@ -57,8 +61,9 @@ def test_unknown_name_lists_valid_ones_with_hint(system):
 
 
 def test_required_arguments(system):
-    with pytest.raises(ConfigurationError, match="period"):
-        make_composition("prev", system, PARAMS, 0.18)
+    for name in ("prev", "mpc"):
+        with pytest.raises(ConfigurationError, match=f"'{name}'.*needs period"):
+            make_composition(name, system, PARAMS, 0.18)
     with pytest.raises(ConfigurationError, match="exactly one of f0_max"):
         make_composition("standard", system, PARAMS, 0.18)
     with pytest.raises(ConfigurationError, match="exactly one of f0_max"):

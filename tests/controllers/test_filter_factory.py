@@ -14,6 +14,7 @@ from prevlane.factory import (
     filter_name_of,
     make_filter,
 )
+from prevlane.mpc import DEFAULT_HORIZON, MpcSafetyFilter
 from prevlane.plants import exoskeleton as exo
 from prevlane.sampled import SampledPreviewCBF
 from prevlane.sim import SimulationConfig, simulate
@@ -64,7 +65,24 @@ def test_exoskeleton_filters_by_name(name, options, by_hand) -> None:
 
 def test_none_is_no_filter() -> None:
     assert make_filter("none", SYSTEM, Y_MAX, U_MAX) is None
-    assert FILTER_NAMES == ("none", "standard", "prev", "prev-ct")
+    assert FILTER_NAMES == ("none", "standard", "prev", "prev-ct", "mpc")
+
+
+def test_mpc_by_name():
+    """``mpc`` is the MPC safety filter at the control period, with its documented defaults: the
+    same inputs as one built by hand on the same run, which stays in the band while the legacy
+    torque pushes out."""
+    safety_filter = make_filter("mpc", SYSTEM, Y_MAX, U_MAX, period=DT)
+    by_hand = MpcSafetyFilter(SYSTEM, Y_MAX, U_MAX, DT)
+    assert type(safety_filter) is MpcSafetyFilter and safety_filter.period == DT
+    assert safety_filter.horizon_steps == by_hand.horizon_steps == round(DEFAULT_HORIZON / DT)
+    assert safety_filter.terminal == "prev-cbf"
+    assert safety_filter.y_max == Y_MAX and float(safety_filter.u_max[0]) == U_MAX
+    traj = _run(safety_filter)
+    np.testing.assert_array_equal(traj.u, _run(by_hand).u)
+    assert traj.feasible.all() and traj.intervened.any()
+    assert np.max(np.abs(traj.x[:, exo.JointState.E])) <= Y_MAX
+    assert np.max(np.abs(traj.u)) <= U_MAX
 
 
 def test_bad_arguments_are_named() -> None:
@@ -72,11 +90,12 @@ def test_bad_arguments_are_named() -> None:
         make_filter("prevv", SYSTEM, Y_MAX, U_MAX)
     with pytest.raises(UnknownFilterError, match=r"valid names are \['prev'\] or anything"):
         check_filter_name("none", ("prev",), " or anything")
-    with pytest.raises(ConfigurationError, match="period"):
-        make_filter("prev", SYSTEM, Y_MAX, U_MAX)
+    for name in ("prev", "mpc"):
+        with pytest.raises(ConfigurationError, match=f"'{name}'.*needs period"):
+            make_filter(name, SYSTEM, Y_MAX, U_MAX)
     with pytest.raises(ConfigurationError, match="needs a_max"):
         make_filter("standard", SYSTEM, Y_MAX, U_MAX)
-    for name in ("none", "prev", "prev-ct"):
+    for name in ("none", "prev", "prev-ct", "mpc"):
         with pytest.raises(ConfigurationError, match=f"'standard' only, not to '{name}'"):
             make_filter(name, SYSTEM, Y_MAX, U_MAX, period=DT, a_max=1.0)
     for bad in (True, "0.1", [0.1]):

@@ -423,11 +423,44 @@ def test_every_record_has_the_same_keys(default_runs):
     assert ("standard", 0.1) in records and {f for f, _ in records} == set(FILTERS)
     keys = {frozenset(r) for r in records.values()}
     assert len(keys) == 1
-    assert {"steering_demand", "beyond_input_bound", "departure_time"} <= set(next(iter(keys)))
+    assert {
+        "steering_demand",
+        "beyond_input_bound",
+        "departure_time",
+        "latest_rescue_time",
+        "rescue_margin",
+    } <= set(next(iter(keys)))
     assert set(METRIC_NAMES) <= set(next(iter(keys)))
     for (name, _), r in records.items():
         assert (r["feasible"] is None) == (name == "none")
         assert (r["a_max"] is None) == (name != "standard")
+
+
+@pytest.mark.parametrize("u_max", [0.18, 0.5])
+def test_filters_act_no_later_than_the_latest_rescue_time(default_runs, u_max):
+    """t* of the LQR alone lies between the Prev-CBF's first intervention and the LQR's
+    departure; the Prev-CBF and the MPC filter act no later than t* (margin >= 0), and every
+    record of the bound carries the same t*."""
+    _, records, _ = default_runs
+    legacy, prev, mpc = (records[(name, u_max)] for name in ("none", "prev", "mpc"))
+    t_star = legacy["latest_rescue_time"]
+    assert t_star is not None and legacy["departure_time"] is not None
+    assert prev["first_intervention_time"] <= t_star <= legacy["departure_time"]
+    for r in (prev, mpc):
+        assert r["rescue_margin"] == t_star - r["first_intervention_time"]
+        assert r["rescue_margin"] >= 0.0
+    assert {records[(name, u_max)]["latest_rescue_time"] for name in FILTERS} == {t_star}
+    assert legacy["rescue_margin"] is None  # no filter, no intervention
+
+
+def test_no_rescue_time_where_the_legacy_stays_in_the_band():
+    """A road the LQR alone keeps inside the band has no t*, so no margin either."""
+    experiment = LaneKeepingExperiment(
+        road="straight", filters=("none", "prev"), u_max_values=(0.18,), duration=2.0
+    )
+    records, _ = experiment.run()
+    assert [r["latest_rescue_time"] for r in records] == [None, None]
+    assert [r["rescue_margin"] for r in records] == [None, None]
 
 
 def _table_rows(text: str) -> tuple[list[str], list[list[str]]]:
@@ -449,6 +482,8 @@ def test_table_has_units_a_legend_and_the_reasons(default_runs):
         "toggles (count)",
         "infeasible (steps)",
         "max|y| (m)",
+        "t* (s)",
+        "margin (s)",
     ):
         assert label in header, label
     legend = text.split("legend:")[1]
@@ -577,6 +612,24 @@ def test_cli_writes_records_and_figures(tmp_path, capsys):
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) == 4
     assert all(_non_blank_png(p) for p in pngs)
+
+
+def test_cli_runs_the_mpc_filter(tmp_path, capsys):
+    """``--filters none standard prev mpc``: an ``mpc`` row in the table and a record with the
+    keys of the others."""
+    args = ["lane-keeping", "--u-max", "0.18", "--filters", "none", "standard", "prev", "mpc"]
+    args += ["--duration", "4.5", "--no-figures", "--out", str(tmp_path)]
+    assert main(args) == 0
+    header, rows = _table_rows(capsys.readouterr().out.split("F0_max =")[-1].split("\n", 1)[1])
+    assert [row[0] for row in rows] == ["none", "standard", "prev", "mpc"]
+    saved = json.loads((tmp_path / "records.json").read_text())
+    assert [r["filter"] for r in saved] == ["none", "standard", "prev", "mpc"]
+    assert len({frozenset(r) for r in saved}) == 1
+    mpc = saved[3]
+    assert mpc["feasible"] is True and mpc["safe"] is True and mpc["departure_time"] is None
+    assert mpc["first_intervention_time"] is not None and mpc["rescue_margin"] >= 0.0
+    row = rows[3]
+    assert row[header.index("feasible")] == "yes" and row[header.index("safe")] == "yes"
 
 
 def test_cli_table_and_header(tmp_path, capsys):
