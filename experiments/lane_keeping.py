@@ -465,13 +465,22 @@ class LaneKeepingExperiment:
         ``|y| <= y_max`` over the preview horizon (:func:`prevlane.rescue.latest_rescue_time`).
         None when that run never leaves the band, or when not even its start can be rescued
         (then its ``departure_time`` is not None). Computed once per ``u_max``."""
-        u_max = positive_float("u_max", u_max)
+        return self._rescue_time(positive_float("u_max", u_max))
+
+    def _rescue_time(self, u_max: float) -> float | None:
+        """:meth:`latest_rescue_time` for a bound already checked (the runs' own path)."""
         if u_max not in self._rescue_times:
             traj = self.run_trajectory("none", u_max)
             t_star = rescue.latest_rescue_time(
-                self.system, traj.x, traj.t, self.disturbance, u_max, self.params.y_max,
-                self.dt, self.preview_horizon,
-            )  # fmt: skip
+                self.system,
+                traj.x,
+                traj.t,
+                self.disturbance,
+                u_max,
+                self.params.y_max,
+                self.dt,
+                self.preview_horizon,
+            )
             self._rescue_times[u_max] = None if t_star is None or math.isnan(t_star) else t_star
         return self._rescue_times[u_max]
 
@@ -482,7 +491,7 @@ class LaneKeepingExperiment:
 
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)
-        t_star = self.latest_rescue_time(u_max)
+        t_star = self._rescue_time(u_max)
         if name == "standard" and record["a_max"] <= 0.0:
             record.update(
                 feasible=False, reason="a_max <= 0", **empty_metrics(), departure_time=None

@@ -277,10 +277,12 @@ class _Modes:
         self._CVH = CVH
         Bd = system.Bd
         #: the polynomial part of g per channel: coefficients of r^0 .. r^(p-1)
-        self.g_poly = np.array([
-            (CN @ np.linalg.matrix_power(self.N, k) @ self.T_N @ Bd)[0] / math.factorial(k)
-            for k in range(p)
-        ]).reshape(p, Bd.shape[1])  # fmt: skip
+        self.g_poly = np.array(
+            [
+                (CN @ np.linalg.matrix_power(self.N, k) @ self.T_N @ Bd)[0] / math.factorial(k)
+                for k in range(p)
+            ]
+        ).reshape(p, Bd.shape[1])
         self._THBd = self.T_H @ Bd
 
     def g_hurwitz_bound(self, order: int, rho: float) -> np.ndarray:
@@ -288,8 +290,9 @@ class _Modes:
         ``g``: at most ``||C V_H H^order P^(-1/2)|| ||P^(1/2) e^{H rho} T_H Bd_j||``."""
         if not self.nH:
             return np.zeros(self._THBd.shape[1])
-        gain = float(np.linalg.norm(self._CVH @ np.linalg.matrix_power(self.H, order)
-                                    @ self.P_isqrt, 2))  # fmt: skip
+        gain = float(
+            np.linalg.norm(self._CVH @ np.linalg.matrix_power(self.H, order) @ self.P_isqrt, 2)
+        )
         state = self.P_sqrt @ expm(self.H * rho) @ self._THBd
         return gain * np.linalg.norm(state, axis=0)
 
@@ -330,15 +333,24 @@ class _AbsResponse:
                 if sign[k] == 0.0:
                     continue
                 if sign[last] != 0.0 and sign[k] != sign[last]:
-                    roots.append(brentq(lambda r, j=j: float(self._g(r)[j]), rho[last], rho[k],
-                                        xtol=1e-15, rtol=1e-15))  # fmt: skip
+                    roots.append(
+                        brentq(
+                            lambda r, j=j: float(self._g(r)[j]),
+                            rho[last],
+                            rho[k],
+                            xtol=1e-15,
+                            rtol=1e-15,
+                        )
+                    )
                 last = k
             self.zeros.append(np.array(roots))
             # sign of g on each piece between consecutive zeros (0: g vanishes there)
             edges = np.concatenate(([0.0], roots, [horizon]))
             mids = 0.5 * (edges[:-1] + edges[1:])
-            piece = [float(np.sign(self._g(m)[j])) if abs(float(self._g(m)[j])) > small else 0.0
-                     for m in mids]  # fmt: skip
+            piece = [
+                float(np.sign(self._g(m)[j])) if abs(float(self._g(m)[j])) > small else 0.0
+                for m in mids
+            ]
             self.signs.append(np.array(piece))
         self.horizon = horizon
         # G0, G1, int g, int int g at the piece starts (zeros), per channel
@@ -494,8 +506,9 @@ class _Plan:
         zeros = response.all_zeros()
         zeros = zeros[zeros < S]
         span = max(1.0, S)
-        knots = np.concatenate([theta, np.arange(q + 2) * tau, [S], zeros,
-                                Tp + zeros[Tp + zeros < S]])  # fmt: skip
+        knots = np.concatenate(
+            [theta, np.arange(q + 2) * tau, [S], zeros, Tp + zeros[Tp + zeros < S]]
+        )
         knots = _merge(knots[knots <= S + KNOT_RTOL * span], KNOT_RTOL * span)
         knots[-1] = S
         norm_a = float(np.linalg.norm(A, 2))
@@ -528,8 +541,9 @@ class _Plan:
         # the preview cell of each internal cell (-1 beyond the window) and the chunks: runs of
         # cells that start at every CHUNK_SAMPLES-th preview sample, at T_p and at the end
         mids = 0.5 * (knots[:-1] + knots[1:])
-        preview_cell = np.where(mids < Tp, np.minimum(np.searchsorted(theta, mids, side="right")
-                                                      - 1, N1 - 2), -1)  # fmt: skip
+        preview_cell = np.where(
+            mids < Tp, np.minimum(np.searchsorted(theta, mids, side="right") - 1, N1 - 2), -1
+        )
         chunk_edges = set(np.flatnonzero(np.diff(preview_cell // CHUNK_SAMPLES) != 0) + 1)
         chunk_edges |= {0, int(np.count_nonzero(preview_cell >= 0)), knots.size - 1}
         chunk_edges = sorted(chunk_edges)
@@ -607,8 +621,9 @@ class _Plan:
                 x_sym = x_end
             x_const = x_sym[:, local:]
             matrix = np.vstack([chunk_rows.reshape(5 * count, local), x_sym[:, :local]])
-            self.chunks.append(_Chunk(np.ascontiguousarray(matrix), s0 * nd, s1 * nd, k_first,
-                                      count))  # fmt: skip
+            self.chunks.append(
+                _Chunk(np.ascontiguousarray(matrix), s0 * nd, s1 * nd, k_first, count)
+            )
         rows_const[0, self.cells] = C @ x_const
         dc = barrier._d_centre
         self.layout = (5, self.cells + 1)
@@ -657,8 +672,10 @@ class _Plan:
         steady_brake, steady_centre = float(modes.steady @ w_brake), float(modes.steady @ w_centre)
         #: ``c_p + Rbar_p`` for each bound: the steady p-th derivative of ``V_i`` under the centre
         #: disturbance plus the bound on the radius's part (``R^(p)``) beyond ``S``
-        self.tail_level = (steady_brake + steady_centre + r_bar, steady_brake - steady_centre
-                           + r_bar)  # fmt: skip
+        self.tail_level = (
+            steady_brake + steady_centre + r_bar,
+            steady_brake - steady_centre + r_bar,
+        )
 
     def _build_r(self, barrier: LimitedPreviewCBF, response: _AbsResponse, J: int) -> None:
         """``R`` and its derivatives on the layout, and its polynomial on each cell."""
@@ -821,10 +838,17 @@ class LimitedPreviewCBF(BarrierBase):
         self.tail_horizon = float(tail)
         self._flight = np.zeros(self._q) if self._q == 0 else None
         self._plan: _Plan | None = None
-        system_key = tuple(m.tobytes() + str(m.shape).encode() for m in
-                           (system.A, system.B, system.Bd, system.C))  # fmt: skip
-        numbers = [self.u_max, [self.period, self._q, self.tail_horizon], d_lo, d_hi, self._e0,
-                   self._e1]  # fmt: skip
+        system_key = tuple(
+            m.tobytes() + str(m.shape).encode() for m in (system.A, system.B, system.Bd, system.C)
+        )
+        numbers = [
+            self.u_max,
+            [self.period, self._q, self.tail_horizon],
+            d_lo,
+            d_hi,
+            self._e0,
+            self._e1,
+        ]
         self._plan_key = system_key + (np.concatenate(numbers).tobytes(),)
         self._responses: _AbsResponse | None = None
         self._u_max_scalar = float(self.u_max[0])
@@ -899,8 +923,9 @@ class LimitedPreviewCBF(BarrierBase):
                 field="inputs_in_flight",
             )
         if not np.all(np.isfinite(array)):
-            raise NonFiniteError(f"inputs_in_flight must be finite, got {array.tolist()}",
-                                 field="inputs_in_flight")  # fmt: skip
+            raise NonFiniteError(
+                f"inputs_in_flight must be finite, got {array.tolist()}", field="inputs_in_flight"
+            )
         return array
 
     def _flight_for(self, inputs_in_flight: object) -> np.ndarray:
@@ -1166,8 +1191,11 @@ class _Step:
         if products is None:
             plan = self.plan
             base = self.tail_base
-            products = (float(base.dot(base)), float(base.dot(plan.tail_beta)),
-                        float(base.dot(plan.tail_gamma)))  # fmt: skip
+            products = (
+                float(base.dot(base)),
+                float(base.dot(plan.tail_beta)),
+                float(base.dot(plan.tail_gamma)),
+            )
             self._products = products
         return products
 
@@ -1195,8 +1223,9 @@ class _Step:
             aa, ab, ag = self._tail_products()
             bb, gg, bg = plan.tail_products
             s = plan.signs[i]
-            interval = _interval_of_ball(aa + 2.0 * s * ag + gg, ab + s * bg, bb,
-                                         limit / modes.beta)  # fmt: skip
+            interval = _interval_of_ball(
+                aa + 2.0 * s * ag + gg, ab + s * bg, bb, limit / modes.beta
+            )
         if interval is None or modes.p != 2:
             return interval
         # V_i'(S; u) <= 0: s (q + b u) + k <= 0 at the end of the last cell
@@ -1255,9 +1284,17 @@ class _Step:
         outcome = self._project(u0, targets)
         if outcome is None:  # no input after which the worst case is certified to turn back
             return BarrierEvaluation.uncertified(
-                BarrierStatus.NO_STOPPING_TIME, h_up, h_lo, 1, u_brake, self.y, self.ydot,
-                t_stop, StopStatus.FOUND, y_stop,
-            )  # fmt: skip
+                BarrierStatus.NO_STOPPING_TIME,
+                h_up,
+                h_lo,
+                1,
+                u_brake,
+                self.y,
+                self.ydot,
+                t_stop,
+                StopStatus.FOUND,
+                y_stop,
+            )
         u_ref, active, H, gradients = outcome
         if u_ref is None:
             rows, bounds = ((0.0,), (0.0,)), (-1.0, -1.0)  # empty: no input meets both
@@ -1276,9 +1313,19 @@ class _Step:
         tau = b.period
         offsets = ((H[0] - h_up) / tau, (H[1] - h_lo) / tau)  # difference quotients at u_ref
         return BarrierEvaluation(
-            BarrierStatus.CERTIFIED, h_up, h_lo, rows, bounds, offsets, u_brake, self.y,
-            self.ydot, t_stop, StopStatus.FOUND, y_stop,
-        )  # fmt: skip
+            BarrierStatus.CERTIFIED,
+            h_up,
+            h_lo,
+            rows,
+            bounds,
+            offsets,
+            u_brake,
+            self.y,
+            self.ydot,
+            t_stop,
+            StopStatus.FOUND,
+            y_stop,
+        )
 
     def _project(self, u0: float, targets: tuple[float, float]):
         """The projection of ``u0`` onto the admissible interval: ``(u, active, (H_up, H_lo),
@@ -1313,8 +1360,11 @@ class _Step:
             return empty
         ratio = room * plan.inv_slope
         highs = ratio.min(axis=1, where=plan.rising, initial=math.inf).tolist()
-        lows = (ratio.max(axis=1, where=plan.falling, initial=-math.inf).tolist()
-                if plan.any_falling else (-math.inf, -math.inf))  # fmt: skip
+        lows = (
+            ratio.max(axis=1, where=plan.falling, initial=-math.inf).tolist()
+            if plan.any_falling
+            else (-math.inf, -math.inf)
+        )
         for i in (0, 1):
             if highs[i] < hi:
                 hi, owner_hi = highs[i], i
@@ -1387,10 +1437,17 @@ def _hermite_root(h: float, f0: float, f1: float, g0: float, g1: float) -> float
     a0, a1 = h * g0, h * g1
     for _ in range(2):
         t2 = t * t
-        value = ((2.0 * t2 * t - 3.0 * t2 + 1.0) * f0 + (t2 * t - 2.0 * t2 + t) * a0
-                 + (3.0 * t2 - 2.0 * t2 * t) * f1 + (t2 * t - t2) * a1)  # fmt: skip
-        slope = ((6.0 * t2 - 6.0 * t) * (f0 - f1) + (3.0 * t2 - 4.0 * t + 1.0) * a0
-                 + (3.0 * t2 - 2.0 * t) * a1)  # fmt: skip
+        value = (
+            (2.0 * t2 * t - 3.0 * t2 + 1.0) * f0
+            + (t2 * t - 2.0 * t2 + t) * a0
+            + (3.0 * t2 - 2.0 * t2 * t) * f1
+            + (t2 * t - t2) * a1
+        )
+        slope = (
+            (6.0 * t2 - 6.0 * t) * (f0 - f1)
+            + (3.0 * t2 - 4.0 * t + 1.0) * a0
+            + (3.0 * t2 - 2.0 * t) * a1
+        )
         if slope == 0.0:
             break
         t = min(max(t - value / slope, 0.0), 1.0)

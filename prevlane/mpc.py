@@ -294,10 +294,20 @@ class _PlanQp:
         self.q = np.zeros(N * m)
         self.solver = osqp.OSQP()
         self.solver.setup(
-            P=P, q=self.q, A=A, l=self.lower, u=self.upper, verbose=False, polishing=False,
-            eps_abs=EPS_ABS, eps_rel=EPS_REL, max_iter=MAX_ITER, warm_starting=True,
-            check_termination=10, eps_prim_inf=EPS_INFEASIBLE,
-        )  # fmt: skip
+            P=P,
+            q=self.q,
+            A=A,
+            l=self.lower,
+            u=self.upper,
+            verbose=False,
+            polishing=False,
+            eps_abs=EPS_ABS,
+            eps_rel=EPS_REL,
+            max_iter=MAX_ITER,
+            warm_starting=True,
+            check_termination=10,
+            eps_prim_inf=EPS_INFEASIBLE,
+        )
         self.u_brake = -stepper.system.braking_direction * u_max  # u_b^+: pushes y down
         self.tolerance = ACCEPT_TOL * y_max
         self._last: np.ndarray | None = None  # the plan applied at the last step
@@ -476,9 +486,17 @@ class MpcSafetyFilter:
             feasible = False
         intervened = bool(np.max(np.abs(u - saturated)) > self.intervention_tol)
         return FilterResult(
-            u, k, intervened, feasible, flag, ev.h_up, ev.h_lo, math.nan,
-            time.perf_counter() - start, ev,
-        )  # fmt: skip
+            u,
+            k,
+            intervened,
+            feasible,
+            flag,
+            ev.h_up,
+            ev.h_lo,
+            math.nan,
+            time.perf_counter() - start,
+            ev,
+        )
 
     def __repr__(self) -> str:
         return (

@@ -99,9 +99,24 @@ class FeasibilityLP:
     def __init__(self, system: LinearSystem, u_max: Any, y_max: float, dt: float) -> None:
         if not isinstance(system, LinearSystem):
             raise ShapeError(f"system must be a prevlane.LinearSystem, got {type(system).__name__}")
+        self._setup(
+            system,
+            positive_vector("u_max", u_max, system.n_inputs),
+            positive_float("y_max", y_max),
+            dt,
+        )
+
+    @classmethod
+    def _checked(cls, system: LinearSystem, u_max: np.ndarray, y_max: float, dt: float):
+        """An LP for parameters its caller has already checked."""
+        lp = cls.__new__(cls)
+        lp._setup(system, u_max, y_max, dt)
+        return lp
+
+    def _setup(self, system: LinearSystem, u_max: np.ndarray, y_max: float, dt: float) -> None:
         self.system = system
-        self.u_max = positive_vector("u_max", u_max, system.n_inputs)
-        self.y_max = positive_float("y_max", y_max)
+        self.u_max = u_max
+        self.y_max = y_max
         self.stepper = ExactStepper(system, dt)
         self.dt = self.stepper.dt
         self._built = 0
@@ -142,10 +157,15 @@ class FeasibilityLP:
         cost = np.zeros(cols + 1)
         cost[-1] = 1.0
         result = linprog(
-            cost, A_ub=A_ub, b_ub=np.full(2 * steps, self.y_max), A_eq=A_eq,
-            b_eq=drive.reshape(-1), bounds=np.column_stack([lower, upper]), method="highs",
+            cost,
+            A_ub=A_ub,
+            b_ub=np.full(2 * steps, self.y_max),
+            A_eq=A_eq,
+            b_eq=drive.reshape(-1),
+            bounds=np.column_stack([lower, upper]),
+            method="highs",
             options={"primal_feasibility_tolerance": FEASIBILITY_TOL},
-        )  # fmt: skip
+        )
         if result.status != 0:
             raise PrevlaneRuntimeError(
                 f"HiGHS did not solve the band-excess LP ({steps} periods of {self.dt:g} s): "
@@ -161,7 +181,7 @@ class FeasibilityLP:
 
 @lru_cache(maxsize=16)
 def _cached_lp(system: LinearSystem, u_max: tuple[float, ...], y_max: float, dt: float):
-    return FeasibilityLP(system, np.array(u_max), y_max, dt)
+    return FeasibilityLP._checked(system, np.array(u_max), y_max, dt)
 
 
 def _feasibility_lp(system: Any, u_max: Any, y_max: Any, dt: Any) -> FeasibilityLP:

@@ -106,8 +106,12 @@ def _lp_extremes(system, x, segments, band, sigma, cells=300):
     out = []
     for side, segs in zip((1.0, -1.0), segments, strict=True):
         tolerances = dict(primal_feasibility_tolerance=1e-10, dual_feasibility_tolerance=1e-10)
-        res = linprog(-side * weights, bounds=list(zip(lows, highs, strict=True)),
-                      method="highs-ds", options=tolerances)  # fmt: skip
+        res = linprog(
+            -side * weights,
+            bounds=list(zip(lows, highs, strict=True)),
+            method="highs-ds",
+            options=tolerances,
+        )
         assert res.status == 0
         out.append(_free_output(system, x, segs, sigma) - side * res.fun)
     return out
@@ -136,8 +140,15 @@ def test_worst_case_equals_an_lp_over_the_disturbance(plant):
     the bounds beyond it and three inputs in flight."""
     system, y_max, u_max, grid, values, x, bounds, error = CASES[plant]()
     q = 3
-    cbf = LimitedPreviewCBF(system, y_max, u_max, period=DT, disturbance_bounds=bounds,
-                            preview_error=error, input_delay=q * DT)  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        system,
+        y_max,
+        u_max,
+        period=DT,
+        disturbance_bounds=bounds,
+        preview_error=error,
+        input_delay=q * DT,
+    )
     flight = np.array([0.7, -0.4, 0.2]) * u_max
     u = 0.3 * u_max
     sigma, high, low = cbf.worst_case_tube(x, Preview(grid, values), u, flight)
@@ -185,8 +196,15 @@ def test_adversarial_realisations_never_exceed_the_worst_case(plant):
     of the tail beyond it: the output never passes the predicted worst case (tail included)."""
     system, y_max, u_max, grid, values, x, bounds, error = CASES[plant]()
     q = 2
-    cbf = LimitedPreviewCBF(system, y_max, u_max, period=DT, disturbance_bounds=bounds,
-                            preview_error=error, input_delay=q * DT)  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        system,
+        y_max,
+        u_max,
+        period=DT,
+        disturbance_bounds=bounds,
+        preview_error=error,
+        input_delay=q * DT,
+    )
     flight = np.array([-0.5, 0.8]) * u_max
     u = -0.2 * u_max
     preview = Preview(grid, values)
@@ -234,8 +252,9 @@ def test_the_worst_case_sign_pattern_attains_the_worst_case():
     the output up is piecewise linear on the preview samples, so an exact simulation of it
     reaches the predicted worst case at every knot, not just stays below it."""
     system, y_max, u_max, grid, values, x, bounds, error = CASES["lane"]()
-    cbf = LimitedPreviewCBF(system, y_max, u_max, period=DT, disturbance_bounds=bounds,
-                            preview_error=error)  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        system, y_max, u_max, period=DT, disturbance_bounds=bounds, preview_error=error
+    )
     u = 0.05
     sigma, high, _ = cbf.worst_case_tube(x, Preview(grid, values), u)
     # g < 0: the upper worst case takes the lower edge of the band, then d_lo; simulated
@@ -290,8 +309,14 @@ def _converged(prev: SampledPreviewCBF, x, preview, k: float, result) -> tuple[f
 def _lane_states(rng, grid, count):
     for _ in range(count):
         side = rng.choice([-1.0, 1.0])
-        x = np.array([side * rng.uniform(0.45, 0.6), side * rng.uniform(0.0, 1.0),
-                      rng.uniform(-0.03, 0.03), rng.normal(0.0, 0.05)])  # fmt: skip
+        x = np.array(
+            [
+                side * rng.uniform(0.45, 0.6),
+                side * rng.uniform(0.0, 1.0),
+                rng.uniform(-0.03, 0.03),
+                rng.normal(0.0, 0.05),
+            ]
+        )
         s = V0 * grid.times
         kappa = np.clip((s - rng.uniform(0, 30)) / 40, 0, 1) / rng.uniform(100, 300)
         # a legacy input that pushes toward that edge (u > 0 pushes y up) two times in three
@@ -319,8 +344,9 @@ def test_gives_the_sampled_prev_cbf_inputs_with_a_full_preview(plant):
         system, y_max, u_max, bounds, states = LANE, 0.6, 0.18, LANE_BOUNDS, _lane_states
     else:
         system, y_max, u_max, bounds, states = EXO, 0.2, 1.5, EXO_BOUNDS, _exo_states
-    limited = SafetyFilter(LimitedPreviewCBF(system, y_max, u_max, period=DT,
-                                             disturbance_bounds=bounds))  # fmt: skip
+    limited = SafetyFilter(
+        LimitedPreviewCBF(system, y_max, u_max, period=DT, disturbance_bounds=bounds)
+    )
     prev_cbf = SampledPreviewCBF(system, y_max, u_max, period=DT)
     prev = SafetyFilter(prev_cbf)
     compared = intervened = 0
@@ -344,8 +370,11 @@ def test_gives_the_sampled_prev_cbf_inputs_with_a_full_preview(plant):
 
 # -- closed loop -------------------------------------------------------------------------------
 
-_GAIN = np.asarray(control.lqr(bicycle.statespace(bicycle.BicycleParams(v0=V0)),
-                               np.diag([1.0, 0.0, 0.1, 0.0]), [[200.0]])[0])  # fmt: skip
+_GAIN = np.asarray(
+    control.lqr(
+        bicycle.statespace(bicycle.BicycleParams(v0=V0)), np.diag([1.0, 0.0, 0.1, 0.0]), [[200.0]]
+    )[0]
+)
 
 
 def _road(rng, kind: int, samples: np.ndarray, toward: float) -> np.ndarray:
@@ -408,7 +437,7 @@ def _closed_loop(episodes: int, horizon: float, seed: int, steps: int) -> None:
     barriers = {
         kind: LimitedPreviewCBF(
             LANE, 0.6, u_max, period=DT, disturbance_bounds=LANE_BOUNDS, preview_error=error
-        )  # fmt: skip
+        )
         for kind, (u_max, error) in _ERRORS.items()
     }
     feasible_count = at_edge = 0
@@ -452,8 +481,15 @@ def test_holds_the_edge_of_a_steady_arc_without_chattering():
 
     config = SimulationConfig(dt=DT, duration=40.0, preview_horizon=1.0, preview_step=DT)
     cbf = LimitedPreviewCBF(LANE, 0.6, 0.1, period=DT, disturbance_bounds=LANE_BOUNDS)
-    traj = simulate(LANE, np.zeros(4), lambda t: V0 * arc(V0 * np.asarray(t)), _legacy, config,
-                    SafetyFilter(cbf), u_max=0.1)  # fmt: skip
+    traj = simulate(
+        LANE,
+        np.zeros(4),
+        lambda t: V0 * arc(V0 * np.asarray(t)),
+        _legacy,
+        config,
+        SafetyFilter(cbf),
+        u_max=0.1,
+    )
     active = np.abs(traj.u - traj.u_nominal)[:, 0] > 1e-6
     assert np.all(traj.feasible)
     assert active.mean() > 0.8  # the filter holds the car at the edge most of the run
@@ -495,12 +531,14 @@ def test_a_100_ms_delay_is_safe_when_predicted_and_violates_when_not():
     the delay-aware filter, predicting from t + tau_d under the inputs in flight, stays inside
     and feasible throughout."""
     u_max, delay_steps = 0.18, 10
-    unaware, _, kappa = _delayed_run(SampledPreviewCBF(LANE, 0.6, u_max, period=DT), False,
-                                     u_max, delay_steps)  # fmt: skip
+    unaware, _, kappa = _delayed_run(
+        SampledPreviewCBF(LANE, 0.6, u_max, period=DT), False, u_max, delay_steps
+    )
     assert unaware > 0.02, unaware  # the violation the delay-aware filter prevents
     bounds = (-V0 * kappa, V0 * kappa)
-    aware_cbf = LimitedPreviewCBF(LANE, 0.6, u_max, period=DT, disturbance_bounds=bounds,
-                                  input_delay=delay_steps * DT)  # fmt: skip
+    aware_cbf = LimitedPreviewCBF(
+        LANE, 0.6, u_max, period=DT, disturbance_bounds=bounds, input_delay=delay_steps * DT
+    )
     aware, statuses, _ = _delayed_run(aware_cbf, True, u_max, delay_steps)
     assert statuses == {FilterStatus.OK}, statuses
     assert aware <= 1e-9, aware
@@ -510,8 +548,9 @@ def test_inputs_in_flight_are_required_with_a_delay_and_predicted_from():
     """With a delay the inputs in flight must be given; the barrier predicts under them (the
     worst case moves with them) and rejects a wrong count."""
     system, y_max, u_max, grid, values, x, bounds, _ = CASES["lane"]()
-    cbf = LimitedPreviewCBF(system, y_max, u_max, period=DT, disturbance_bounds=bounds,
-                            input_delay=np.int64(2) * DT)  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        system, y_max, u_max, period=DT, disturbance_bounds=bounds, input_delay=np.int64(2) * DT
+    )
     preview = Preview(grid, values)
     with pytest.raises(ConfigurationError, match="inputs_in_flight must be given"):
         cbf.evaluate(x, preview, 0.0)
@@ -535,8 +574,9 @@ def test_no_finite_barrier_when_the_disturbance_demands_more_than_braking_gives(
     u_max = 0.18 rad can brake with: no braked worst case turns back, the status is
     no_stopping_time and the filter applies the barrier's recovery input."""
     system, y_max, u_max, grid, values, x, _, _ = CASES["lane"]()
-    cbf = LimitedPreviewCBF(system, y_max, u_max, period=DT,
-                            disturbance_bounds=(-V0 * 0.06, V0 * 0.06))  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        system, y_max, u_max, period=DT, disturbance_bounds=(-V0 * 0.06, V0 * 0.06)
+    )
     preview = Preview(grid, values)
     result = SafetyFilter(cbf).step(x, preview, 0.0)
     assert result.status is FilterStatus.NO_STOPPING_TIME and not result.feasible
@@ -552,8 +592,9 @@ def test_a_horizon_that_ends_before_the_worst_case_turns_back_has_no_barrier():
     grid = PreviewGrid.uniform(0.05, DT)
     preview = Preview(grid, np.zeros(grid.n_samples))
     x = np.array([0.2, 1.5, 0.0, 0.0])
-    short = LimitedPreviewCBF(LANE, 0.6, 0.18, period=DT, disturbance_bounds=LANE_BOUNDS,
-                              tail_horizon=0.02)  # fmt: skip
+    short = LimitedPreviewCBF(
+        LANE, 0.6, 0.18, period=DT, disturbance_bounds=LANE_BOUNDS, tail_horizon=0.02
+    )
     evaluation = short.evaluate(x, preview)
     assert evaluation.status.value == "no_stopping_time" and np.isnan(evaluation.h_up)
     assert short.worst_case(x, preview, 0.0)[0] == np.inf
@@ -585,10 +626,17 @@ def test_both_bounds_at_risk_give_a_flagged_empty_set():
     empty_set and applies the extreme with the larger worst-case barrier after one hold."""
     grid = PreviewGrid.uniform(0.5, DT)
     kappa = 0.04
-    cbf = LimitedPreviewCBF(LANE, 0.2, 0.3, period=DT, disturbance_bounds=(-V0 * kappa,
-                            V0 * kappa), preview_error=10 * kappa)  # fmt: skip
-    x = np.array([-0.1709009107839796, -0.2700078918437157, -0.0007931568453142088,
-                  -0.03747435556950648])  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        LANE,
+        0.2,
+        0.3,
+        period=DT,
+        disturbance_bounds=(-V0 * kappa, V0 * kappa),
+        preview_error=10 * kappa,
+    )
+    x = np.array(
+        [-0.1709009107839796, -0.2700078918437157, -0.0007931568453142088, -0.03747435556950648]
+    )
     preview = Preview(grid, np.full(grid.n_samples, -0.643141191749592))
     result = SafetyFilter(cbf).step(x, preview, 0.0)
     assert result.h_up > 0.0 and result.h_lo > 0.0
@@ -598,8 +646,9 @@ def test_both_bounds_at_risk_give_a_flagged_empty_set():
     top, bottom = cbf.worst_case(x, preview, 0.3)  # the lower bound's braking input
     assert 0.2 + bottom >= target_lo  # meets the lower condition on its own
     assert 0.2 - top < target_up  # but not the upper one
-    margins = [min(0.2 - t, 0.2 + b) for t, b in (cbf.worst_case(x, preview, u) for u in
-                                                  (0.3, -0.3))]  # fmt: skip
+    margins = [
+        min(0.2 - t, 0.2 + b) for t, b in (cbf.worst_case(x, preview, u) for u in (0.3, -0.3))
+    ]
     assert result.u[0] == (0.3 if margins[0] >= margins[1] else -0.3)
 
 
@@ -634,8 +683,9 @@ def test_bad_values_give_one_line_errors_naming_the_parameter(kwargs, message):
 def test_an_error_bound_beyond_the_disturbance_bound_at_the_horizon_is_rejected():
     """e0 + e1 T_p must not exceed the half-width of the bound: checked against the preview's
     horizon when it is first seen, before any prediction."""
-    cbf = LimitedPreviewCBF(LANE, 0.6, 0.18, period=DT, disturbance_bounds=LANE_BOUNDS,
-                            preview_error=(0.1, 0.1))  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        LANE, 0.6, 0.18, period=DT, disturbance_bounds=LANE_BOUNDS, preview_error=(0.1, 0.1)
+    )
     cbf.evaluate(np.zeros(4), Preview(PreviewGrid.uniform(1.0, DT), np.zeros(101)))
     with pytest.raises(ConfigurationError, match="preview_error e0 \\+ e1 T_p = 0.3") as info:
         cbf.evaluate(np.zeros(4), Preview(PreviewGrid.uniform(2.0, DT), np.zeros(201)))
@@ -653,10 +703,15 @@ def test_non_finite_states_and_inputs_are_rejected():
 
 
 def test_numpy_scalars_are_accepted():
-    cbf = LimitedPreviewCBF(LANE, np.float32(0.6), np.float64(0.18), period=np.float32(0.01),
-                            disturbance_bounds=(np.float32(-0.2), np.int64(0)),
-                            preview_error=(np.float32(0.01), np.int64(0)),
-                            input_delay=np.float32(0.03))  # fmt: skip
+    cbf = LimitedPreviewCBF(
+        LANE,
+        np.float32(0.6),
+        np.float64(0.18),
+        period=np.float32(0.01),
+        disturbance_bounds=(np.float32(-0.2), np.int64(0)),
+        preview_error=(np.float32(0.01), np.int64(0)),
+        input_delay=np.float32(0.03),
+    )
     assert cbf.period == 0.01 and cbf.input_delay == 0.03
     assert cbf.inputs_in_flight is None
     cbf.inputs_in_flight = np.zeros(3)

@@ -146,8 +146,13 @@ def _slack(rows: Rows, N: int, u: np.ndarray) -> float:
     plan, term = j[j <= N], j[j > N]
     up = y[term] + rows.brake[term]
     lo = y[term] - rows.brake[term]
-    return float(min(np.min(rows.band[plan] - np.abs(y[plan])), np.min(rows.band[term] - up),
-                     np.min(lo + rows.band[term])))  # fmt: skip
+    return float(
+        min(
+            np.min(rows.band[plan] - np.abs(y[plan])),
+            np.min(rows.band[term] - up),
+            np.min(lo + rows.band[term]),
+        )
+    )
 
 
 # -- closed-loop runs ----------------------------------------------------------------------------
@@ -168,14 +173,23 @@ def _experiment(seed: int, duration: float) -> tuple[LaneKeepingExperiment, floa
     v0 = float(rng.uniform(16.0, 26.0))
     u_max = float(rng.choice(U_MAX_VALUES))
     radius, transition = float(rng.uniform(50.0, 200.0)), float(rng.uniform(15.0, 40.0))
-    params = {"radius": radius, "angle": transition / radius + float(rng.uniform(0.2, 0.8)),
-              "transition_length": transition, "lead_in": float(rng.uniform(5.0, 20.0)),
-              "lead_out": 20.0}  # fmt: skip
+    params = {
+        "radius": radius,
+        "angle": transition / radius + float(rng.uniform(0.2, 0.8)),
+        "transition_length": transition,
+        "lead_in": float(rng.uniform(5.0, 20.0)),
+        "lead_out": 20.0,
+    }
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # curves beyond the input bound warn; they are meant
-        exp = LaneKeepingExperiment(road=("arc", "s-curve")[seed % 2], road_params=params,
-                                    v0=v0, u_max_values=(u_max,), filters=("prev",),
-                                    duration=duration)  # fmt: skip
+        exp = LaneKeepingExperiment(
+            road=("arc", "s-curve")[seed % 2],
+            road_params=params,
+            v0=v0,
+            u_max_values=(u_max,),
+            filters=("prev",),
+            duration=duration,
+        )
     return exp, u_max
 
 
@@ -360,11 +374,22 @@ def test_two_inputs_keep_the_exoskeleton_inside():
     |e| <= 0.2 after about 3 s; the filter holds it inside, feasible at every step."""
     system, y_max = _two_input_joint()
     flt = MpcSafetyFilter(system, y_max, EXO_U_MAX, DT, horizon_steps=50)
-    free = simulate(system, np.zeros(2), exoskeleton.interaction_torque,
-                    lambda t, x, pv: np.zeros(2), EXO_CONFIG)  # fmt: skip
+    free = simulate(
+        system,
+        np.zeros(2),
+        exoskeleton.interaction_torque,
+        lambda t, x, pv: np.zeros(2),
+        EXO_CONFIG,
+    )
     assert np.abs(free.y).max() > y_max
-    traj = simulate(system, np.zeros(2), exoskeleton.interaction_torque,
-                    lambda t, x, pv: np.zeros(2), EXO_CONFIG, safety_filter=flt)  # fmt: skip
+    traj = simulate(
+        system,
+        np.zeros(2),
+        exoskeleton.interaction_torque,
+        lambda t, x, pv: np.zeros(2),
+        EXO_CONFIG,
+        safety_filter=flt,
+    )
     assert traj.feasible.all() and traj.intervened.any()
     assert np.abs(traj.y).max() <= y_max + AT_INSTANTS_TOL
     assert np.all(np.abs(traj.u) <= EXO_U_MAX + 1e-12)
@@ -378,10 +403,17 @@ def test_a_thin_feasible_set_is_not_reported_empty():
     EMPTY_SET where the LP finds a plan."""
     system, y_max = _two_input_joint()
     flt = MpcSafetyFilter(system, y_max, EXO_U_MAX, DT, horizon_steps=50)
-    traj = simulate(system, np.zeros(2), exoskeleton.interaction_torque,
-                    lambda t, x, pv: np.zeros(2), EXO_CONFIG, safety_filter=flt)  # fmt: skip
-    schedule = PreviewSchedule(as_signal(exoskeleton.interaction_torque), EXO_CONFIG.grid, 0.0,
-                               DT, EXO_CONFIG.n_steps)  # fmt: skip
+    traj = simulate(
+        system,
+        np.zeros(2),
+        exoskeleton.interaction_torque,
+        lambda t, x, pv: np.zeros(2),
+        EXO_CONFIG,
+        safety_filter=flt,
+    )
+    schedule = PreviewSchedule(
+        as_signal(exoskeleton.interaction_torque), EXO_CONFIG.grid, 0.0, DT, EXO_CONFIG.n_steps
+    )
     M = round(EXO_CONFIG.preview_horizon / DT) - 50
     rows = PlanRows(ExactStepper(system, DT), 50, M, EXO_U_MAX, y_max)
     # where the filter brakes the joint to the bound
@@ -471,8 +503,9 @@ def test_bad_parameters_give_one_line_errors_naming_them(kwargs, name):
 
 
 def test_numpy_numbers_are_accepted():
-    flt = MpcSafetyFilter(SYSTEM, np.float32(0.6), np.int64(1), np.float64(DT),
-                          horizon_steps=np.int64(20))  # fmt: skip
+    flt = MpcSafetyFilter(
+        SYSTEM, np.float32(0.6), np.int64(1), np.float64(DT), horizon_steps=np.int64(20)
+    )
     assert flt.horizon_steps == 20 and flt.period == DT and flt.u_max.tolist() == [1.0]
 
 

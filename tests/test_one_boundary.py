@@ -137,7 +137,9 @@ def _outer_checks(names: set[str], call) -> list[str]:
 def test_u_max_is_checked_once_by_the_experiment_and_once_by_the_core() -> None:
     """``prevlane lane-keeping --u-max``: the experiment checks each bound when it is built; the
     compositions, the F0 formula and the filter factory pass it on; the barrier (the core's own
-    boundary) checks it once more, and the closed loop takes the barrier's bound."""
+    boundary) checks it once more, and the closed loop takes the barrier's bound. The latest
+    rescue time of the records is another consumer of the bound in the core
+    (:func:`prevlane.rescue.latest_rescue_time`), which checks it once at its own boundary."""
 
     def run() -> None:
         experiment = LaneKeepingExperiment(
@@ -149,6 +151,7 @@ def test_u_max_is_checked_once_by_the_experiment_and_once_by_the_core() -> None:
         "experiments/lane_keeping.py",
         "prevlane/barrier.py",
         "prevlane/barrier.py",
+        "prevlane/rescue.py",
     ]
 
 

@@ -34,11 +34,21 @@ DT = 0.01
 #: (the one tests/experiments/test_reliability.py uses).
 PREV_AT_INSTANTS_TOL = 1e-9
 #: A curve of radius 80 m reached after 10 m: the soft LQR leaves the band at about 2.2 s.
-SHORT_ROAD = {"radius": 80.0, "angle": 1.0, "transition_length": 30.0, "lead_in": 10.0,
-              "lead_out": 20.0}  # fmt: skip
+SHORT_ROAD = {
+    "radius": 80.0,
+    "angle": 1.0,
+    "transition_length": 30.0,
+    "lead_in": 10.0,
+    "lead_out": 20.0,
+}
 #: kappa = 0.05 1/m at 25 m/s: 31 m/s^2, far beyond what u_max = 0.1 rad can hold.
-SHARP_ROAD = {"radius": 20.0, "angle": 1.5, "transition_length": 20.0, "lead_in": 50.0,
-              "lead_out": 30.0}  # fmt: skip
+SHARP_ROAD = {
+    "radius": 20.0,
+    "angle": 1.5,
+    "transition_length": 20.0,
+    "lead_in": 50.0,
+    "lead_out": 30.0,
+}
 
 
 def _short_experiment() -> LaneKeepingExperiment:
@@ -48,8 +58,9 @@ def _short_experiment() -> LaneKeepingExperiment:
 def _sharp_experiment() -> LaneKeepingExperiment:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # beyond the input bound: the point of this road
-        return LaneKeepingExperiment(road="arc", road_params=SHARP_ROAD, v0=25.0,
-                                     u_max_values=(0.1,), duration=4.0)  # fmt: skip
+        return LaneKeepingExperiment(
+            road="arc", road_params=SHARP_ROAD, v0=25.0, u_max_values=(0.1,), duration=4.0
+        )
 
 
 def _legacy_alone(exp: LaneKeepingExperiment, u_max: float):
@@ -116,9 +127,12 @@ def _first(t, mask):
 def test_latest_rescue_time_against_a_brute_force_scan_of_the_switching_instant():
     exp = _short_experiment()
     traj = _legacy_alone(exp, 0.1)  # the LQR saturated at u_max: admissible steps, bisection
-    assert _admissible_steps(FeasibilityLP(exp.system, 0.1, Y_MAX, DT), traj.x,
-                             exp.disturbance.sample(DT * np.arange(traj.n_steps + 1)),
-                             traj.n_steps)  # fmt: skip
+    assert _admissible_steps(
+        FeasibilityLP(exp.system, 0.1, Y_MAX, DT),
+        traj.x,
+        exp.disturbance.sample(DT * np.arange(traj.n_steps + 1)),
+        traj.n_steps,
+    )
     t_star = latest_rescue_time(exp.system, traj.x, traj.t, exp.disturbance, 0.1, Y_MAX, DT, 1.0)
     departure = _first(traj.t, np.abs(traj.y) > Y_MAX)
     assert t_star == _brute_force_rescue_time(exp, traj, 0.1, 1.0)
@@ -132,10 +146,10 @@ def test_the_scan_where_the_recorded_inputs_exceed_the_bound():
     traj = exp.reference
     assert np.abs(traj.u_legacy[: np.flatnonzero(np.abs(traj.y) > Y_MAX)[0]]).max() > 0.05
     d = exp.disturbance.sample(DT * np.arange(traj.n_steps + 1))
-    assert not _admissible_steps(FeasibilityLP(exp.system, 0.05, Y_MAX, DT), traj.x, d,
-                                 traj.n_steps)  # fmt: skip
-    t_star = latest_rescue_time(exp.system, traj.x, traj.t, exp.disturbance, 0.05, Y_MAX, DT,
-                                1.0)  # fmt: skip
+    assert not _admissible_steps(
+        FeasibilityLP(exp.system, 0.05, Y_MAX, DT), traj.x, d, traj.n_steps
+    )
+    t_star = latest_rescue_time(exp.system, traj.x, traj.t, exp.disturbance, 0.05, Y_MAX, DT, 1.0)
     assert t_star == _brute_force_rescue_time(exp, traj, 0.05, 1.0)
 
 
@@ -145,8 +159,9 @@ def test_the_filters_first_intervene_no_later_than_the_latest_rescue_time():
     exp = _short_experiment()
     u_max = 0.18
     legacy = _legacy_alone(exp, u_max)
-    t_star = latest_rescue_time(exp.system, legacy.x, legacy.t, exp.disturbance, u_max, Y_MAX,
-                                DT, exp.preview_horizon)  # fmt: skip
+    t_star = latest_rescue_time(
+        exp.system, legacy.x, legacy.t, exp.disturbance, u_max, Y_MAX, DT, exp.preview_horizon
+    )
     prev = exp.run_trajectory("prev", u_max)
     assert np.abs(prev.y).max() <= Y_MAX + PREV_AT_INSTANTS_TOL
     assert _first(prev.t, prev.intervened) <= t_star
@@ -276,8 +291,16 @@ def _one_line(info, name):
 def test_rescue_time_bad_inputs_name_the_parameter():
     exp = _short_experiment()
     traj = _legacy_alone(exp, 0.1)
-    good = {"system": exp.system, "x": traj.x, "t": traj.t, "disturbance": exp.disturbance,
-            "u_max": 0.1, "y_max": Y_MAX, "dt": DT, "horizon": 1.0}  # fmt: skip
+    good = {
+        "system": exp.system,
+        "x": traj.x,
+        "t": traj.t,
+        "disturbance": exp.disturbance,
+        "u_max": 0.1,
+        "y_max": Y_MAX,
+        "dt": DT,
+        "horizon": 1.0,
+    }
     cases = [
         ("system", "lane", ShapeError),
         ("x", traj.x[:, :3], ShapeError),
@@ -301,8 +324,14 @@ def test_warning_bad_inputs_name_the_parameter():
     exp = _short_experiment()
     grid = PreviewGrid.uniform(1.0, DT)
     preview = Preview(grid, np.zeros(grid.n_samples))
-    good = {"system": exp.system, "x": np.zeros(4), "preview": preview, "u_max": 0.1,
-            "y_max": Y_MAX, "dt": DT}  # fmt: skip
+    good = {
+        "system": exp.system,
+        "x": np.zeros(4),
+        "preview": preview,
+        "u_max": 0.1,
+        "y_max": Y_MAX,
+        "dt": DT,
+    }
     cases = [
         ("x", np.zeros(3), ShapeError),
         ("x", [np.nan] * 4, NonFiniteError),
