@@ -83,6 +83,7 @@ from prevlane.envs.lanes import END, START, highway_lane_id, road_network
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
 from prevlane.filter import SafetyFilter
 from prevlane.loop import ClosedLoop, check_filter_period
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.roads import Road, RoadCurvatureSignal, load_road, make_road
@@ -454,10 +455,10 @@ class LaneKeepingEnv(gym.Env):
         ``dt`` (:func:`prevlane.loop.check_filter_period`, the closed loop's check): such a
         barrier predicts one input held for ``period``, so at another period its guarantee does
         not hold at this environment's sampling instants."""
-        if not isinstance(safety_filter, SafetyFilter):
+        if not isinstance(safety_filter, SafetyFilter | MpcSafetyFilter):
             raise ConfigurationError(
-                f"the safety filter must be a prevlane.SafetyFilter, got "
-                f"{type(safety_filter).__name__}"
+                f"the safety filter must be a prevlane.SafetyFilter or a "
+                f"prevlane.mpc.MpcSafetyFilter, got {type(safety_filter).__name__}"
             )
         barrier = safety_filter.barrier
         system = barrier.system

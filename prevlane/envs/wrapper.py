@@ -39,12 +39,13 @@ from prevlane.controllers.f0_bound import standard_a_max
 from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.factory import FILTER_LABELS, check_filter_name, filter_name_of, make_filter
 from prevlane.filter import FilterResult, SafetyFilter
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.standard import StandardCBF
 
 __all__ = ["WRAPPER_FILTERS", "SafetyFilterWrapper"]
 
 #: Filter names accepted by :class:`SafetyFilterWrapper`.
-WRAPPER_FILTERS = ("prev", "prev-ct", "standard")
+WRAPPER_FILTERS = ("prev", "prev-ct", "standard", "mpc")
 
 
 class SafetyFilterWrapper(gym.Wrapper):
@@ -53,8 +54,9 @@ class SafetyFilterWrapper(gym.Wrapper):
     Parameters
     ----------
     env : a :class:`~prevlane.envs.LaneKeepingEnv`, possibly wrapped (``gym.make``).
-    filter : one of :data:`WRAPPER_FILTERS`, or a :class:`prevlane.SafetyFilter` (then the
-        arguments below stay unset: the filter has its own).
+    filter : one of :data:`WRAPPER_FILTERS`, or a :class:`prevlane.SafetyFilter` or
+        :class:`prevlane.mpc.MpcSafetyFilter` (then the arguments below stay unset: the filter
+        has its own).
     u_max : the filter's steering bound (rad), at most the environment's (default: the env's).
     alpha : gain of ``alpha(h) = gamma h`` (1/s) or a class-K function (default
         :data:`prevlane.classk.DEFAULT_GAMMA`).
@@ -82,7 +84,7 @@ class SafetyFilterWrapper(gym.Wrapper):
                 f"SafetyFilterWrapper needs a LaneKeepingEnv (prevlane/LaneKeeping-v0), got "
                 f"{type(base).__name__}"
             )
-        if isinstance(filter, SafetyFilter):
+        if isinstance(filter, SafetyFilter | MpcSafetyFilter):
             options = {"u_max": u_max, "alpha": alpha, "a_max": a_max, "f0_max": f0_max}
             given = [name for name, value in options.items() if value is not None]
             given += ["solver"] if solver != "auto" else []
@@ -112,7 +114,10 @@ class SafetyFilterWrapper(gym.Wrapper):
 
     def _use(self, safety_filter: SafetyFilter) -> None:
         barrier = safety_filter.barrier
-        name = filter_name_of(barrier) or type(barrier).__name__
+        if isinstance(safety_filter, MpcSafetyFilter):
+            name = "mpc"  # its barrier is the Prev-CBF whose set is its terminal set
+        else:
+            name = filter_name_of(barrier) or type(barrier).__name__
         self.filter_name = name
         self.label = FILTER_LABELS.get(name, name)
         self.a_max = float(barrier.a_max) if isinstance(barrier, StandardCBF) else None

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -15,9 +13,7 @@ import prevlane.envs as penvs
 from prevlane import INTERVENTION_TOL, PreviewCBF, SafetyFilter
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import lateral_system
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from envs_helpers import run_episode  # noqa: E402
+from tests.envs.envs_helpers import run_episode
 
 Y_MAX = 0.6
 #: Sampled-data margin allowed on |y| at the control instants (the lane-keeping tests' 1e-4).
@@ -189,3 +185,19 @@ def test_wrapper_numbers() -> None:
             penvs.SafetyFilterWrapper(env, "prev", u_max=bad)
     with pytest.raises(ConfigurationError, match="f0_max must be a finite number"):
         penvs.SafetyFilterWrapper(env, "standard", f0_max="1000")
+
+
+def test_the_mpc_filter_wraps_the_env():
+    """``mpc`` by name: the wrapper labels its steps ``mpc`` and keeps the car in the band under
+    a policy that steers out."""
+    env = penvs.SafetyFilterWrapper(gym.make(penvs.ENV_ID, duration=1.0), "mpc")
+    env.reset(seed=0)
+    worst = 0.0
+    for _ in range(60):
+        _, _, terminated, truncated, info = env.step(np.array([0.2]))
+        worst = max(worst, abs(env.unwrapped.state[0]))
+        assert info["filter"] == "mpc"
+        if terminated or truncated:
+            break
+    assert info["intervened"]
+    assert worst <= env.unwrapped.y_max + 1e-6
