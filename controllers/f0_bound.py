@@ -7,8 +7,8 @@ assumes ``|F0| <= F0_max`` and decelerates the output at most at
     a_max = (Cf u_max - F0_max) / M          (m/s^2; paper IV-B, after eq. 20)
 
 so ``a_max <= 0`` means the baseline has no authority at that ``u_max`` ("infeasible"). Whether
-it is feasible at small ``u_max`` depends entirely on how ``F0_max`` is taken (DESIGN.md section
-4); the choice is the named parameter ``f0_bound``:
+it is feasible at small ``u_max`` depends entirely on how ``F0_max`` is taken
+(docs/plants.md); the choice is the named parameter ``f0_bound``:
 
 ``"state-bounds"``
     Term by term from assumed bounds on the states, like eq. (18) for the exoskeleton::

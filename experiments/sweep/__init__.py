@@ -1,4 +1,4 @@
-"""Declarative sweeps over roads x speeds x input bounds x filters x alpha (DESIGN.md section 1).
+"""Declarative sweeps over roads x speeds x input bounds x filters x alpha.
 
 - :mod:`.spec`: the TOML spec (validated frozen dataclasses) and its expansion into runs with
   stable run ids;

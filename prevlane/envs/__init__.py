@@ -1,8 +1,8 @@
 """highway-env scenes, the ``prevlane/LaneKeeping-v0`` environment, the safety-filter wrapper
 and offscreen rendering.
 
-This is the only part of prevlane that imports gymnasium, highway-env and pygame (DESIGN.md
-section 2). Importing it registers the environment id :data:`ENV_ID` with gymnasium::
+This is the only part of prevlane that imports gymnasium, highway-env and pygame
+(docs/architecture.md). Importing it registers the environment id :data:`ENV_ID` with gymnasium::
 
     import gymnasium as gym
     import prevlane.envs  # registers prevlane/LaneKeeping-v0

@@ -595,8 +595,7 @@ class LaneKeepingEnv(gym.Env):
 
     def close(self) -> None:
         """Close the window (``human``) and release the renderer's surfaces. Does not call
-        ``pygame.quit()`` (which would break the fonts of other live environments; DESIGN.md
-        section 7)."""
+        ``pygame.quit()`` (which would break the fonts of other live environments)."""
         if self._window is not None:
             self._window.close()
             self._window = None
