@@ -2,7 +2,7 @@
 
 Everything else is configured in ``pyproject.toml``. The extension is optional: where no C
 compiler is available the build goes on without it and prevlane uses the pure-Python path
-(same algorithm, 2-3x slower per filter step; ``prevlane.prediction.KERNEL`` says which).
+(the same algorithm, slower; ``prevlane --version`` says which is in use).
 """
 
 from Cython.Build import cythonize
