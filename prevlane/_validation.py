@@ -226,6 +226,22 @@ def as_float_array(name: str, value: object, ndim: int) -> np.ndarray:
     return array
 
 
+def finite_vector(name: str, value: object, size: int, meaning: str) -> np.ndarray:
+    """Return ``value`` as a finite float64 vector of shape ``(size,)`` (``meaning`` says what
+    it is, for the message); one-line :class:`ShapeError` / :class:`NonFiniteError` otherwise."""
+    try:
+        vector = np.array(value, dtype=float, ndmin=1)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(
+            f"{name} must be a numeric array of shape ({size},) ({meaning}), got {_describe(value)}"
+        ) from exc
+    if vector.shape != (size,):
+        raise ShapeError(f"{name} must have shape ({size},), got {vector.shape} ({meaning})")
+    if not np.all(np.isfinite(vector)):
+        raise NonFiniteError(f"{name} must be finite, got {vector.tolist()} ({meaning})")
+    return vector
+
+
 def expect_shape(name: str, array: np.ndarray, shape: tuple[int, ...], meaning: str) -> None:
     """Raise :class:`ShapeError` unless ``array.shape == shape``."""
     if array.shape != shape:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from prevlane._validation import positive_float, positive_vector
+from prevlane._validation import finite_vector, positive_float, positive_vector
 from prevlane.errors import (
     ConfigurationError,
     NonFiniteError,
@@ -179,14 +179,7 @@ class ClosedLoop:
                 f"the disturbance gives {schedule.at_steps.shape[1]} value(s) per time but Bd "
                 f"has {nd} column(s)"
             )
-        try:
-            x = np.array(x0, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(f"x0 must be a numeric array of shape ({n},)") from exc
-        if x.shape != (n,):
-            raise ShapeError(f"x0 must have shape ({n},), got {x.shape}")
-        if not np.all(np.isfinite(x)):
-            raise NonFiniteError(f"x0 must be finite (the initial state), got {x.tolist()}")
+        x = finite_vector("x0", x0, n, "the initial state")
         if legacy is not None and not callable(legacy):
             raise ConfigurationError(
                 f"legacy must be a callable legacy(t, x, preview) -> u, got {type(legacy).__name__}"

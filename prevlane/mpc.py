@@ -137,8 +137,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from prevlane._validation import _describe, positive_float
-from prevlane.errors import ConfigurationError, NonFiniteError, PreviewTooShortError, ShapeError
+from prevlane._validation import _describe, finite_vector, positive_float
+from prevlane.errors import ConfigurationError, PreviewTooShortError, ShapeError
 from prevlane.filter import INTERVENTION_TOL, FilterResult, FilterStatus, SafetyFilter
 from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import Preview
@@ -457,14 +457,7 @@ class MpcSafetyFilter:
     def step(self, x: np.ndarray, preview: Preview, u_legacy: float | np.ndarray) -> FilterResult:
         """Filter ``u_legacy`` (float or (m,)) at state ``x`` (n,) with ``preview``."""
         start = time.perf_counter()
-        try:
-            k = np.array(u_legacy, dtype=float, ndmin=1)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(f"u_legacy must be numeric, got {_describe(u_legacy)}") from exc
-        if k.shape != (self._m,):
-            raise ShapeError(f"u_legacy must have {self._m} entries, got shape {k.shape}")
-        if not np.all(np.isfinite(k)):
-            raise NonFiniteError(f"u_legacy must be finite, got {k.tolist()}")
+        k = finite_vector("u_legacy", u_legacy, self._m, "the legacy input")
         saturated = np.clip(k, -self.u_max, self.u_max)
         if self._uses_nominal:
             ev = self.barrier.evaluate(x, preview, saturated)  # checks x and preview

@@ -55,7 +55,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from prevlane._validation import _describe, positive_float, positive_vector
+from prevlane._validation import _describe, finite_vector, positive_float, positive_vector
 from prevlane.errors import ConfigurationError, NonFiniteError, PrevlaneRuntimeError, ShapeError
 from prevlane.mpc import period_samples
 from prevlane.preview import Preview
@@ -331,14 +331,7 @@ def departure_warning_time(
             f"preview must carry {system.n_disturbances} disturbance(s) per sample to match Bd, "
             f"got {preview.n_disturbances}"
         )
-    try:
-        state = np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ShapeError(f"x must be a numeric state vector, got {_describe(x)}") from exc
-    if state.shape != (system.n_states,):
-        raise ShapeError(f"x must have shape ({system.n_states},), got {state.shape}")
-    if not np.all(np.isfinite(state)):
-        raise NonFiniteError(f"x must be finite, got {state.tolist()}")
+    state = finite_vector("x", x, system.n_states, "the current state")
     steps = math.floor(preview.horizon / lp.dt * (1.0 + _TIME_RTOL))
     if steps < 1:
         raise ConfigurationError(

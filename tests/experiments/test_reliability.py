@@ -11,11 +11,10 @@ does leave it was flagged (a step with ``feasible`` False) before it left.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+from prevlane.roads import make_road
 
 from prevlane import Preview
 from prevlane.sim import ExactStepper
@@ -67,26 +66,16 @@ def _episode(seed: int) -> dict:
     v0 = float(rng.uniform(15.0, 30.0))
     u_max = float(rng.choice(U_MAX_VALUES))
     params, road_seed = _road(name, rng, v0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # roads beyond the input bound warn; they are meant
-        exp = LaneKeepingExperiment(
-            road=name,
-            road_seed=road_seed,
-            road_params=params,
-            v0=v0,
-            u_max_values=(u_max,),
-            filters=("prev",),
-        )
-        duration = min(exp.road_geometry.length / v0, MAX_DURATION)
-        exp = LaneKeepingExperiment(
-            road=name,
-            road_seed=road_seed,
-            road_params=params,
-            v0=v0,
-            u_max_values=(u_max,),
-            filters=("prev",),
-            duration=duration,
-        )
+    length = make_road(name, seed=road_seed, **params).length
+    exp = LaneKeepingExperiment(
+        road=name,
+        road_seed=road_seed,
+        road_params=params,
+        v0=v0,
+        u_max_values=(u_max,),
+        filters=("prev",),
+        duration=min(length / v0, MAX_DURATION),
+    )
     comp = exp.composition("prev", u_max)
     cbf = comp.safety_filter.barrier
     grid = exp.config().grid
