@@ -134,7 +134,6 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-import osqp
 import scipy.sparse as sp
 
 from prevlane._validation import _describe, finite_vector, positive_float
@@ -142,6 +141,7 @@ from prevlane.errors import ConfigurationError, PreviewTooShortError, ShapeError
 from prevlane.filter import INTERVENTION_TOL, FilterResult, FilterStatus, SafetyFilter
 from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import Preview
+from prevlane.qp import quiet_osqp
 from prevlane.sampled import SampledPreviewCBF
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
@@ -292,19 +292,15 @@ class _PlanQp:
         self.upper = np.concatenate([self.band, np.tile(u_max, N)])
         P = sp.csc_matrix((np.ones(m), (np.arange(m), np.arange(m))), shape=(N * m, N * m))
         self.q = np.zeros(N * m)
-        self.solver = osqp.OSQP()
-        self.solver.setup(
-            P=P,
-            q=self.q,
-            A=A,
-            l=self.lower,
-            u=self.upper,
-            verbose=False,
-            polishing=False,
+        self.solver = quiet_osqp(
+            P,
+            self.q,
+            A,
+            self.lower,
+            self.upper,
             eps_abs=EPS_ABS,
             eps_rel=EPS_REL,
             max_iter=MAX_ITER,
-            warm_starting=True,
             check_termination=10,
             eps_prim_inf=EPS_INFEASIBLE,
         )

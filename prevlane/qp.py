@@ -40,6 +40,25 @@ def solve_interval(k: float, rows: Sequence, bounds: Sequence[float], u_max: flo
     return lo if k < lo else hi if k > hi else k
 
 
+def quiet_osqp(P, q, A, lower, upper, **settings) -> osqp.OSQP:
+    """An OSQP solver set up once for repeated solves that are updated in place: warm-started,
+    without polishing and without output. ``P``, ``A``: scipy sparse (CSC) matrices; ``q``,
+    ``lower``, ``upper``: vectors; ``settings``: further OSQP settings (tolerances, limits)."""
+    solver = osqp.OSQP()
+    solver.setup(
+        P=P,
+        q=q,
+        A=A,
+        l=lower,
+        u=upper,
+        verbose=False,
+        polishing=False,
+        warm_starting=True,
+        **settings,
+    )
+    return solver
+
+
 class OsqpProjection:
     """OSQP solver for the filter QP with ``n_rows`` barrier rows and ``m`` inputs.
 
@@ -66,19 +85,15 @@ class OsqpProjection:
         self._data = self._A.data.copy()
         self._lower = np.concatenate([np.full(n_rows, -np.inf), -self.u_max])
         self._upper = np.concatenate([np.zeros(n_rows), self.u_max])
-        self._solver = osqp.OSQP()
-        self._solver.setup(
-            P=sp.identity(m, format="csc"),
-            q=np.zeros(m),
-            A=self._A,
-            l=self._lower,
-            u=self._upper,
-            verbose=False,
-            polishing=False,
+        self._solver = quiet_osqp(
+            sp.identity(m, format="csc"),
+            np.zeros(m),
+            self._A,
+            self._lower,
+            self._upper,
             eps_abs=eps_abs,
             eps_rel=eps_rel,
             max_iter=max_iter,
-            warm_starting=True,
         )
 
     def solve(self, k: np.ndarray, G: np.ndarray, b: np.ndarray) -> tuple[np.ndarray | None, str]:
