@@ -101,12 +101,32 @@ class Composition:
     def description(self) -> str:
         return COMPOSITIONS[self.name]
 
-    def simulate(self, x0: Any, disturbance: Any, config: SimulationConfig) -> Trajectory:
-        """The closed loop from ``x0`` with ``disturbance`` (see :func:`prevlane.sim.simulate`);
-        the input bound is the filter's, or ``u_max`` without one."""
+    def simulate(
+        self,
+        x0: Any,
+        disturbance: Any,
+        config: SimulationConfig,
+        *,
+        input_delay: Any = 0.0,
+        inputs_in_flight0: Any = None,
+        observed: Any = None,
+    ) -> Trajectory:
+        """The closed loop from ``x0`` with ``disturbance`` (see :func:`prevlane.sim.simulate`,
+        which takes ``input_delay`` (s), ``inputs_in_flight0`` and ``observed``: the plant's
+        input delay and the previews the legacy controller and the filter see); the input bound
+        is the filter's, or ``u_max`` without one."""
         u_max = self.u_max if self.safety_filter is None else None
         return simulate(
-            self.system, x0, disturbance, self.legacy, config, self.safety_filter, u_max=u_max
+            self.system,
+            x0,
+            disturbance,
+            self.legacy,
+            config,
+            self.safety_filter,
+            u_max=u_max,
+            input_delay=input_delay,
+            inputs_in_flight0=inputs_in_flight0,
+            observed=observed,
         )
 
     def __repr__(self) -> str:
@@ -127,6 +147,9 @@ def make_composition(
     f0_max: float | None = None,
     a_max: float | None = None,
     y_max: float | None = None,
+    disturbance_bounds: Any = None,
+    preview_error: Any = None,
+    input_delay: Any = None,
 ) -> Composition:
     """Build the composition ``name`` (one of :data:`COMPOSITIONS`) on any plant.
 
@@ -151,6 +174,11 @@ def make_composition(
         ``a_max <= 0`` gives a composition with :attr:`Composition.feasible` False (its filter
         flags every step).
     y_max : output bound (units of y; default ``params.y_max``).
+    disturbance_bounds, preview_error, input_delay : ``prev`` only: what is known beyond the
+        preview, the preview's error and the input delay the filter predicts with (units of the
+        disturbance, rad/s for lane keeping; see :func:`prevlane.factory.make_filter`); any of
+        them builds :class:`prevlane.limited.LimitedPreviewCBF`. The plant's delay is the
+        simulation's (:meth:`Composition.simulate`).
     """
     name = check_composition_name(name)
     u_max = positive_float("u_max", u_max)
@@ -170,6 +198,17 @@ def make_composition(
     if y_max is None:
         y_max = params.y_max
     a_max = standard_a_max(name, u_max, params, a_max=a_max, f0_max=f0_max)
-    safety_filter = make_filter(name, system, y_max, u_max, alpha=alpha, period=period, a_max=a_max)
+    safety_filter = make_filter(
+        name,
+        system,
+        y_max,
+        u_max,
+        alpha=alpha,
+        period=period,
+        a_max=a_max,
+        disturbance_bounds=disturbance_bounds,
+        preview_error=preview_error,
+        input_delay=input_delay,
+    )
     a_max = None if a_max is None else safety_filter.barrier.a_max
     return Composition(name, system, legacy, safety_filter, u_max, a_max)

@@ -140,11 +140,13 @@ class Trajectory:
     """Record of a closed-loop run; K steps, n states, m inputs.
 
     ``t`` (K,) s; ``x`` (K+1, n) states at ``t`` and after the last step; ``y`` (K,) output;
-    ``u`` (K, m) applied input; ``u_legacy`` (K, m) legacy input before saturation; ``u_nominal``
+    ``u`` (K, m) the input chosen at ``t`` (the filter's; applied ``input_delay`` later);
+    ``u_legacy`` (K, m) legacy input before saturation; ``u_nominal``
     (K, m) legacy input saturated to ``|u| <= u_max`` (what the actuator would apply without a
     filter); ``h_up``, ``h_lo``, ``stopping_time`` (K,) (NaN when undefined or no filter);
     ``intervened``, ``feasible`` (K,) bool; ``status`` (K,) str; ``filter_time`` (K,) s
-    (NaN without filter); ``d`` (K, l) disturbance at ``t``.
+    (NaN without filter); ``d`` (K, l) disturbance at ``t``; ``u_applied`` (K, m) the input
+    held over ``[t, t + dt)`` (``u`` itself without an input delay, None when not recorded).
     """
 
     t: np.ndarray
@@ -162,6 +164,7 @@ class Trajectory:
     filter_time: np.ndarray
     d: np.ndarray
     dt: float
+    u_applied: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -177,6 +180,10 @@ def simulate(
     safety_filter: SafetyFilter | None = None,
     u_max: Any = None,
     t0: float = 0.0,
+    *,
+    input_delay: Any = 0.0,
+    inputs_in_flight0: Any = None,
+    observed: Callable[[PreviewSchedule], Any] | None = None,
 ) -> Trajectory:
     """Run the sampled-data closed loop for ``config.n_steps`` control periods.
 
@@ -186,7 +193,11 @@ def simulate(
     legacy input is applied, saturated to ``u_max`` if given). A barrier with a ``period`` (s),
     such as :class:`prevlane.sampled.SampledPreviewCBF`, must have been built for this loop:
     ``period == config.dt``. ``u_max`` (scalar or (m,), > 0) defaults to the filter's bound.
-    ``t0``: time of the first step (s).
+    ``t0``: time of the first step (s). ``input_delay`` (s) and ``inputs_in_flight0``: the
+    input delay of the plant and the inputs in flight at ``t0`` (:class:`prevlane.loop.ClosedLoop`);
+    ``observed``: ``observed(schedule)`` gives the previews the legacy controller and the filter
+    see (for example a :class:`prevlane.preview_error.PreviewErrorSchedule` of ``schedule``);
+    None: the true previews.
 
     Bad inputs raise :class:`~prevlane.errors.ConfigurationError` before the run; a legacy
     controller returning NaN or infinity raises :class:`~prevlane.errors.NonFiniteError` naming
@@ -198,11 +209,21 @@ def simulate(
     K = config.n_steps
     schedule = PreviewSchedule(signal, config.grid, t0, config.dt, K)
     loop = ClosedLoop(
-        stepper, schedule, x0, legacy=legacy, safety_filter=safety_filter, u_max=u_max
+        stepper,
+        schedule,
+        x0,
+        legacy=legacy,
+        safety_filter=safety_filter,
+        u_max=u_max,
+        input_delay=input_delay,
+        inputs_in_flight0=inputs_in_flight0,
+        observed=None if observed is None else observed(schedule),
     )
+    delayed = loop.inputs_in_flight.size > 0
     n, m = system.n_states, system.n_inputs
     xs = np.empty((K + 1, n))
     us = np.empty((K, m))
+    applied = np.empty((K, m)) if delayed else us
     legacy_u = np.empty((K, m))
     xs[0] = loop.x
     step = loop.step
@@ -215,6 +236,8 @@ def simulate(
         record = step()
         legacy_u[k] = record.u_legacy
         us[k] = record.u
+        if delayed:
+            applied[k] = record.u_applied
         xs[k + 1] = record.x_next
         result = record.result
         if result is not None:
@@ -251,4 +274,5 @@ def simulate(
         filter_time=ftime,
         d=schedule.at_steps[:K],
         dt=config.dt,
+        u_applied=applied,
     )

@@ -261,3 +261,149 @@ def test_env_rejects_any_filter_whose_period_is_not_dt():
     with pytest.raises(ConfigurationError, match=pattern):
         penvs.SafetyFilterWrapper(base, held)
     base.check_filter(SafetyFilter(_HeldPreviewCBF(base.system, base.y_max, base.u_max, 0.01)))
+
+
+# -- the input delay and the observed previews ---------------------------------------------------
+
+
+def _lane_parts(steps=STEPS):
+    from prevlane.plants import bicycle
+
+    system = bicycle.lateral_system(bicycle.BicycleParams())
+    stepper = ExactStepper(system, DT)
+    signal = as_signal(lambda t: 0.25 * np.sin(0.9 * np.asarray(t)) + 0.05)
+    schedule = PreviewSchedule(signal, GRID, 0.0, DT, steps)
+    return system, stepper, schedule
+
+
+def test_no_delay_is_the_plain_loop_bit_for_bit():
+    """input_delay = 0 (given or left out): each step applies the input it chose, and the states
+    are those of the exact stepper driven by hand with the filter's inputs, bit for bit."""
+    system, stepper, schedule = _parts()
+    flt = SafetyFilter(SampledPreviewCBF(system, 0.05, 1.2, period=DT))
+    loops = [
+        ClosedLoop(stepper, schedule, [0.01, 0.0], legacy=_legacy, safety_filter=flt),
+        ClosedLoop(
+            stepper, schedule, [0.01, 0.0], legacy=_legacy, safety_filter=flt, input_delay=0
+        ),
+    ]
+    runs = [[loop.step() for _ in range(STEPS)] for loop in loops]
+    x = np.array([0.01, 0.0])
+    for k, (a, b) in enumerate(zip(*runs, strict=True)):
+        assert a.u_applied is a.u and b.u_applied is b.u
+        np.testing.assert_array_equal(a.u, b.u)
+        np.testing.assert_array_equal(a.x, x)
+        x = stepper.step(x, a.u, schedule.at_steps[k], schedule.at_steps[k + 1])
+        np.testing.assert_array_equal(a.x_next, x)
+        np.testing.assert_array_equal(b.x_next, x)
+    assert loops[0].inputs_in_flight.shape == (0,)
+
+
+def test_the_delayed_plant_is_the_plant_with_the_shifted_input():
+    """input_delay = q dt: the state after K steps equals solve_ivp's integration of
+    x' = A x + B u(t - tau_d) + Bd d(t), with u(t - tau_d) the input chosen q steps earlier (the
+    inputs in flight at the start before), d linear between the control instants."""
+    from scipy.integrate import solve_ivp
+
+    system, stepper, schedule = _lane_parts()
+    q, steps = 3, STEPS
+    flight0 = [0.02, -0.01, 0.03]
+    chosen = 0.05 * np.sin(0.7 * np.arange(steps))
+    loop = ClosedLoop(
+        stepper, schedule, [0.1, 0.0, 0.0, 0.0], input_delay=q * DT, inputs_in_flight0=flight0
+    )
+    np.testing.assert_array_equal(loop.inputs_in_flight, flight0)
+    records = [loop.step([u]) for u in chosen]
+    applied = np.concatenate([flight0, chosen[: steps - q]])
+    np.testing.assert_array_equal([r.u_applied[0] for r in records], applied)
+    np.testing.assert_array_equal([r.u[0] for r in records], chosen)
+    np.testing.assert_array_equal(loop.inputs_in_flight, chosen[steps - q :])
+    d = schedule.at_steps[:, 0]
+    A, B, Bd = system.A, system.B[:, 0], system.Bd[:, 0]
+    x = np.array([0.1, 0.0, 0.0, 0.0])
+    for k in range(steps):
+
+        def rhs(t, z, k=k):
+            dk = d[k] + (d[k + 1] - d[k]) * (t - k * DT) / DT
+            return A @ z + B * applied[k] + Bd * dk
+
+        sol = solve_ivp(rhs, (k * DT, (k + 1) * DT), x, rtol=1e-12, atol=1e-14, method="DOP853")
+        x = sol.y[:, -1]
+        np.testing.assert_allclose(records[k].x_next, x, rtol=0, atol=1e-11)
+
+
+def test_a_delay_aware_barrier_gets_the_inputs_in_flight():
+    """A barrier with an inputs_in_flight attribute is given the loop's queue before each filter
+    step: the queue it sees is the inputs chosen at the previous q steps."""
+    from prevlane.limited import LimitedPreviewCBF
+
+    system, stepper, schedule = _lane_parts()
+    barrier = LimitedPreviewCBF(
+        system, 0.6, 0.18, period=DT, disturbance_bounds=(-0.3, 0.3), input_delay=2 * DT
+    )
+    seen = []
+
+    class Spy(SafetyFilter):
+        def step(self, x, preview, u_legacy):
+            seen.append(self.barrier.inputs_in_flight.copy())
+            return super().step(x, preview, u_legacy)
+
+    loop = ClosedLoop(stepper, schedule, np.zeros(4), safety_filter=Spy(barrier), input_delay=0.02)
+    records = [loop.step([0.1 * (-1) ** k]) for k in range(6)]
+    np.testing.assert_array_equal(seen[0], [0.0, 0.0])
+    for k in range(2, 6):
+        np.testing.assert_array_equal(seen[k], [records[k - 2].u[0], records[k - 1].u[0]])
+
+
+@pytest.mark.parametrize(
+    ("options", "error", "pattern"),
+    [
+        (dict(input_delay=-0.01), ConfigurationError, "input_delay must be >= 0"),
+        (dict(input_delay=0.015), ConfigurationError, "whole multiple of the control period"),
+        (dict(input_delay=True), ConfigurationError, "input_delay must be a number"),
+        (dict(input_delay=0.02, inputs_in_flight0=[0.0]), ShapeError, "inputs_in_flight0"),
+        (
+            dict(input_delay=0.02, inputs_in_flight0=[0.0, math.nan]),
+            NonFiniteError,
+            "inputs_in_flight0",
+        ),
+        (dict(observed=object()), ConfigurationError, "observed must give previews"),
+    ],
+)
+def test_bad_delay_options_are_rejected(options, error, pattern):
+    system, stepper, schedule = _lane_parts()
+    with pytest.raises(error, match=pattern):
+        ClosedLoop(stepper, schedule, np.zeros(4), **options)
+
+
+def test_a_barrier_built_for_another_delay_is_rejected():
+    from prevlane.limited import LimitedPreviewCBF
+
+    system, stepper, schedule = _lane_parts()
+    barrier = LimitedPreviewCBF(
+        system, 0.6, 0.18, period=DT, disturbance_bounds=(-0.3, 0.3), input_delay=2 * DT
+    )
+    with pytest.raises(ConfigurationError, match="must equal the loop's input_delay"):
+        ClosedLoop(stepper, schedule, np.zeros(4), safety_filter=SafetyFilter(barrier))
+
+
+def test_the_filter_sees_the_observed_previews_and_the_plant_the_true_disturbance():
+    """With observed previews the legacy controller and the filter get them; the plant's state
+    is that of the true disturbance (the same as without them, for the same inputs)."""
+    from prevlane.preview_error import PreviewErrorSchedule
+
+    system, stepper, schedule = _lane_parts()
+    observed = PreviewErrorSchedule(schedule, (0.01, 0.02), seed=3)
+    got = []
+
+    def legacy(t, x, preview):
+        got.append(preview.values.copy())
+        return [0.01]
+
+    plain = ClosedLoop(stepper, schedule, np.zeros(4), legacy=legacy)
+    seen = ClosedLoop(stepper, schedule, np.zeros(4), legacy=legacy, observed=observed)
+    for k in range(5):
+        a, b = plain.step(), seen.step()
+        np.testing.assert_array_equal(a.x_next, b.x_next)
+        np.testing.assert_array_equal(got[-1], observed.values(k))
+        np.testing.assert_array_equal(got[-2], schedule.values(k))
