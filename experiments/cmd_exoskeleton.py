@@ -23,7 +23,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     default = defaults_of(ExoskeletonExperiment)  # what the options left unset (None) become
     parser = subparsers.add_parser(
         "exoskeleton",
-        help="paper IV-A: exoskeleton with torque preview, no filter vs standard CBF vs Prev-CBF",
+        help="paper IV-A: exoskeleton with torque preview, no filter vs standard CBF vs Prev-CBF "
+        "(vs MPC)",
         description=__doc__,
     )
     add_run_arguments(
@@ -31,7 +32,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default,
         FILTERS,
         "input bounds (N m), one set of runs each; as in the paper's Section IV-A",
-        "filters to run for each bound: none (no filter), standard (standard CBF), prev (Prev-CBF)",
+        "filters to run for each bound: none (no filter), standard (standard CBF), prev "
+        "(Prev-CBF), mpc (MPC safety filter; slow at the 1 ms period)",
     )
     add_float_options(
         parser,

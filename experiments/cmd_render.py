@@ -24,9 +24,12 @@ from pathlib import Path
 
 from prevlane.experiments.cli_args import (
     add_barrier_arguments,
+    add_knowledge_arguments,
     add_road_arguments,
     given,
+    knowledge_options,
     library_default,
+    naming_flags,
     road_options,
 )
 
@@ -39,6 +42,7 @@ LABELS = {
     "standard": "LQR + standard CBF",
     "prev": "LQR + Prev-CBF",
     "prev-ct": "LQR + Prev-CBF (continuous-time)",
+    "mpc": "LQR + MPC safety filter",
 }
 
 
@@ -54,6 +58,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0
+    from prevlane.preview import DEFAULT_PREVIEW_HORIZON
     from prevlane.sim import DEFAULT_DT
 
     # options not given stay None: the experiment and the environment fill in their defaults
@@ -84,7 +89,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--filters",
         nargs="+",
         default=None,
-        choices=("none", "standard", "prev", "prev-ct"),
+        choices=tuple(LABELS),
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
     add_barrier_arguments(parser)
@@ -97,7 +102,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="simulated time and video length (s) (default: the road's length / v0)",
     )
+    parser.add_argument(
+        "--preview-horizon",
+        type=float,
+        default=None,
+        help=library_default("preview (s)", DEFAULT_PREVIEW_HORIZON),
+    )
+    add_knowledge_arguments(parser)
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
+    parser.add_argument(
+        "--departure-warning",
+        action="store_true",
+        help="compute the early departure warning at every step (up to a feasibility LP "
+        "each; env config key departure_warning) for the HUD",
+    )
     parser.add_argument(
         "--size",
         type=_size,
@@ -136,18 +154,21 @@ def run(args: argparse.Namespace) -> int:
     check_mp4_path(args.out, "--out")
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
-    experiment = LaneKeepingExperiment(
-        **road_options(args),
-        **given(
-            v0=args.v0,
-            u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
-            filters=tuple(filters),
-            alpha=args.alpha,
-            dt=args.dt,
-            duration=args.duration,
-            f0_bound=args.f0_bound,
-        ),
-    )
+    with naming_flags():
+        experiment = LaneKeepingExperiment(
+            **road_options(args),
+            **knowledge_options(args),
+            **given(
+                v0=args.v0,
+                u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
+                filters=tuple(filters),
+                alpha=args.alpha,
+                dt=args.dt,
+                duration=args.duration,
+                preview_horizon=args.preview_horizon,
+                f0_bound=args.f0_bound,
+            ),
+        )
     results = render_videos(experiment, filters, args)
     y_max = experiment.params.y_max
     for result in results:
@@ -190,7 +211,9 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
             "label": LABELS[name],
             "preview_horizon": experiment.preview_horizon,
             "preview_step": experiment.preview_step,
+            **experiment.knowledge.record(),
             **given(lanes=args.lanes, traffic=args.traffic),
+            "departure_warning": args.departure_warning,
         }
         env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
         if name == "standard":
@@ -203,12 +226,19 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
                     "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
                     file=sys.stderr,
                 )
+        elif name == "prev" and experiment.knowledge.given:
+            # the experiment's prev: the Prev-CBF for what the configuration says is known
+            env = penvs.SafetyFilterWrapper(env, experiment.composition(name, u_max).safety_filter)
         elif name != "none":
             env = penvs.SafetyFilterWrapper(env, name, alpha=experiment.alpha)
         base = env.unwrapped
+        barrier = getattr(getattr(env, "safety_filter", None), "barrier", None)
+        delay_aware = base.input_delay > 0.0 and hasattr(barrier, "inputs_in_flight")
 
         def policy(observation):
             x, preview = base.decode(observation)
+            if delay_aware:  # the wrapper filters the action next, from t + input_delay
+                barrier.inputs_in_flight = base.inputs_in_flight
             return legacy(base.t, x, preview)
 
         return Panel(env, policy, reset={"seed": 0 if args.seed is None else args.seed})

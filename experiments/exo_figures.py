@@ -17,7 +17,10 @@ STYLE = {
     "none": {"color": "0.35", "ls": "-", "label": "no filter"},
     "standard": {"color": "tab:blue", "ls": "--", "label": "standard CBF"},
     "prev": {"color": "tab:red", "ls": "-", "label": "Prev-CBF"},
+    "mpc": {"color": "tab:green", "ls": "-.", "label": "MPC safety filter"},
 }
+#: The filters whose first interventions are plotted against ``u_max``.
+INTERVENING = ("standard", "prev", "mpc")
 
 
 def _violation_time(records: list[dict[str, Any]]) -> float | None:
@@ -82,7 +85,7 @@ def figure_interventions(
 ) -> Path:
     """Fig. 2 analogue: first intervention time vs u_max, and stopping times as box plots."""
     fig, (ax_t, ax_s) = plt.subplots(1, 2, figsize=(12, 4.2), constrained_layout=True)
-    for name in ("standard", "prev"):
+    for name in INTERVENING:
         rows = [
             r for r in records if r["filter"] == name and u_range[0] <= r["u_max"] <= u_range[1]
         ]

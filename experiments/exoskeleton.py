@@ -1,10 +1,16 @@
 """Reproduction of the paper's Section IV-A: the shoulder exoskeleton with torque preview.
 
-For each input bound ``u_max`` and each filter (``none``, ``standard``, ``prev``) the joint is
-simulated from rest with ``tau_e = 0.43 sin(0.2 pi t)`` and the legacy input ``k = 0``; the
-records carry the metrics of docs/metrics.md plus the run's parameters. The standard CBF's
-``a_max`` comes from eq. (18); where it is not positive the standard CBF is infeasible for that
+For each input bound ``u_max`` and each filter (``none``, ``standard``, ``prev``; ``mpc``, the
+MPC predictive safety filter of :mod:`prevlane.mpc`, on request) the joint is simulated from
+rest with ``tau_e = 0.43 sin(0.2 pi t)`` and the legacy input ``k = 0``; the records carry the
+metrics of docs/metrics.md plus the run's parameters. The standard CBF's ``a_max`` comes from
+eq. (18); where it is not positive the standard CBF is infeasible for that
 ``u_max`` and appears as such, without a trajectory (as in the paper).
+
+The ``mpc`` filter plans :data:`EXOSKELETON_MPC_HORIZON` ahead (its terminal set, the
+polyhedral Prev-CBF set over the rest of the preview, keeps any plan length recursively
+feasible, see :mod:`prevlane.mpc`); at the 1 ms period its QP has one output row per period of
+the preview, so it runs far slower than the barrier filters.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
 from prevlane.factory import check_filter_name
 from prevlane.filter import SafetyFilter
+from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants import exoskeleton as exo
 from prevlane.prevcbf import PreviewCBF
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
@@ -31,13 +38,18 @@ from prevlane.sim import SimulationConfig, Trajectory, simulate
 from prevlane.standard import StandardCBF
 from prevlane.system import LinearSystem
 
-FILTERS = ("none", "standard", "prev")
+#: Every filter name: ``none``, ``standard``, ``prev`` (the paper's) and ``mpc``.
+FILTERS = ("none", "standard", "prev", "mpc")
+#: The filters run by default (the paper's three).
+DEFAULT_FILTERS = ("none", "standard", "prev")
 #: The input bounds of the paper's Section IV-A claims.
 PAPER_U_MAX = (1.0, 1.05, 1.1, 1.115, 1.2, 1.5, 1.8, 2.0, 3.0)
 #: Control period (s) of this experiment, finer than :data:`prevlane.sim.DEFAULT_DT`: the paper's
 #: exoskeleton filter is the continuous-time Prev-CBF, whose overshoot in a sampled loop grows
 #: with the period; 1 ms keeps it within the tolerance the paper's claims are checked at.
 EXOSKELETON_DT = 1e-3
+#: Plan length (s) of the ``mpc`` filter: 50 periods of :data:`EXOSKELETON_DT`.
+EXOSKELETON_MPC_HORIZON = 0.05
 
 
 @dataclass(frozen=True)
@@ -60,7 +72,7 @@ class ExoskeletonExperiment:
     """
 
     u_max_values: tuple[float, ...] = PAPER_U_MAX
-    filters: tuple[str, ...] = FILTERS
+    filters: tuple[str, ...] = DEFAULT_FILTERS
     alpha: float = DEFAULT_GAMMA
     dt: float = EXOSKELETON_DT
     duration: float = 20.0
@@ -159,10 +171,14 @@ class ExoskeletonExperiment:
             )
         )
 
-    def make_filter(self, name: str, u_max: float) -> SafetyFilter | None:
+    def make_filter(self, name: str, u_max: float) -> SafetyFilter | MpcSafetyFilter | None:
+        """The filter ``name`` at the bound ``u_max`` (N m); None for ``none``."""
         system = self.system
         if name == "none":
             return None
+        if name == "mpc":
+            steps = max(1, round(EXOSKELETON_MPC_HORIZON / self.dt))
+            return MpcSafetyFilter(system, self.params.y_max, u_max, self.dt, horizon_steps=steps)
         if name == "standard":
             barrier = StandardCBF(system, self.params.y_max, u_max, self.a_max(u_max), self.alpha)
         else:

@@ -2,7 +2,9 @@
 
 (a) :func:`figure_lateral`: ``y(t)`` with the bounds ``+-y_max`` per filter, one panel per
 ``u_max`` (Fig. 3 left); (b) :func:`figure_interventions`: ``u - sat(k(x))`` over time (Fig. 3
-right); (c) :func:`figure_top_view`: the road from above with the ego paths and where the LQR
+right); both mark the latest rescue time ``t*`` of each bound (a vertical line, the records'
+``latest_rescue_time``: the last instant from which the LQR-alone run could still be kept in
+the band); (c) :func:`figure_top_view`: the road from above with the ego paths and where the LQR
 alone leaves the band; (d) :func:`figure_curvature_preview`: ``kappa(s)`` with the preview
 window at the first intervention of the Prev-CBF.
 """
@@ -27,11 +29,16 @@ STYLE = {
     "standard": {"color": "tab:blue", "ls": "--", "lw": 1.6, "label": "standard CBF"},
     "prev": {"color": "tab:red", "ls": "-", "lw": 1.6, "label": "Prev-CBF"},
     "prev-ct": {"color": "tab:orange", "ls": ":", "lw": 1.2, "label": "Prev-CBF (cont.-time)"},
+    "mpc": {"color": "tab:green", "ls": "-.", "lw": 1.4, "label": "MPC safety filter"},
 }
 #: Drawing order of the lateral plots (the dashed standard CBF on top of the Prev-CBF).
-ORDER = ("none", "prev", "prev-ct", "standard")
+ORDER = ("none", "mpc", "prev", "prev-ct", "standard")
 #: Drawing order of the intervention plot (the Prev-CBF on top of the chattering ones).
-ORDER_INTERVENTIONS = ("standard", "prev-ct", "prev")
+ORDER_INTERVENTIONS = ("standard", "prev-ct", "mpc", "prev")
+#: The marker of the latest rescue time ``t*`` (a vertical line).
+RESCUE_STYLE = {"color": "tab:purple", "ls": (0, (1, 2)), "lw": 1.6}
+#: The label of that marker (its legend entry begins with it).
+RESCUE_LABEL = "t* (latest rescue)"
 
 Trajectories = dict[tuple[str, float], Trajectory]
 
@@ -84,6 +91,22 @@ def _infeasible_note(ax, records, u_max: float) -> None:
         )
 
 
+def rescue_time(records: Sequence[dict[str, Any]], u_max: float) -> float | None:
+    """The records' ``latest_rescue_time`` (s) at ``u_max``: None where none is recorded."""
+    for r in records:
+        t_star = r.get("latest_rescue_time")
+        if abs(float(r["u_max"]) - u_max) < 1e-12 and t_star is not None:
+            return float(t_star)
+    return None
+
+
+def _mark_rescue_time(ax, records: Sequence[dict[str, Any]], u_max: float) -> None:
+    """A vertical line at ``t*`` of ``u_max`` labelled with its value (nothing without one)."""
+    t_star = rescue_time(records, u_max)
+    if t_star is not None:
+        ax.axvline(t_star, label=f"{RESCUE_LABEL} = {t_star:.2f} s", **RESCUE_STYLE)
+
+
 def _figure_legend(fig, axes) -> None:
     """One legend for all panels (a filter may be missing from some of them)."""
     seen: dict[str, Any] = {}
@@ -111,7 +134,18 @@ def _panels(n: int, title: str):
 def figure_lateral(
     trajectories: Trajectories, records: Sequence[dict[str, Any]], y_max: float, path: Path
 ) -> Path:
-    """(a) ``y(t)`` and the bounds ``+-y_max`` for each filter, one panel per ``u_max``."""
+    """(a) ``y(t)`` and the bounds ``+-y_max`` for each filter, one panel per ``u_max``, with
+    the latest rescue time; saved to ``path``."""
+    fig = lateral_figure(trajectories, records, y_max)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def lateral_figure(
+    trajectories: Trajectories, records: Sequence[dict[str, Any]], y_max: float
+) -> Any:
+    """The matplotlib figure of :func:`figure_lateral` (the caller closes it)."""
     u_values = _u_values(records)
     fig, axes = _panels(len(u_values), "lateral offset y(t) and lane bounds")
     for ax, u_max in zip(axes, u_values, strict=True):
@@ -121,21 +155,29 @@ def figure_lateral(
                 ax.plot(traj.t, traj.y, **_style(name))
         for sign in (1, -1):
             ax.axhline(sign * y_max, color="k", ls=(0, (4, 3)), lw=1.0)
+        _mark_rescue_time(ax, records, u_max)
         _infeasible_note(ax, records, u_max)
         ax.set_title(f"u_max = {u_max:g} rad")
         ax.set_xlabel("t (s)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("y (m)")
     _figure_legend(fig, axes)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def figure_interventions(
     trajectories: Trajectories, records: Sequence[dict[str, Any]], path: Path
 ) -> Path:
-    """(b) the intervention ``u - sat(k(x))`` (rad) over time for each filter."""
+    """(b) the intervention ``u - sat(k(x))`` (rad) over time for each filter, with the latest
+    rescue time; saved to ``path``."""
+    fig = interventions_figure(trajectories, records)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def interventions_figure(trajectories: Trajectories, records: Sequence[dict[str, Any]]) -> Any:
+    """The matplotlib figure of :func:`figure_interventions` (the caller closes it)."""
     u_values = _u_values(records)
     fig, axes = _panels(len(u_values), "intervention u - sat(k(x)) of the safety filters")
     for ax, u_max in zip(axes, u_values, strict=True):
@@ -148,6 +190,7 @@ def figure_interventions(
             t1 = None if r is None else r.get("first_intervention_time")
             label = STYLE[name]["label"] + (f", first at {t1:.2f} s" if t1 is not None else "")
             ax.plot(traj.t, du, **_style(name, label=label))
+        _mark_rescue_time(ax, records, u_max)
         _infeasible_note(ax, records, u_max)
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_title(f"u_max = {u_max:g} rad")
@@ -155,9 +198,7 @@ def figure_interventions(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="upper left")
     axes[0].set_ylabel("u - sat(k) (rad)")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def _departure(traj: Trajectory, y_max: float) -> int | None:

@@ -85,6 +85,13 @@ LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
         "t* - first interv.: how long before the last possible rescue the filter acted (< 0: "
         "later than t*); - if either is -",
     ),
+    (
+        "warning_lead_time",
+        "warned (s)",
+        "leaves - first early departure warning: how long before the car left the band the "
+        "preview showed that no |u| <= u_max could keep |y| <= y_max over the preview horizon; "
+        "- if it never leaves",
+    ),
     _l1("rad s"),
     _STOP,
     _INFEASIBLE,
@@ -98,7 +105,8 @@ EXOSKELETON_COLUMNS: tuple[Column, ...] = (
     (
         "filter",
         "filter",
-        "none = no filter (k = 0), standard = standard CBF (a_max of eq. 18), prev = Prev-CBF",
+        "none = no filter (k = 0), standard = standard CBF (a_max of eq. 18), prev = Prev-CBF, "
+        "mpc = MPC safety filter",
     ),
     ("u_max", "u_max (N m)", "torque bound"),
     (
@@ -157,3 +165,48 @@ def lane_keeping_table(records: Sequence[dict[str, Any]]) -> str:
 def exoskeleton_table(records: Sequence[dict[str, Any]]) -> str:
     """The exoskeleton table with its legend (:data:`EXOSKELETON_COLUMNS`)."""
     return format_table(records, EXOSKELETON_COLUMNS)
+
+
+#: The value-of-preview table (rows of :func:`experiments.preview_study.summarise`).
+PREVIEW_STUDY_COLUMNS: tuple[Column, ...] = (
+    (
+        "label",
+        "filter",
+        "Prev-CBF, limited = the preview known exactly for T_p, only |kappa| <= K beyond; the "
+        "references: the standard CBF and the Prev-CBF with an exact 3 s preview",
+    ),
+    ("horizon", "T_p (s)", "preview horizon; - for the references"),
+    ("roads", "roads", "roads the row is over"),
+    (
+        "u_max_min_max",
+        "min u_max (rad)",
+        "smallest steering bound at which the filter is feasible at every step and keeps "
+        f"|y| <= y_max + {SAFE_TOL:g} m, on every road (the largest over the roads; - if some "
+        "road needs more than the bisection's upper end)",
+    ),
+    ("u_max_min_mean", "mean (rad)", "that bound averaged over the roads"),
+    ("u_max", "at u_max (rad)", "the common steering bound of the columns to the right"),
+    (
+        "intervention_l1",
+        "|u-k| L1 (rad s)",
+        "integral of |u - sat(k)| dt, mean over the roads",
+    ),
+    (
+        "first_intervention_time",
+        "first interv. (s)",
+        "first time the filter changed the input, mean over the roads where it did",
+    ),
+    ("active_fraction", "interv. steps", "fraction of the steps at which the filter intervened"),
+    ("unsafe", "unsafe (roads)", f"roads with max|y| > y_max + {SAFE_TOL:g} m at u_max"),
+    (
+        "infeasible",
+        "infeasible (roads)",
+        "roads where the filter was infeasible at some step, or not run (the standard CBF "
+        "without authority at u_max, a_max <= 0)",
+    ),
+)
+
+
+def preview_study_table(rows: Sequence[dict[str, Any]]) -> str:
+    """The value-of-preview table with its legend (:data:`PREVIEW_STUDY_COLUMNS`)."""
+    return format_table(rows, PREVIEW_STUDY_COLUMNS)

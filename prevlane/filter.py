@@ -55,7 +55,11 @@ class FilterStatus(Enum):
 class FilterResult(NamedTuple):
     """One filter step. ``u``, ``u_legacy``: (m,); ``solve_time`` (s) covers the whole step
     (stopping time, barrier, constraint, QP); ``intervened``: ``|u - sat(k)| > tol`` (saturation
-    of the legacy input to the box is not counted as an intervention)."""
+    of the legacy input to the box is not counted as an intervention);
+    ``departure_warning_time``: the early departure warning (s ahead of this instant, see
+    :mod:`prevlane.rescue`), set only by a filter wrapped in
+    :class:`prevlane.warning.DepartureWarningFilter`; None when no departure is foreseen or it
+    was not computed."""
 
     u: np.ndarray
     u_legacy: np.ndarray
@@ -67,6 +71,7 @@ class FilterResult(NamedTuple):
     stopping_time: float
     solve_time: float
     evaluation: BarrierEvaluation
+    departure_warning_time: float | None = None
 
 
 def _result(

@@ -10,7 +10,12 @@ the states are variables tied by the ``j n`` dynamics equalities, the outputs ar
 rows on them, and the inputs are boxed. :class:`FeasibilityLP` solves it with HiGHS
 (:func:`scipy.optimize.linprog`, ``method="highs"``) as the least excess of ``|y|`` over
 ``y_max`` that an admissible input achieves, to a primal feasibility tolerance of
-:data:`FEASIBILITY_TOL`; the band can be kept when that excess is within the tolerance. Like
+:data:`FEASIBILITY_TOL`; the band can be kept when that excess is within the tolerance. Before
+it solves the LP, :meth:`FeasibilityLP.feasible` tries a witness
+(:mod:`prevlane._rescue_witness`): linear tracking laws whose inputs and outputs over the
+horizon are affine in the state and the disturbance samples, so that checking one costs two
+matrix-vector products; a law that stays in the box and in the band is an admissible sequence
+that keeps it, an exact yes. Only where no law does is the LP solved. Like
 the filters, it constrains the instants only (between them the output may pass a turning point
 inside a hold, see :mod:`prevlane.sampled`).
 
@@ -24,16 +29,21 @@ filter that first changes the legacy input after ``t*`` cannot keep the output i
 
 *Monotonicity.* Let ``v`` be the first recorded instant with ``|y_v| > y_max``. If for ``k < v``
 the recorded step from ``x_k`` to ``x_{k+1}`` is one the plant makes under an admissible input
-(true of a legacy run saturated at ``u_max`` on the filter's model), a rescue from ``x_{k+1}``
+(true of a legacy run saturated at ``u_max`` on the filter's model, and of a filtered run,
+whose inputs lie in the box), a rescue from ``x_{k+1}``
 preceded by that input is a rescue from ``x_k`` (``H`` the horizon in periods): it keeps
 ``|y_{k+2}| .. |y_{k+1+H}|`` in the band, and ``|y_{k+1}|`` is the recorded output, inside when
 ``k + 1 < v``; that covers steps ``1 .. H`` from ``k``. So the starts that can be rescued form a
 prefix ``0 .. k*`` of ``0 .. v - 1`` (``v`` itself is outside the band) and bisection on the
-start index finds ``k*`` in about ``log2 v`` LPs. The premise is checked on the data: the
+start index finds ``k*`` in ``ceil(log2(v + 1))`` LPs (the start ``0`` is one of the probes,
+not a separate check). The premise is checked on the data: the
 input of each recorded step is recovered by least squares through the model
 (``x_{k+1} - free step = Gu u``) and must reproduce the step to rounding and lie in the box.
 Where it does not (a run with inputs beyond ``u_max``, or states that are not from this model)
 the starts are scanned in order up to the first that cannot be rescued.
+
+The first warning of a recorded run (:func:`first_warning_time`) is the first start that
+cannot be rescued over the preview horizon, ``k* + 1``: the same bisection.
 
 Early departure warning
 -----------------------
@@ -55,6 +65,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from prevlane._rescue_witness import LinearWitness
 from prevlane._validation import _describe, finite_vector, positive_float, positive_vector
 from prevlane.errors import ConfigurationError, NonFiniteError, PrevlaneRuntimeError, ShapeError
 from prevlane.mpc import period_samples
@@ -67,6 +78,7 @@ __all__ = [
     "FEASIBILITY_TOL",
     "FeasibilityLP",
     "departure_warning_time",
+    "first_warning_time",
     "latest_rescue_time",
 ]
 
@@ -122,6 +134,7 @@ class FeasibilityLP:
         self._built = 0
         self._eq = self._ub = None
         self._width = system.n_inputs + system.n_states
+        self._witness = LinearWitness(self.stepper, self.u_max, self.y_max)
 
     def _build(self, steps: int) -> None:
         """The matrices for ``steps`` periods: dynamics ``x_{i+1} - Phi x_i - Gu u_i = drive_i``
@@ -175,7 +188,11 @@ class FeasibilityLP:
 
     def feasible(self, x0: np.ndarray, d: np.ndarray) -> bool:
         """True if an admissible input sequence keeps ``|y_i| <= y_max``, ``i = 1 .. j``
-        (:meth:`excess` at most :data:`FEASIBILITY_TOL`)."""
+        (:meth:`excess` at most :data:`FEASIBILITY_TOL`). The linear tracking laws of
+        :mod:`prevlane._rescue_witness` are tried first: when one of them keeps the band
+        within the box, that sequence answers yes and no LP is solved."""
+        if self._witness.keeps(x0, d, FEASIBILITY_TOL):
+            return True
         return self.excess(x0, d) <= FEASIBILITY_TOL
 
 
@@ -239,6 +256,62 @@ def _admissible_steps(lp: FeasibilityLP, x: np.ndarray, d: np.ndarray, count: in
     return bool(np.all(residual <= STEP_RTOL * scale) and np.all(inside))
 
 
+def _rescue_index(
+    system: LinearSystem,
+    x: Any,
+    t: Any,
+    disturbance: Any,
+    u_max: Any,
+    y_max: float,
+    dt: float,
+    horizon: float,
+) -> tuple[np.ndarray, int | None]:
+    """The checked times ``t`` (K,) and the index ``k*`` of the latest start that can be
+    rescued (see the module docstring): None when the recorded output never leaves the band,
+    -1 when not even the first state can be rescued."""
+    lp = _feasibility_lp(system, u_max, y_max, dt)
+    dt = lp.dt
+    horizon = positive_float("horizon", horizon)
+    times = _times(t, dt)
+    count = times.size
+    states = _states(x, system.n_states, count)
+    signal = as_signal(disturbance)
+    steps = max(1, math.ceil(horizon / dt - _TIME_RTOL))
+    y = states[:count] @ system.C[0]
+    outside = np.flatnonzero(np.abs(y) > lp.y_max + FEASIBILITY_TOL)
+    if outside.size == 0:
+        return times, None
+    first = int(outside[0])
+    grid = times[0] + dt * np.arange(count + steps + 1)
+    d = np.asarray(signal.sample(grid), dtype=float).reshape(grid.size, -1)
+    if d.shape[1] != system.n_disturbances:
+        raise ShapeError(
+            f"disturbance must give {system.n_disturbances} value(s) per time to match Bd, got "
+            f"{d.shape[1]}"
+        )
+    if not np.all(np.isfinite(d)):
+        raise NonFiniteError("disturbance must be finite; it returned NaN or infinity")
+
+    def rescued(k: int) -> bool:
+        return lp.feasible(states[k], d[k : k + steps + 1])
+
+    if first > 0 and _admissible_steps(lp, states, d, first):
+        # rescued(good) (good = -1: none known yet), not rescued(bad); the start itself is
+        # probed only if every later probe fails
+        good, bad = -1, first
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            if rescued(mid):
+                good = mid
+            else:
+                bad = mid
+        return times, good
+    for k in range(first):
+        if not rescued(k):
+            return times, k - 1
+    return times, first - 1
+
+
 def latest_rescue_time(
     system: LinearSystem,
     x: Any,
@@ -270,47 +343,40 @@ def latest_rescue_time(
     state can be rescued, else ``t*``: the latest instant before the first start that cannot
     be rescued.
     """
-    lp = _feasibility_lp(system, u_max, y_max, dt)
-    dt = lp.dt
-    horizon = positive_float("horizon", horizon)
-    times = _times(t, dt)
-    count = times.size
-    states = _states(x, system.n_states, count)
-    signal = as_signal(disturbance)
-    steps = max(1, math.ceil(horizon / dt - _TIME_RTOL))
-    y = states[:count] @ system.C[0]
-    outside = np.flatnonzero(np.abs(y) > lp.y_max + FEASIBILITY_TOL)
-    if outside.size == 0:
+    times, index = _rescue_index(system, x, t, disturbance, u_max, y_max, dt, horizon)
+    if index is None:
         return None
-    first = int(outside[0])
-    grid = times[0] + dt * np.arange(count + steps + 1)
-    d = np.asarray(signal.sample(grid), dtype=float).reshape(grid.size, -1)
-    if d.shape[1] != system.n_disturbances:
-        raise ShapeError(
-            f"disturbance must give {system.n_disturbances} value(s) per time to match Bd, got "
-            f"{d.shape[1]}"
-        )
-    if not np.all(np.isfinite(d)):
-        raise NonFiniteError("disturbance must be finite; it returned NaN or infinity")
+    return math.nan if index < 0 else float(times[index])
 
-    def rescued(k: int) -> bool:
-        return lp.feasible(states[k], d[k : k + steps + 1])
 
-    if first > 0 and _admissible_steps(lp, states, d, first):
-        if not rescued(0):
-            return math.nan
-        good, bad = 0, first  # rescued(good), not rescued(bad)
-        while bad - good > 1:
-            mid = (good + bad) // 2
-            if rescued(mid):
-                good = mid
-            else:
-                bad = mid
-        return float(times[good])
-    for k in range(first):
-        if not rescued(k):
-            return math.nan if k == 0 else float(times[k - 1])
-    return math.nan if first == 0 else float(times[first - 1])
+def first_warning_time(
+    system: LinearSystem,
+    x: Any,
+    t: Any,
+    disturbance: Any,
+    u_max: Any,
+    y_max: float,
+    dt: float,
+    horizon: float,
+) -> float | None:
+    """The first instant (s) of a recorded run at which the early departure warning fires:
+    the first start from which no admissible input keeps ``|y| <= y_max`` for the next
+    ``horizon`` seconds (or that is outside the band already), with the arguments of
+    :func:`latest_rescue_time`.
+
+    With ``horizon`` the preview horizon and a preview that samples ``d`` at the control
+    instants, this is the first ``t_k`` at which :func:`departure_warning_time` of the state
+    ``x_k`` and the preview at ``t_k`` is not None: the same feasibility problem. By the
+    monotonicity of the module docstring the starts that can be rescued form a prefix of the
+    run up to its first exit from the band, so this is ``t* + dt`` (``t_0`` when ``t*`` is
+    NaN), found by the same bisection. None when the recorded output never leaves the band
+    (on a run of the model a warning can then fire only within ``horizon`` of its end, for a
+    departure past the recorded end; not computed).
+    """
+    times, index = _rescue_index(system, x, t, disturbance, u_max, y_max, dt, horizon)
+    if index is None:
+        return None
+    return float(times[index + 1])
 
 
 def departure_warning_time(

@@ -527,3 +527,83 @@ def test_bad_step_inputs_and_a_short_preview():
     short = PreviewGrid.uniform(0.5, DT)
     with pytest.raises(PreviewTooShortError, match=r"^preview horizon is 0.5 s; .* 0.51 s"):
         flt.step(x, Preview(short, np.zeros(short.n_samples)), 0.0)
+
+
+# -- mpc everywhere the others run: the exoskeleton, sweeps, the render command -------------------
+
+
+def test_the_exoskeleton_experiment_runs_the_mpc_filter_beside_the_others():
+    from prevlane.experiments.exo_figures import STYLE
+    from prevlane.experiments.exoskeleton import DEFAULT_FILTERS, FILTERS, ExoskeletonExperiment
+    from prevlane.experiments.tables import exoskeleton_table
+
+    assert "mpc" in FILTERS and "mpc" not in DEFAULT_FILTERS and "mpc" in STYLE
+    exp = ExoskeletonExperiment(
+        u_max_values=(3.0,),
+        filters=("none", "mpc"),
+        duration=1.0,
+        dt=0.01,
+        interaction=lambda t: 2.0 * np.ones_like(np.asarray(t, dtype=float)),
+    )
+    records, trajectories = exp.run()
+    by_name = {r["filter"]: r for r in records}
+    assert by_name["none"]["first_violation_time"] is not None  # the torque pushes it out
+    mpc = by_name["mpc"]
+    assert mpc["feasible"] is True and mpc["first_violation_time"] is None
+    assert mpc["max_abs_y"] <= exp.params.y_max * (1.0 + 1e-6)
+    assert mpc["first_intervention_time"] is not None
+    assert isinstance(exp.make_filter("mpc", 3.0), MpcSafetyFilter)
+    assert ("mpc", 3.0) in trajectories
+    assert "mpc" in exoskeleton_table(records)
+
+
+def test_a_sweep_accepts_mpc_in_its_filters_axis_and_runs_it(tmp_path):
+    from prevlane.experiments.sweep import parse_spec, read_results, run_sweep
+
+    base = {
+        "name": "mpc",
+        "plant": "lane-keeping",
+        "duration": 0.3,
+        "road": {"generator": "s-curve"},
+        "grid": {"u_max": [0.18], "filters": ["prev", "mpc"]},
+    }
+    spec = parse_spec(base)
+    assert spec.filters == ("prev", "mpc")
+    result = run_sweep(spec, tmp_path / "out", progress=False)
+    assert result.failed == 0
+    frame = read_results(tmp_path / "out")
+    assert sorted(frame["filter"]) == ["mpc", "prev"]
+    row = frame[frame["filter"] == "mpc"].iloc[0]
+    assert row["status"] == "ok" and row["safe"]
+    exo = parse_spec(
+        {"name": "exo", "plant": "exoskeleton", "duration": 0.1, "grid": {"filters": "mpc"}}
+    )
+    assert exo.filters == ("mpc",)
+
+
+def test_the_render_command_takes_mpc(tmp_path, capsys):
+    import imageio_ffmpeg
+    from prevlane.experiments import cli
+
+    out = tmp_path / "mpc.mp4"
+    status = cli.main(
+        [
+            "render",
+            "--filters",
+            "mpc",
+            "--duration",
+            "0.2",
+            "--fps",
+            "10",
+            "--size",
+            "160x96",
+            "--out",
+            str(out),
+            "--no-progress",
+        ]
+    )
+    assert status == 0
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    assert meta["size"] == (160, 96) and sum(1 for _ in reader) == 2
+    assert "mpc" in capsys.readouterr().out

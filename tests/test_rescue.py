@@ -13,6 +13,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 from scipy.optimize import linprog
 
@@ -23,6 +25,7 @@ from prevlane.rescue import (
     FeasibilityLP,
     _admissible_steps,
     departure_warning_time,
+    first_warning_time,
     latest_rescue_time,
 )
 from prevlane.schedule import PreviewSchedule
@@ -137,6 +140,56 @@ def test_latest_rescue_time_against_a_brute_force_scan_of_the_switching_instant(
     departure = _first(traj.t, np.abs(traj.y) > Y_MAX)
     assert t_star == _brute_force_rescue_time(exp, traj, 0.1, 1.0)
     assert 0.0 < t_star < departure
+
+
+def _brute_force_warnings(exp, traj, u_max: float, horizon: float, starts) -> list[float]:
+    """The starts (of ``starts``) outside the band or from which the best admissible sequence
+    leaves it within ``horizon``, as times."""
+    steps = round(horizon / DT)
+    brute = BruteForce(exp.system, u_max, steps)
+    d = exp.disturbance.sample(traj.t[0] + DT * np.arange(traj.n_steps + steps + 1))
+    return [
+        float(traj.t[k])
+        for k in starts
+        if abs(traj.y[k]) > Y_MAX + FEASIBILITY_TOL
+        or brute.excess(traj.x[k], d[k : k + steps + 1]) > FEASIBILITY_TOL
+    ]
+
+
+def _check_first_warning_on_a_filtered_run(every: int) -> None:
+    """The Prev-CBF's run on a curve too sharp to follow: its inputs are the filter's, not the
+    legacy's, and the first warning is the first start no input can rescue (the brute force
+    at every ``every``-th start before it, and at the instant itself and the one before)."""
+    exp = _sharp_experiment()
+    traj = exp.run_trajectory("prev", 0.1)
+    args = (exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    warned = first_warning_time(exp.system, traj.x, traj.t, *args)
+    k = int(np.flatnonzero(traj.t == warned)[0])
+    starts = sorted({*range(0, k, every), k - 1, k})
+    assert _brute_force_warnings(exp, traj, 0.1, 1.0, starts) == [warned]
+    assert warned < _first(traj.t, np.abs(traj.y) > Y_MAX)
+
+
+def test_first_warning_time_against_a_brute_force_scan_on_a_filtered_run():
+    _check_first_warning_on_a_filtered_run(every=25)
+
+
+@pytest.mark.slow
+def test_first_warning_time_against_a_brute_force_scan_of_every_start():
+    _check_first_warning_on_a_filtered_run(every=1)
+
+
+def test_first_warning_time_is_the_instant_after_the_latest_rescue_time():
+    exp = _short_experiment()
+    traj = _legacy_alone(exp, 0.1)
+    args = (exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    t_star = latest_rescue_time(exp.system, traj.x, traj.t, *args)
+    warned = first_warning_time(exp.system, traj.x, traj.t, *args)
+    k = int(np.flatnonzero(traj.t == t_star)[0])
+    assert warned == traj.t[k + 1]
+    inside = LaneKeepingExperiment(road="straight", duration=1.0)
+    calm = inside.run_trajectory("none", 0.1)
+    assert first_warning_time(inside.system, calm.x, calm.t, *args) is None
 
 
 def test_the_scan_where_the_recorded_inputs_exceed_the_bound():
@@ -344,3 +397,195 @@ def test_warning_bad_inputs_name_the_parameter():
             departure_warning_time(**{**good, name: value})
         _one_line(info, name)
     assert departure_warning_time(**{**good, "u_max": np.float32(0.1), "dt": np.int64(1)}) is None
+
+
+# -- the t* marker on the lane-keeping figures ----------------------------------------------------
+
+
+def test_the_lateral_and_intervention_figures_mark_the_latest_rescue_time():
+    import matplotlib.pyplot as plt
+    from prevlane.experiments.lane_figures import (
+        ORDER,
+        ORDER_INTERVENTIONS,
+        RESCUE_LABEL,
+        STYLE,
+        interventions_figure,
+        lateral_figure,
+    )
+
+    exp = LaneKeepingExperiment(
+        road="arc",
+        road_params=SHORT_ROAD,
+        duration=3.0,
+        u_max_values=(0.1, 0.5),
+        filters=("none", "prev"),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        records, trajectories = exp.run()
+    t_stars = [exp.latest_rescue_time(u) for u in (0.1, 0.5)]
+    assert None not in t_stars and t_stars[0] != t_stars[1]
+    for fig in (
+        lateral_figure(trajectories, records, Y_MAX),
+        interventions_figure(trajectories, records),
+    ):
+        try:
+            panels = fig.axes[:2]
+            for ax, t_star in zip(panels, t_stars, strict=True):
+                marks = [line for line in ax.lines if line.get_label().startswith(RESCUE_LABEL)]
+                (mark,) = marks
+                assert list(mark.get_xdata()) == [t_star, t_star]
+            legends = [*fig.legends, *(ax.get_legend() for ax in panels if ax.get_legend())]
+            texts = [t.get_text() for legend in legends for t in legend.get_texts()]
+            assert sum(text.startswith(RESCUE_LABEL) for text in texts) >= 2
+        finally:
+            plt.close(fig)
+    # without t* (a run that stays inside) there is no marker
+    calm = [{**r, "latest_rescue_time": None} for r in records]
+    fig = lateral_figure(trajectories, calm, Y_MAX)
+    try:
+        assert not any(
+            line.get_label().startswith(RESCUE_LABEL) for ax in fig.axes for line in ax.lines
+        )
+    finally:
+        plt.close(fig)
+    assert "mpc" in ORDER and "mpc" in ORDER_INTERVENTIONS and "mpc" in STYLE
+
+
+# -- the sweep option rescue_time ------------------------------------------------------------------
+
+
+def _spec(**options):
+    from prevlane.experiments.sweep import parse_spec
+
+    data = {
+        "name": "rescue",
+        "plant": "lane-keeping",
+        "road": {"generator": "s-curve"},
+        "grid": {"u_max": [0.18], "filters": ["none", "prev"]},
+    }
+    if options:
+        data["options"] = options
+    return parse_spec(data)
+
+
+def test_rescue_time_false_in_a_sweep_spec_skips_the_lps_and_keeps_default_run_ids():
+    from prevlane.experiments.sweep.worker import build_experiment, execute_run
+
+    default, written, off = _spec(), _spec(rescue_time=True), _spec(rescue_time=False)
+    ids = [[run.run_id for run in spec.runs()] for spec in (default, written, off)]
+    assert ids[0] == ids[1] and not set(ids[0]) & set(ids[2])
+    assert all("rescue_time" not in run.params["options"] for run in default.runs())
+    runs = list(off.runs())
+    assert all(run.params["options"]["rescue_time"] is False for run in runs)
+    assert build_experiment(runs).rescue_time is False
+    assert build_experiment(list(default.runs())).rescue_time is True
+    row = execute_run(next(run for run in runs if run.params["filter"] == "none"))
+    assert row["status"] == "ok" and row["departure_time"] is not None
+    assert row["latest_rescue_time"] is None and row["warning_lead_time"] is None
+
+
+def test_a_bad_rescue_time_in_a_sweep_spec_names_the_key():
+    from prevlane.experiments.sweep import SpecError
+
+    with pytest.raises(SpecError) as info:
+        _spec(rescue_time="no")
+    message = str(info.value)
+    assert message.startswith("options") and "\n" not in message
+    assert ".rescue_time must be true or false, got " in message
+
+
+# -- the witness that spares the LP ---------------------------------------------------------------
+
+
+def _law_run(stepper, K, G, x0, d):
+    """Outputs y_1 .. y_j and inputs u_0 .. u_{j-1} of u = -K x + G d, simulated step by step."""
+    x, ys, us = np.asarray(x0, dtype=float), [], []
+    for i in range(d.shape[0] - 1):
+        u = -K @ x + G @ d[i]
+        us.append(u)
+        x = stepper.step(x, u, d[i], d[i + 1])
+        ys.append(float(stepper.system.C[0] @ x))
+    return np.array(ys), np.array(us)
+
+
+@pytest.mark.parametrize("plant", ["lane-keeping", "two inputs"])
+def test_the_witness_matrices_are_the_simulated_closed_loop(plant):
+    from prevlane import LinearSystem
+    from prevlane._rescue_witness import LinearWitness, _Law
+
+    if plant == "lane-keeping":
+        system = _short_experiment().system
+        u_max = np.array([0.18])
+    else:  # a double integrator driven by two inputs, two disturbances
+        system = LinearSystem(
+            [[0.0, 1.0], [0.0, -0.5]], [[0.0, 0.0], [1.0, 0.5]], [[0.0, 0.0], [1.0, -0.3]], [[1, 0]]
+        )
+        u_max = np.array([1.0, 2.0])
+    stepper = ExactStepper(system, DT)
+    witness = LinearWitness(stepper, u_max, Y_MAX)
+    assert len(witness._gains) == 2
+    rng = np.random.default_rng(4)
+    for K, G in witness._gains:
+        law = _Law(stepper, K, G, 80)
+        for j in (1, 7, 80):
+            x0 = rng.normal(size=system.n_states) * 0.1
+            d = rng.normal(size=(j + 1, system.n_disturbances)) * 0.2
+            ys, us = _law_run(stepper, K, G, x0, d)
+            width = (j + 1) * system.n_disturbances
+            y = law.Fy[:j] @ x0 + law.Dy[:j, :width] @ d.reshape(-1)
+            u = law.Fu[: j * system.n_inputs] @ x0 + law.Du[: j * system.n_inputs, :width] @ (
+                d.reshape(-1)
+            )
+            np.testing.assert_allclose(y, ys, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(u.reshape(j, -1), us, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    y=st.floats(-0.6, 0.6),
+    nu=st.floats(-1.0, 1.0),
+    psi=st.floats(-0.1, 0.1),
+    r=st.floats(-0.3, 0.3),
+    start=st.integers(0, 150),
+    u_max=st.sampled_from([0.05, 0.1, 0.18]),
+)
+def test_when_the_witness_answers_yes_the_lp_agrees(y, nu, psi, r, start, u_max):
+    """The witness is a sufficient test: each yes is a sequence in the box that keeps the band,
+    so the least band excess of the LP is within the tolerance too."""
+    exp = _WITNESS_EXPERIMENT
+    lp = FeasibilityLP(exp.system, u_max, Y_MAX, DT)
+    d = exp.disturbance.sample(DT * (start + np.arange(101)))
+    x0 = np.array([y, nu, psi, r])
+    if lp._witness.keeps(x0, d, FEASIBILITY_TOL):
+        assert lp.excess(x0, d) <= FEASIBILITY_TOL
+        K, G = lp._witness._gains[0]
+        ys, us = _law_run(lp.stepper, K, G, x0, d)
+        if np.abs(us).max() <= u_max and np.abs(ys).max() <= Y_MAX + FEASIBILITY_TOL:
+            return  # the first law was the witness, checked by simulation
+        K, G = lp._witness._gains[1]
+        ys, us = _law_run(lp.stepper, K, G, x0, d)
+        assert np.abs(us).max() <= u_max and np.abs(ys).max() <= Y_MAX + FEASIBILITY_TOL
+
+
+_WITNESS_EXPERIMENT = LaneKeepingExperiment(road="arc", road_params=SHORT_ROAD, duration=4.0)
+
+
+def test_the_witness_spares_the_lp_along_the_prev_cbf_run_on_the_default_road(monkeypatch):
+    """Every instant of the Prev-CBF's run on the default road at 0.18 rad is feasible over the
+    preview, and the witness shows it without an LP at the instants checked."""
+    exp = LaneKeepingExperiment(u_max_values=(0.18,), filters=("prev",))
+    traj = exp.run_trajectory("prev", 0.18)
+    cfg = exp.config()
+    schedule = PreviewSchedule(exp.disturbance, cfg.grid, 0.0, DT, cfg.n_steps)
+    solved = []
+    real = FeasibilityLP.excess
+    monkeypatch.setattr(
+        FeasibilityLP, "excess", lambda self, x0, d: solved.append(1) or real(self, x0, d)
+    )
+    for k in range(0, traj.n_steps, 20):
+        assert (
+            departure_warning_time(exp.system, traj.x[k], schedule.preview(k), 0.18, Y_MAX, DT)
+            is None
+        )
+    assert solved == []

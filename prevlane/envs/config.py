@@ -29,6 +29,17 @@ Scenario
 ``preview_horizon`` / ``preview_step``: the preview grid (s), 3 and 0.01. The timing is checked
                     as :class:`prevlane.sim.SimulationConfig` checks it (the step dividing the
                     horizon, the horizon exceeding ``dt``, a given duration at least ``dt``).
+``curvature_bound`` ``|kappa| <= K`` on the road (1/m), None: not given. Every road of the
+                    environment must respect it (checked at each road's construction).
+``preview_error``   ``E0`` or ``(E0, E1)``: the observed curvature preview at look-ahead
+                    ``sigma`` is off by at most ``E0 + E1 sigma`` (1/m, 1/m per s), one seeded
+                    realisation (:class:`prevlane.preview_error.PreviewErrorSchedule`,
+                    ``preview_error_seed``, default 0); needs ``curvature_bound`` and
+                    ``E0 + E1 preview_horizon <= K``. The observation and :attr:`preview` carry
+                    it; the plant drives the true road. None: an exact preview.
+``input_delay``     the action acts this long (s, a whole multiple of ``dt``) after it is
+                    given (zeros in flight at reset); None: at once. The same meaning as the
+                    lane-keeping experiment's keys (:mod:`controllers.knowledge`).
 ``initial_state``   ``[y, nu, psi, r]`` at reset (None: zeros).
 ``initial_offset``  if > 0, ``y`` at reset is drawn uniformly from ``[-initial_offset,
                     initial_offset]`` (m) with the episode's seed (added to ``initial_state``).
@@ -46,6 +57,18 @@ shorter side spans 40 m); ``camera_lead`` (m): the view is centred on the road t
 the ego (None: 30 % of the shorter side's span);
 ``overlays``: corridor, preview window and trail, True; ``hud``: text panel, True;
 ``trail`` (s of the ego's past path drawn), 4; ``label``: title on the HUD (None: none).
+
+Early departure warning
+-----------------------
+``departure_warning``  True: every ``info`` has ``departure_warning_time``, the earliest time
+                    (s ahead of the current instant) by which the car leaves ``|y| <= y_max``
+                    whatever steering ``|u| <= u_max`` is applied, from the state and preview
+                    (:class:`prevlane.warning.DepartureWarning`; None when none is foreseen);
+                    False (default): the key is None and nothing is computed (it costs up
+                    to a feasibility LP per step).
+``departure_warning_refresh``  solve that LP every this many steps (an integer >= 1, default
+                    1: exact at every step), carrying the last warning forward in between
+                    (:mod:`prevlane.warning`).
 """
 
 from __future__ import annotations
@@ -63,6 +86,7 @@ from prevlane._validation import (
     positive_float,
     reject_unknown_keys,
 )
+from prevlane.controllers.knowledge import KNOWLEDGE_KEYS, LaneKnowledge
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX, BicycleParams
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
@@ -109,6 +133,10 @@ class LaneKeepingConfig:
     duration: float | None = None
     preview_horizon: float = DEFAULT_PREVIEW_HORIZON
     preview_step: float = DEFAULT_PREVIEW_STEP
+    curvature_bound: float | None = None
+    preview_error: tuple[float, float] | None = None
+    preview_error_seed: int | None = None
+    input_delay: float | None = None
     initial_state: tuple[float, float, float, float] | None = None
     initial_offset: float = 0.0
     off_road_penalty: float = 10.0
@@ -122,6 +150,8 @@ class LaneKeepingConfig:
     hud: bool = True
     trail: float = 4.0
     label: str | None = None
+    departure_warning: bool = False
+    departure_warning_refresh: int = 1
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -160,6 +190,18 @@ class LaneKeepingConfig:
             set_(self, name, getattr(timing, name))
         if self.duration is not None:
             set_(self, "duration", timing.duration)
+        knowledge = LaneKnowledge.checked(
+            self.curvature_bound,
+            self.preview_error,
+            self.preview_error_seed,
+            self.input_delay,
+            dt=self.dt,
+            preview_horizon=self.preview_horizon,
+            key=_key,
+        )
+        set_(self, "_knowledge", knowledge)
+        for name in KNOWLEDGE_KEYS:
+            set_(self, name, getattr(knowledge, name))
         if self.initial_state is not None:
             try:
                 values = tuple(self.initial_state)
@@ -198,6 +240,12 @@ class LaneKeepingConfig:
             set_(self, "camera_lead", finite_float(_key("camera_lead"), self.camera_lead))
         set_(self, "overlays", _boolean("overlays", self.overlays))
         set_(self, "hud", _boolean("hud", self.hud))
+        set_(self, "departure_warning", _boolean("departure_warning", self.departure_warning))
+        set_(
+            self,
+            "departure_warning_refresh",
+            integer(_key("departure_warning_refresh"), self.departure_warning_refresh, minimum=1),
+        )
         if self.label is not None and not isinstance(self.label, str):
             raise ConfigurationError(
                 f"{_key('label')} must be a string or None, got {self.label!r}", field=_key("label")
@@ -258,6 +306,12 @@ class LaneKeepingConfig:
     def params(self) -> BicycleParams:
         """The vehicle parameters (:class:`~prevlane.plants.bicycle.BicycleParams`)."""
         return self._params  # type: ignore[attr-defined]
+
+    @property
+    def knowledge(self) -> LaneKnowledge:
+        """``curvature_bound``, ``preview_error``, ``preview_error_seed``, ``input_delay``
+        (:class:`controllers.knowledge.LaneKnowledge`)."""
+        return self._knowledge  # type: ignore[attr-defined]
 
     @property
     def road_kwargs(self) -> dict[str, Any]:

@@ -33,6 +33,17 @@ default: 3 s at 10 ms, 60 m of road at 20 m/s). The disturbance of the model is
 :class:`prevlane.Preview` (what a safety filter needs) and :meth:`LaneKeepingEnv.decode`
 splits an observation into ``(x, preview)``.
 
+What is observed and when the action acts
+-----------------------------------------
+With ``config["preview_error"]`` the curvature preview of the observation (and
+:attr:`LaneKeepingEnv.preview`) is one seeded realisation inside the error band
+(:class:`prevlane.preview_error.PreviewErrorSchedule`; the same realisation in ``kappa`` and in
+``r_d``), while the plant drives the true road. With ``config["input_delay"]`` the action given
+at ``t_k`` acts on ``[t_k + tau_d, t_k + tau_d + dt)``; :attr:`LaneKeepingEnv.inputs_in_flight`
+are the actions sent and not yet applied (zeros at reset), which a delay-aware filter
+(:meth:`LaneKeepingEnv.filter_options`: the ``prev`` filter of this configuration) needs before
+each step. ``config["curvature_bound"]`` is checked against every road the environment builds.
+
 Reward, termination, truncation
 -------------------------------
 Per step ``reward = 1 - (y / y_max)^2`` with ``y`` after the step (1 on the lane centre, 0 at the
@@ -54,12 +65,19 @@ stops the display; the episode goes on.
 
 Info
 ----
-``t`` (s), ``s`` (m), ``y`` (m) of the new state; ``u`` (rad) the applied steering; ``r_d``
-(rad/s) the current desired yaw rate; ``off_road``, ``crashed`` (traffic collision). Filter
+``t`` (s), ``s`` (m), ``y`` (m) of the new state; ``u`` (rad) the steering applied over the
+step (the action of ``input_delay`` earlier); ``r_d`` (rad/s) the current desired yaw rate as
+previewed; ``off_road``, ``crashed`` (traffic collision). Filter
 fields (set by :class:`prevlane.envs.SafetyFilterWrapper` for the step just taken, evaluated at
 the previous state): ``filter``, ``u_legacy``, ``intervened``,
 ``feasible``, ``status``, ``h_up``, ``h_lo``, ``h`` (= min), ``stopping_time``, ``filter_time``.
 Without a wrapper they are None; ``u`` is None in the info of ``reset``.
+``departure_warning_time`` (s ahead of the new state's instant, or None): with
+``config["departure_warning"]`` the early departure warning from the new state and the preview
+(:class:`prevlane.warning.DepartureWarning` at the action bound ``u_max``, refreshed every
+``config["departure_warning_refresh"]`` steps), the time by which the car leaves ``|y| <=
+y_max`` whatever steering is applied; None when none is foreseen, and always None without
+that key (NaN if its LP failed). It ignores an ``input_delay``'s actions in flight.
 """
 
 from __future__ import annotations
@@ -78,17 +96,18 @@ from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from prevlane._validation import reject_unknown_keys
-from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig
+from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig, _key
 from prevlane.envs.lanes import END, START, highway_lane_id, road_network
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
 from prevlane.filter import SafetyFilter
-from prevlane.loop import ClosedLoop, check_filter_period
+from prevlane.loop import ClosedLoop, check_filter_delay, check_filter_period, delay_steps
 from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.roads import Road, RoadCurvatureSignal, load_road, make_road
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
+from prevlane.warning import DepartureWarning
 
 __all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
 
@@ -159,6 +178,7 @@ class SceneState:
     ego: EgoVehicle
     off_road: bool
     done: bool
+    departure_warning_time: float | None = None
 
 
 class LaneKeepingEnv(gym.Env):
@@ -211,6 +231,18 @@ class LaneKeepingEnv(gym.Env):
         self.action_space = spaces.Box(low=-cfg.u_max, high=cfg.u_max, shape=(1,), dtype=np.float64)
         self._renderer = None
         self._window = None
+        self._warning = (
+            DepartureWarning(
+                self.system,
+                cfg.u_max,
+                cfg.y_max,
+                cfg.dt,
+                refresh=cfg.departure_warning_refresh,
+            )
+            if cfg.departure_warning
+            else None
+        )
+        self._warning_time: float | None = None
         self._filter_source: Callable[[], dict[str, Any] | None] | None = None
         self._x = np.zeros(len(LateralState))
         self._u = math.nan
@@ -236,6 +268,7 @@ class LaneKeepingEnv(gym.Env):
             road = make_road(
                 cfg.road, seed=seed if cfg.road == "random" else None, **cfg.road_kwargs
             )
+        cfg.knowledge.check_road(road.profile.max_abs_curvature, key=_key)
         if cfg.lanes is not None and cfg.lanes != road.n_lanes:
             road = replace(road, n_lanes=cfg.lanes)
         if cfg.traffic and road.n_lanes < 2:
@@ -336,8 +369,28 @@ class LaneKeepingEnv(gym.Env):
 
     @property
     def preview(self) -> Preview:
-        """The disturbance preview ``r_d = v0 kappa`` (rad/s) at the current state."""
+        """The disturbance preview ``r_d = v0 kappa`` (rad/s) at the current state, as observed
+        (with ``config["preview_error"]``, off by the realised error)."""
         return self._preview
+
+    @property
+    def input_delay(self) -> float:
+        """The delay (s) between an action and its effect (``config["input_delay"]``, 0 when
+        not given)."""
+        delay = self.config.input_delay
+        return 0.0 if delay is None else delay
+
+    @property
+    def inputs_in_flight(self) -> np.ndarray:
+        """The actions given and not yet applied, oldest first, (q,) rad (empty without a
+        delay): what a delay-aware filter's ``inputs_in_flight`` must be before it filters the
+        next action."""
+        return self._loop.inputs_in_flight
+
+    def filter_options(self) -> dict[str, Any]:
+        """The keyword arguments of :func:`prevlane.factory.make_filter` that make ``prev`` the
+        Prev-CBF for this configuration's knowledge (empty without ``curvature_bound``)."""
+        return self.config.knowledge.filter_options(self.v0)
 
     def decode(self, observation: np.ndarray) -> tuple[np.ndarray, Preview]:
         """Split an observation into the state ``x`` (4,) and the preview of ``r_d`` (rad/s)."""
@@ -358,13 +411,24 @@ class LaneKeepingEnv(gym.Env):
         self._curvatures = PreviewSchedule(
             replace(signal, yaw_rate=False), self.grid, self.t0, self.dt, n_steps
         )
+        knowledge = self.config.knowledge
+        self._observed_rates = knowledge.observed(self._yaw_rates, self.v0)
+        observed_kappa = knowledge.observed(self._curvatures, 1.0)
+        self._observed_kappa = self._curvatures if observed_kappa is None else observed_kappa
 
     def _start_loop(self, x0: np.ndarray) -> None:
         """A closed loop from ``x0`` at step 0 on the yaw-rate schedule just built."""
         # The runner's loop (prevlane.sim.simulate), with the action as its input; a
         # SafetyFilterWrapper filters the action before step, so the loop has no filter.
+        delay = self.config.input_delay
         self._loop = ClosedLoop(
-            self.stepper, self._yaw_rates, x0, u_max=self.u_max, source="the policy"
+            self.stepper,
+            self._yaw_rates,
+            x0,
+            u_max=self.u_max,
+            source="the policy",
+            input_delay=0.0 if delay is None else delay,
+            observed=self._observed_rates,
         )
         self._follow_loop()
 
@@ -372,7 +436,7 @@ class LaneKeepingEnv(gym.Env):
         """The loop's state, step and preview as the environment's, with the curvatures."""
         loop = self._loop
         self._x, self._k, self._preview = loop.x, loop.k, loop.preview
-        self._kappa = self._curvatures.values(loop.k)[:, 0]
+        self._kappa = self._observed_kappa.values(loop.k)[:, 0]
 
     def _observation(self) -> np.ndarray:
         return np.concatenate((self._x, self._kappa))
@@ -438,6 +502,7 @@ class LaneKeepingEnv(gym.Env):
         self._setup_scene(self.road_geometry, np.random.RandomState(scene_seed))
         self._build_schedules()
         self._start_loop(x0)
+        self._update_warning()
         self._place_ego()
         self._done = False
         if self._renderer is not None:
@@ -454,7 +519,9 @@ class LaneKeepingEnv(gym.Env):
         sampled-data :class:`~prevlane.sampled.SampledPreviewCBF`) equals the control period
         ``dt`` (:func:`prevlane.loop.check_filter_period`, the closed loop's check): such a
         barrier predicts one input held for ``period``, so at another period its guarantee does
-        not hold at this environment's sampling instants."""
+        not hold at this environment's sampling instants. Likewise an ``input_delay`` the
+        barrier declares must be ``config["input_delay"]`` (:func:`prevlane.loop.
+        check_filter_delay`)."""
         if not isinstance(safety_filter, SafetyFilter | MpcSafetyFilter):
             raise ConfigurationError(
                 f"the safety filter must be a prevlane.SafetyFilter or a "
@@ -477,6 +544,7 @@ class LaneKeepingEnv(gym.Env):
                 f"bound u_max = {self.u_max:g} rad (config['u_max'])"
             )
         check_filter_period(safety_filter, self.dt)
+        check_filter_delay(safety_filter, delay_steps(self.input_delay, self.dt), self.dt)
 
     def show_filter(self, source: Callable[[], dict[str, Any] | None] | None) -> None:
         """Draw a safety filter's activity (HUD, trail) until the next :meth:`reset`.
@@ -497,8 +565,9 @@ class LaneKeepingEnv(gym.Env):
         if self._done:
             raise PrevlaneRuntimeError("step() called on a finished episode: call reset() first")
         record = self._loop.step(action)
-        self._u = float(record.u[0])
+        self._u = float(record.u_applied[0])
         self._follow_loop()
+        self._update_warning()
         self._place_ego()
         if self._traffic:
             self.road.act()
@@ -526,7 +595,15 @@ class LaneKeepingEnv(gym.Env):
             "crashed": bool(self.vehicle.crashed),
         }
         info.update(_NO_FILTER)  # a safety-filter wrapper sets its own fields
+        info["departure_warning_time"] = self._warning_time
         return info
+
+    def _update_warning(self) -> None:
+        """The early departure warning at the current state (with ``departure_warning``)."""
+        if self._warning is not None:
+            if self._k == 0:
+                self._warning.reset()
+            self._warning_time = self._warning(self._x, self._preview)
 
     # -- rendering -------------------------------------------------------------------------------
 
@@ -552,6 +629,7 @@ class LaneKeepingEnv(gym.Env):
             ego=self.vehicle,
             off_road=self.off_road,
             done=self._done,
+            departure_warning_time=self._warning_time,
         )
 
     @property

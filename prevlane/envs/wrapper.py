@@ -108,6 +108,7 @@ class SafetyFilterWrapper(gym.Wrapper):
             period=base.dt,
             a_max=a_max,
             solver=solver,
+            **(base.filter_options() if name == "prev" else {}),
         )
         base.check_filter(safety_filter)  # its u_max within the action bound
         self._use(safety_filter)
@@ -135,6 +136,9 @@ class SafetyFilterWrapper(gym.Wrapper):
         if k.shape != (1,):
             raise ShapeError(f"action must have shape (1,) (steering, rad), got {k.shape}")
         base = self.env.unwrapped
+        barrier = self.safety_filter.barrier
+        if base.input_delay > 0.0 and hasattr(barrier, "inputs_in_flight"):
+            barrier.inputs_in_flight = base.inputs_in_flight  # a delay-aware barrier
         return self.safety_filter.step(base.state, base.preview, k)
 
     def _filter_fields(self, res: FilterResult) -> dict[str, Any]:
