@@ -6,7 +6,8 @@ import argparse
 import json
 import re
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -286,4 +287,141 @@ def road_options(args: argparse.Namespace) -> dict[str, object]:
         road_seed=args.seed,
         road_params=dict(args.road_param) if args.road_param else None,
         road_file=None if args.road_file is None else str(args.road_file),
+    )
+
+
+#: The flag of each setting of what the filter knows (:mod:`controllers.knowledge`).
+KNOWLEDGE_FLAGS: Mapping[str, str] = {
+    "curvature_bound": "--curvature-bound",
+    "preview_error": "--preview-error",
+    "preview_error_seed": "--preview-error-seed",
+    "input_delay": "--input-delay",
+}
+
+
+def add_knowledge_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``knowledge`` group of the lane-keeping commands: what the Prev-CBF knows of the road
+    and the actuator (:mod:`controllers.knowledge`), each not given by default."""
+    group = parser.add_argument_group(
+        "what the filter knows",
+        "a curvature bound, a preview error or an input delay makes prev the Prev-CBF for a "
+        "limited, inexact preview and a delayed input (docs/limited_preview.md)",
+    )
+    group.add_argument(
+        "--curvature-bound",
+        type=float,
+        default=None,
+        metavar="K",
+        help="|kappa| <= K on the whole road (1/m): beyond --preview-horizon prev knows only "
+        "r_d in v0 [-K, K]; at least the road's max |kappa| (default: not given: prev knows "
+        "nothing beyond the preview)",
+    )
+    group.add_argument(
+        "--preview-error",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="E",
+        help="E0 [E1]: the previewed curvature at look-ahead sigma is off by at most E0 + E1 "
+        "sigma (1/m, 1/m per s of look-ahead; E1 default 0), E0 + E1 T_p <= K; needs "
+        "--curvature-bound. The controllers see a seeded realisation, the plant the true road "
+        "(default: not given: an exact preview)",
+    )
+    group.add_argument(
+        "--preview-error-seed",
+        type=int,
+        default=None,
+        help="seed (an int >= 0) of the preview error's realisation, only with --preview-error "
+        "(default: 0)",
+    )
+    group.add_argument(
+        "--input-delay",
+        type=float,
+        default=None,
+        metavar="D",
+        help="steering delay (s), a whole multiple of --dt: every run's input acts D after it is "
+        "chosen; prev predicts under the inputs in flight (needs --curvature-bound) (default: "
+        "not given: no delay)",
+    )
+
+
+def knowledge_options(args: argparse.Namespace) -> dict[str, object]:
+    """The settings of :func:`add_knowledge_arguments` that were given."""
+    return given(
+        curvature_bound=args.curvature_bound,
+        preview_error=None if args.preview_error is None else tuple(args.preview_error),
+        preview_error_seed=args.preview_error_seed,
+        input_delay=args.input_delay,
+    )
+
+
+@contextmanager
+def naming_flags(flags: Mapping[str, str] = KNOWLEDGE_FLAGS) -> Iterator[None]:
+    """Raise a :class:`ConfigurationError` about a parameter of ``flags`` (its ``field``, with
+    or without an index) again with the flag in front, so that the one-line message names what
+    the user typed: ``--curvature-bound: curvature_bound must be > 0 (1/m), got -0.01``."""
+    try:
+        yield
+    except ConfigurationError as exc:
+        flag = flags.get((exc.field or "").split("[")[0])
+        if flag is None:
+            raise
+        raise type(exc)(f"{flag}: {exc}", field=exc.field) from None
+
+
+#: The flag of each legacy-driver setting of the lane-keeping command.
+LEGACY_FLAGS: Mapping[str, str] = {
+    "legacy_driver": "--legacy",
+    "legacy": "--legacy",
+    "legacy_seed": "--legacy-seed",
+    "initial_state": "--initial-state",
+}
+
+
+def add_legacy_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``legacy driver`` group of ``prevlane lane-keeping``: ``--legacy``,
+    ``--legacy-seed``, ``--initial-state`` and ``--scenario`` (:mod:`experiments.scenarios`),
+    each not given by default (the experiment's defaults: the LQR from the centre line)."""
+    from prevlane.controllers.drivers import DRIVERS
+    from prevlane.experiments.scenarios import SCENARIOS
+
+    group = parser.add_argument_group("legacy driver and scenario")
+    group.add_argument(
+        "--legacy",
+        default=None,
+        choices=DRIVERS,
+        help="the legacy driver: lqr, hold (inattentive: holds the wheel for a while), "
+        "pure-pursuit (short look-ahead path follower), delayed (reacts late); "
+        "controllers.drivers (default: lqr)",
+    )
+    group.add_argument(
+        "--legacy-seed",
+        type=int,
+        default=None,
+        help="seed (an int >= 0) drawing the inattention window of --legacy hold or the delay "
+        "of --legacy delayed (default: not given: their fixed defaults)",
+    )
+    group.add_argument(
+        "--initial-state",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("Y", "NU", "PSI", "R"),
+        help="state [y, nu, psi, r] at the start (m, m/s, rad, rad/s) (default: zeros)",
+    )
+    group.add_argument(
+        "--scenario",
+        default=None,
+        choices=tuple(SCENARIOS),
+        help="a named scenario (road, v0, u_max, initial state, driver; experiments.scenarios): "
+        f"{', '.join(SCENARIOS)}; the options given replace its values (default: none)",
+    )
+
+
+def legacy_options(args: argparse.Namespace) -> dict[str, object]:
+    """The settings of :func:`add_legacy_arguments` that were given (not ``--scenario``)."""
+    return given(
+        legacy_driver=args.legacy,
+        legacy_seed=args.legacy_seed,
+        initial_state=None if args.initial_state is None else tuple(args.initial_state),
     )

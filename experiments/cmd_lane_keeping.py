@@ -11,13 +11,20 @@ import argparse
 from pathlib import Path
 
 from prevlane.experiments.cli_args import (
+    KNOWLEDGE_FLAGS,
+    LEGACY_FLAGS,
     add_barrier_arguments,
     add_float_options,
+    add_knowledge_arguments,
+    add_legacy_arguments,
     add_road_arguments,
     add_run_arguments,
     defaults_of,
     given,
+    knowledge_options,
+    legacy_options,
     library_default,
+    naming_flags,
     output_directory,
     print_results,
     road_options,
@@ -64,6 +71,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             ("--preview-step", "preview_step", "preview step (s)"),
         ],
     )
+    add_knowledge_arguments(parser)
+    add_legacy_arguments(parser)
     parser.add_argument(
         "--lqr-q",
         type=float,
@@ -87,6 +96,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="output directory for records and figures, created if missing",
     )
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument(
+        "--html",
+        action="store_true",
+        help="also write --out/index.html: the table (sortable), the figures and side-by-side "
+        "videos (LQR alone | Prev-CBF, Prev-CBF | standard CBF; needs highway-env), a "
+        "self-contained folder",
+    )
     parser.add_argument("--json", action="store_true", help="print the records as JSON")
     parser.set_defaults(func=run)
     return parser
@@ -110,22 +126,84 @@ def header(experiment) -> str:
         f"Lane keeping (paper IV-B): road {experiment.road_label}, "
         f"{experiment.road_geometry.length:g} m; v0 = {experiment.v0:g} m/s; "
         f"dt = {experiment.dt:g} s, {experiment.config().n_steps * experiment.dt:g} s; "
-        f"preview {experiment.preview_horizon:g} s; alpha(h) = {experiment.alpha:g} h\n"
+        f"preview {experiment.preview_horizon:g} s{knowledge_text(experiment)}; "
+        f"alpha(h) = {experiment.alpha:g} h\n"
         f"LQR Q = diag({q}), R = {experiment.lqr.r:g}, K = "
         f"[{', '.join(f'{k:.4g}' for k in experiment.gain[0])}]; "
-        f"F0 bound {how}: F0_max = {experiment.f0_max:.0f} N"
+        f"F0 bound {how}: F0_max = {experiment.f0_max:.0f} N{legacy_text(experiment)}"
     )
 
 
+def legacy_text(experiment) -> str:
+    """The legacy driver and the initial state when not the defaults, for the header:
+    ``; legacy hold (InattentiveDriver(onset=3 s, duration=2 s)); x0 = [0.4, 0, 0, 0]``."""
+    text = ""
+    if experiment.legacy_driver != "lqr":
+        text += f"; legacy {experiment.legacy_driver} ({experiment.legacy!r})"
+    if experiment.initial_state is not None:
+        text += f"; x0 = [{', '.join(f'{v:g}' for v in experiment.initial_state)}]"
+    return text
+
+
+def knowledge_text(experiment) -> str:
+    """What the filter knows besides the preview, for the header (empty when nothing is
+    given): ``, |kappa| <= 0.0125 1/m, preview error 0.001 + 0.001 sigma 1/m, input delay
+    0.1 s``."""
+    parts = []
+    if experiment.curvature_bound is not None:
+        parts.append(f"|kappa| <= {experiment.curvature_bound:g} 1/m")
+    if experiment.preview_error is not None:
+        e0, e1 = experiment.preview_error
+        parts.append(
+            f"preview error {e0:g} + {e1:g} sigma 1/m (seed {experiment.preview_error_seed})"
+        )
+    if experiment.input_delay is not None:
+        parts.append(f"input delay {experiment.input_delay:g} s")
+    return "".join(f", {part}" for part in parts)
+
+
 def run(args: argparse.Namespace) -> int:
-    from prevlane.controllers.lqr import LqrWeights
-    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
     from prevlane.experiments.tables import lane_keeping_table
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
-    experiment = LaneKeepingExperiment(
+    with naming_flags({**KNOWLEDGE_FLAGS, **LEGACY_FLAGS}):
+        experiment = _experiment(args, lqr)
+    out = output_directory(args.out)
+    records, trajectories = run_recorded(experiment, out)
+    figures = []
+    if not args.no_figures:
+        from prevlane.experiments.lane_figures import all_figures
+
+        figures = all_figures(experiment, records, trajectories, out)
+    page = None
+    if args.html:
+        from prevlane.experiments.html_report import lane_keeping_html
+
+        page = lane_keeping_html(experiment, records, figures, out, header=header(experiment))
+    status = print_results(
+        records, out, figures, args.json, header(experiment), lane_keeping_table(records)
+    )
+    if page is not None and not args.json:
+        print(f"html:    {page}")
+    return status
+
+
+def _experiment(args: argparse.Namespace, lqr: dict):
+    """The experiment of the options given (the library fills in the rest)."""
+    from prevlane.controllers.lqr import LqrWeights
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+
+    if args.scenario is not None:
+        from prevlane.experiments.scenarios import get_scenario
+
+        build = get_scenario(args.scenario).experiment
+    else:
+        build = LaneKeepingExperiment
+    return build(
         **road_options(args),
         **run_options(args),
+        **knowledge_options(args),
+        **legacy_options(args),
         **given(
             v0=args.v0,
             alpha=args.alpha,
@@ -138,14 +216,4 @@ def run(args: argparse.Namespace) -> int:
             nu_max=args.nu_max,
             r_max=args.r_max,
         ),
-    )
-    out = output_directory(args.out)
-    records, trajectories = run_recorded(experiment, out)
-    figures = []
-    if not args.no_figures:
-        from prevlane.experiments.lane_figures import all_figures
-
-        figures = all_figures(experiment, records, trajectories, out)
-    return print_results(
-        records, out, figures, args.json, header(experiment), lane_keeping_table(records)
     )

@@ -5,12 +5,16 @@ Reads the results stored by ``prevlane sweep`` in ``DIR/runs/`` and writes
 intervention and stopping-time distributions, filter compute time), ``DIR/summary.csv``,
 ``DIR/summary.md`` and ``DIR/report.md`` (which embeds the figures and links the videos found in
 ``DIR/videos/``). ``--video RUN_ID`` first renders ``DIR/videos/RUN_ID.mp4`` of that run with
-``prevlane render`` (highway-env, offscreen).
+``prevlane render`` (highway-env, offscreen). ``--html`` also writes ``DIR/index.html``: the
+summary and paired tables (sortable), the figures and side-by-side videos of the chosen runs
+(the worst departure of the legacy alone, the largest and smallest paired differences of the
+first intervention), a self-contained folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from prevlane.experiments.cli_args import output_file
@@ -45,7 +49,19 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help="render DIR/videos/RUN_ID.mp4 of a lane-keeping run with prevlane "
         "render first (repeatable; needs highway-env) (default: no video)",
     )
-    parser.add_argument("--fps", type=float, default=25.0, help="frames per second of --video")
+    parser.add_argument(
+        "--fps", type=float, default=25.0, help="frames per second of --video and --html videos"
+    )
+    parser.add_argument(
+        "--html",
+        action="store_true",
+        help="also write DIR/index.html with the tables, figures and videos of the chosen runs",
+    )
+    parser.add_argument(
+        "--no-videos",
+        action="store_true",
+        help="with --html: no videos (the page shows the tables and figures only)",
+    )
     parser.set_defaults(func=run)
     return parser
 
@@ -63,6 +79,15 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.csv is not None:
         output_file(args.csv, "--csv")
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
+    if args.no_videos and not args.html:
+        raise ConfigurationError("--no-videos applies to --html only; add --html or drop it")
+    html_videos, html_notes = [], []
+    if args.html and not args.no_videos:
+        from prevlane.experiments.html_report import sweep_videos
+
+        html_videos, html_notes = sweep_videos(args.dir, fps=args.fps)
     if args.video:
         from prevlane.experiments.sweep.report import render_run_videos
 
@@ -78,6 +103,11 @@ def run(args: argparse.Namespace) -> int:
                 raise
             raise PrevlaneRuntimeError(f"--video: {exc}") from None
     report = build_report(args.dir, pdf=args.pdf, title=args.title)
+    if args.html:
+        from prevlane.experiments.html_report import sweep_html
+
+        page = sweep_html(report, videos=html_videos, notes=html_notes)
+        print(f"html:    {page}")
     if args.csv is not None:
         read_results(args.dir).to_csv(args.csv, index=False)
         print(f"rows:    {args.csv}")

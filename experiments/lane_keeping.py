@@ -1,13 +1,15 @@
 """The paper's Section IV-B: lane keeping with road-curvature preview on generated roads.
 
 The ego car drives a road at constant speed ``v0`` from ``s = 0`` with the lateral bicycle model
-of :mod:`prevlane.plants.bicycle`, starting on the centre line (``x0 = 0``). The previewable
+of :mod:`prevlane.plants.bicycle`, starting on the centre line (``x0 = 0``; ``initial_state``
+otherwise). The previewable
 disturbance is the desired yaw rate ``d(t) = r_d(t) = v0 * kappa(v0 t)`` (rad/s); the preview
 covers ``[t, t + T_p]``, i.e. the road from ``s_ego`` to ``s_ego + v0 T_p``. For each input bound
 ``u_max`` and each composition (:mod:`controllers.compositions`: ``none``, ``standard``,
 ``prev``, ``prev-ct``, ``mpc``) one run gives one record: the metrics of docs/metrics.md plus the
 parameters, and the latest rescue time ``t*`` of the LQR alone at that bound with each filter's
-margin before it (:meth:`LaneKeepingExperiment.run_one`).
+margin before it, and how long before the run left the band the early departure warning first
+fired (:meth:`LaneKeepingExperiment.run_one`).
 
 Defaults (ours; the paper gives no road, speed or weights)
 ----------------------------------------------------------
@@ -30,6 +32,27 @@ Defaults (ours; the paper gives no road, speed or weights)
 
 Other generators get the parameters of :data:`ROAD_DEFAULTS` unless ``road_params`` is given
 (then exactly those are passed to :func:`roads.make_road`).
+
+What the filter knows (issue 12, ``docs/limited_preview.md``)
+-------------------------------------------------------------
+By default the Prev-CBF knows the curvature exactly for ``preview_horizon`` and the steering acts
+at once. Three settings, each None (not given) by default, model a real car:
+
+- ``curvature_bound`` ``K`` (1/m): ``|kappa| <= K`` everywhere, so beyond the preview
+  ``r_d in v0 [-K, K]``; the road must respect it (checked).
+- ``preview_error`` ``(E0, E1)`` (1/m and 1/m per second of look-ahead; needs
+  ``curvature_bound``): the previewed curvature at look-ahead ``sigma`` is off by at most
+  ``E0 + E1 sigma``, with ``E0 + E1 preview_horizon <= K``. The legacy controller and the
+  filters see one seeded realisation inside the band
+  (:class:`prevlane.preview_error.PreviewErrorSchedule`, seed ``preview_error_seed``, default
+  0); the plant drives the true road.
+- ``input_delay`` ``tau_d`` (s, a whole multiple of ``dt``): every run's steering acts
+  ``tau_d`` after it is chosen (zeros before the start), whatever the filter; ``prev`` then
+  predicts from ``t + tau_d`` under the inputs in flight (with ``curvature_bound``, required).
+
+Given any of them, ``prev`` is :class:`prevlane.limited.LimitedPreviewCBF` with
+``disturbance_bounds = v0 (-K, K)``, ``preview_error = v0 (E0, E1)`` (rad/s, rad/s^2) and the
+delay; the other compositions are unchanged (they know neither the bound nor the delay).
 
 Allowed speeds: ``v0 >= V0_MIN`` (1 m/s). The linear bicycle model divides by ``v0``: its tyre
 slip angles are ``(nu + a r) / v0`` and ``(nu - b r) / v0``, linearised for slip angles of a few
@@ -56,12 +79,14 @@ from typing import Any
 
 import numpy as np
 from prevlane.controllers.compositions import Composition, check_composition_name
+from prevlane.controllers.drivers import check_driver_name, make_driver
 from prevlane.controllers.f0_bound import (
     DEFAULT_F0_BOUND,
     a_max_from_f0,
     f0_state_bound,
     parse_f0_bound,
 )
+from prevlane.controllers.knowledge import KNOWLEDGE_KEYS, LaneKnowledge
 from prevlane.controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lqr
 from prevlane.experiments.metrics import empty_metrics, first_time, trajectory_metrics
 from prevlane.experiments.records import run_pairs
@@ -80,7 +105,7 @@ from prevlane._validation import (
     reject_unknown_keys,
 )
 from prevlane.classk import DEFAULT_GAMMA
-from prevlane.errors import ConfigurationError
+from prevlane.errors import ConfigurationError, ShapeError
 from prevlane.factory import make_filter
 from prevlane.plants import bicycle
 from prevlane.plants.bicycle import DEFAULT_V0, BicycleParams, LateralState
@@ -155,7 +180,17 @@ class LaneKeepingExperiment:
     ``preview_step`` (s). ``lqr``: :class:`~controllers.lqr.LqrWeights`. ``f0_bound``:
     ``"state-bounds"``, ``"trajectory"`` or ``F0_max`` in N (:mod:`controllers.f0_bound`);
     ``nu_max`` (m/s), ``r_max`` (rad/s): the state bounds of ``"state-bounds"`` (None: the
-    largest ``|nu|``, ``|r|`` of the LQR-alone run on the road).
+    largest ``|nu|``, ``|r|`` of the LQR-alone run on the road). ``curvature_bound`` (1/m),
+    ``preview_error`` (``E0`` or ``(E0, E1)``: 1/m, 1/m per s), ``preview_error_seed`` (an int
+    >= 0, only with ``preview_error``; None: 0) and ``input_delay`` (s): what the filter knows
+    (module docstring), None: not given. ``rescue_time``: compute the latest rescue time and
+    the early warning's lead (:meth:`run_one`; feasibility LPs, often the costliest part of a
+    record); False leaves them None.
+    ``legacy_driver``: the legacy driver, ``"lqr"`` (default) or a driver of
+    :mod:`controllers.drivers` built on the LQR (``"hold"``, ``"pure-pursuit"``,
+    ``"delayed"``), with ``legacy_seed`` (an int >= 0, ``hold`` and ``delayed`` only; None: their
+    fixed defaults) drawing its timing. ``initial_state``: ``[y, nu, psi, r]`` at the start of
+    every run (m, m/s, rad, rad/s; None: zeros).
 
     Every parameter is checked once, at construction (before any run), here or by what it
     builds; a bad one raises :class:`~prevlane.errors.ConfigurationError` naming it: the road
@@ -184,6 +219,14 @@ class LaneKeepingExperiment:
     f0_bound: str | float = DEFAULT_F0_BOUND
     nu_max: float | None = None
     r_max: float | None = None
+    curvature_bound: float | None = None
+    preview_error: tuple[float, float] | None = None
+    preview_error_seed: int | None = None
+    input_delay: float | None = None
+    rescue_time: bool = True
+    legacy_driver: str = "lqr"
+    legacy_seed: int | None = None
+    initial_state: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -216,6 +259,11 @@ class LaneKeepingExperiment:
         set_(self, "u_max_values", values)
         set_(self, "filters", names("filters", self.filters, FILTERS, check_composition_name))
         set_(self, "alpha", positive_float("alpha", self.alpha))
+        if not isinstance(self.rescue_time, bool):
+            raise ConfigurationError(
+                f"rescue_time must be true or false, got {self.rescue_time!r}",
+                field="rescue_time",
+            )
         if not isinstance(self.lqr, LqrWeights):
             raise ConfigurationError(f"lqr must be an LqrWeights, got {self.lqr!r}", field="lqr")
         set_(self, "f0_bound", parse_f0_bound(self.f0_bound))
@@ -235,6 +283,46 @@ class LaneKeepingExperiment:
             set_(self, name, getattr(timing, name))
         if self.duration is not None:
             set_(self, "duration", timing.duration)
+        self._check_knowledge()
+        self._check_legacy()
+
+    def _check_legacy(self) -> None:
+        """Check ``legacy_driver``, ``legacy_seed`` and ``initial_state`` (the driver is built,
+        so its own parameters are checked: the pure-pursuit look-ahead against the preview)."""
+        if self.initial_state is not None:
+            given = self.initial_state
+            if isinstance(given, str) or not hasattr(given, "__len__") or len(given) != 4:
+                raise ShapeError(
+                    f"initial_state must be 4 numbers [y, nu, psi, r], got {given!r}",
+                    field="initial_state",
+                )
+            values = tuple(finite_float(f"initial_state[{i}]", v) for i, v in enumerate(given))
+            object.__setattr__(self, "initial_state", values)
+        _ = self.legacy
+
+    def _check_knowledge(self) -> None:
+        """Check ``curvature_bound``, ``preview_error``, ``preview_error_seed`` and
+        ``input_delay`` (module docstring) against the timing, the road and the filters."""
+        knowledge = LaneKnowledge.checked(
+            self.curvature_bound,
+            self.preview_error,
+            self.preview_error_seed,
+            self.input_delay,
+            dt=self.dt,
+            preview_horizon=self.preview_horizon,
+        )
+        knowledge.check_road(self.road_geometry.profile.max_abs_curvature)
+        unbounded = knowledge.curvature_bound is None
+        if knowledge.input_delay is not None and unbounded and "prev" in self.filters:
+            raise ConfigurationError(
+                "input_delay with the filter prev needs curvature_bound: the delay-aware "
+                "Prev-CBF predicts from t + input_delay and bounds the road beyond the preview "
+                "by it",
+                field="input_delay",
+            )
+        object.__setattr__(self, "_knowledge", knowledge)
+        for name in KNOWLEDGE_KEYS:
+            object.__setattr__(self, name, getattr(knowledge, name))
 
     # -- construction from a mapping ------------------------------------------------------------
 
@@ -248,7 +336,7 @@ class LaneKeepingExperiment:
         kwargs = dict(data)
         if isinstance(kwargs.get("lqr"), Mapping):
             kwargs["lqr"] = LqrWeights(**kwargs["lqr"])
-        for key in ("u_max_values", "filters"):
+        for key in ("u_max_values", "filters", "preview_error"):
             if isinstance(kwargs.get(key), list):
                 kwargs[key] = tuple(kwargs[key])
         return cls(**kwargs)
@@ -289,8 +377,23 @@ class LaneKeepingExperiment:
         return lane_keeping_lqr(self.params, self.lqr)
 
     @cached_property
-    def legacy(self) -> LaneKeepingLQR:
-        return LaneKeepingLQR(self.gain)
+    def legacy(self) -> Callable[..., np.ndarray]:
+        """The legacy driver ``legacy_driver`` (:func:`controllers.drivers.make_driver`): the
+        LQR by default, whose gain the other drivers build on."""
+        return make_driver(
+            check_driver_name(self.legacy_driver, "legacy_driver"),
+            LaneKeepingLQR(self.gain),
+            self.params,
+            seed=self.legacy_seed,
+            preview_horizon=self.preview_horizon,
+        )
+
+    @property
+    def x0(self) -> np.ndarray:
+        """The initial state ``[y, nu, psi, r]`` (4,) of every run: ``initial_state`` or 0."""
+        if self.initial_state is None:
+            return np.zeros(len(LateralState))
+        return np.array(self.initial_state)
 
     @cached_property
     def disturbance(self) -> RoadCurvatureSignal:
@@ -329,17 +432,44 @@ class LaneKeepingExperiment:
 
     # -- the LQR-alone reference run and the F0 bound ---------------------------------------------
 
+    @property
+    def knowledge(self) -> LaneKnowledge:
+        """What the filter knows (:class:`controllers.knowledge.LaneKnowledge`)."""
+        return self._knowledge  # type: ignore[attr-defined]
+
     @cached_property
     def reference(self) -> Trajectory:
-        """The LQR alone, unsaturated, on the road: source of the derived F0 bounds."""
+        """The LQR alone, unsaturated, on the road (with the input delay and the previews of
+        the runs): source of the derived F0 bounds."""
         return simulate(
-            self.system, np.zeros(len(LateralState)), self.disturbance, self.legacy, self.config()
+            self.system,
+            self.x0,
+            self.disturbance,
+            self.legacy,
+            self.config(),
+            **self.knowledge.loop_options(self.v0),
+        )
+
+    @cached_property
+    def lqr_reference(self) -> Trajectory:
+        """The LQR alone, unsaturated: :attr:`reference` for the default ``legacy_driver``, else
+        its own run; the derived F0 bounds come from it whatever the driver (a driver who
+        leaves the road would otherwise set them)."""
+        if self.legacy_driver == "lqr":
+            return self.reference
+        return simulate(
+            self.system,
+            self.x0,
+            self.disturbance,
+            LaneKeepingLQR(self.gain),
+            self.config(),
+            **self.knowledge.loop_options(self.v0),
         )
 
     @property
     def state_bounds(self) -> tuple[float, float]:
         """``(nu_max, r_max)`` of ``"state-bounds"``: given, or the LQR-alone run's largest."""
-        x = self.reference.x
+        x = self.lqr_reference.x
         nu = float(np.max(np.abs(x[:, LateralState.NU]))) if self.nu_max is None else self.nu_max
         r = float(np.max(np.abs(x[:, LateralState.R]))) if self.r_max is None else self.r_max
         return nu, r
@@ -351,7 +481,7 @@ class LaneKeepingExperiment:
             nu, r = self.state_bounds
             return f0_state_bound(self.params, nu, r, self.r_d_max)
         if choice == "trajectory":
-            ref = self.reference
+            ref = self.lqr_reference
             f0 = bicycle.lateral_force_offset(ref.x[:-1], ref.d[:, 0], self.params)
             return float(np.max(np.abs(f0)))
         return float(choice)
@@ -383,6 +513,7 @@ class LaneKeepingExperiment:
             alpha=self.alpha,
             period=self.dt,
             a_max=a_max,
+            **(self.knowledge.filter_options(self.v0) if name == "prev" else {}),
         )
         return Composition(name, self.system, self.legacy, safety_filter, u_max, a_max)
 
@@ -390,7 +521,10 @@ class LaneKeepingExperiment:
         if name == "none" and float(np.max(np.abs(self.reference.u_legacy))) <= u_max:
             return self.reference  # never saturated: the same run
         return self._composition(name, u_max).simulate(
-            np.zeros(len(LateralState)), self.disturbance, self.config()
+            self.x0,
+            self.disturbance,
+            self.config(),
+            **self.knowledge.loop_options(self.v0),
         )
 
     def base_record(self, name: str, u_max: float) -> dict[str, Any]:
@@ -414,6 +548,7 @@ class LaneKeepingExperiment:
             "duration": self.config().n_steps * self.dt,
             "preview_horizon": self.preview_horizon,
             "preview_step": self.preview_step,
+            **self.knowledge.record(),
             "f0_bound": self.f0_bound,
             "f0_max": self.f0_max,
             "f0_nu_max": nu if self.f0_bound == "state-bounds" else None,
@@ -425,6 +560,9 @@ class LaneKeepingExperiment:
             "lqr_q": list(self.lqr.q),
             "lqr_r": self.lqr.r,
             "lqr_gain": self.gain[0].tolist(),
+            "legacy": self.legacy_driver,
+            "legacy_seed": self.legacy_seed,
+            "initial_state": list(self.x0),
         }
 
     def _warn_beyond_input_bound(self, u_max_values: tuple[float, ...]) -> None:
@@ -451,7 +589,10 @@ class LaneKeepingExperiment:
         the metrics are None). ``latest_rescue_time``: :meth:`latest_rescue_time` at ``u_max``
         (s), the same on every record of that bound; ``rescue_margin``: ``latest_rescue_time -
         first_intervention_time`` (s; >= 0 when the filter intervened no later than the last
-        instant a rescue was possible), None where either is None. Warns
+        instant a rescue was possible), None where either is None. ``warning_lead_time``:
+        ``departure_time`` minus :meth:`first_warning_time` of this run (s: how long before it
+        left the band the early departure warning first fired), None when it never left the
+        band. With ``rescue_time`` False the three are None and no LP is solved. Warns
         (:class:`BeyondInputBoundWarning`) if the road needs more steering than ``u_max``.
         """
         name = check_composition_name(name)
@@ -469,9 +610,15 @@ class LaneKeepingExperiment:
 
     def _rescue_time(self, u_max: float) -> float | None:
         """:meth:`latest_rescue_time` for a bound already checked (the runs' own path)."""
+        t_star = self._raw_rescue_time(u_max)
+        return None if t_star is None or math.isnan(t_star) else t_star
+
+    def _raw_rescue_time(self, u_max: float) -> float | None:
+        """:func:`prevlane.rescue.latest_rescue_time` of the ``none`` run at ``u_max`` (NaN
+        kept: not even its start can be rescued), computed once per bound."""
         if u_max not in self._rescue_times:
             traj = self.run_trajectory("none", u_max)
-            t_star = rescue.latest_rescue_time(
+            self._rescue_times[u_max] = rescue.latest_rescue_time(
                 self.system,
                 traj.x,
                 traj.t,
@@ -481,22 +628,47 @@ class LaneKeepingExperiment:
                 self.dt,
                 self.preview_horizon,
             )
-            self._rescue_times[u_max] = None if t_star is None or math.isnan(t_star) else t_star
         return self._rescue_times[u_max]
 
     @cached_property
     def _rescue_times(self) -> dict[float, float | None]:
-        """:meth:`latest_rescue_time` by ``u_max`` (filled as the runs need it)."""
+        """:func:`prevlane.rescue.latest_rescue_time` of the ``none`` run by ``u_max`` (filled
+        as the runs need it)."""
         return {}
+
+    def first_warning_time(self, name: str, u_max: float, traj: Trajectory) -> float | None:
+        """The first instant (s) of the run ``traj`` of composition ``name`` at ``u_max`` at
+        which the early departure warning fires: the first state from which no input ``|u| <=
+        u_max`` keeps ``|y| <= y_max`` over the preview horizon
+        (:func:`prevlane.rescue.first_warning_time`; for ``none``, the instant after
+        :meth:`latest_rescue_time`, from the same LPs). None when the run never leaves the
+        band."""
+        if name == "none":
+            t_star = self._raw_rescue_time(u_max)
+            if t_star is None:
+                return None
+            if math.isnan(t_star):
+                return float(traj.t[0])
+            return float(traj.t[int(np.flatnonzero(traj.t == t_star)[0]) + 1])
+        return rescue.first_warning_time(
+            self.system,
+            traj.x,
+            traj.t,
+            self.disturbance,
+            u_max,
+            self.params.y_max,
+            self.dt,
+            self.preview_horizon,
+        )
 
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)
-        t_star = self._rescue_time(u_max)
+        t_star = self._rescue_time(u_max) if self.rescue_time else None
         if name == "standard" and record["a_max"] <= 0.0:
             record.update(
                 feasible=False, reason="a_max <= 0", **empty_metrics(), departure_time=None
             )
-            record.update(latest_rescue_time=t_star, rescue_margin=None)
+            record.update(latest_rescue_time=t_star, rescue_margin=None, warning_lead_time=None)
             return record, None
         traj = self.run_trajectory(name, u_max)
         y_max = self.params.y_max
@@ -507,6 +679,11 @@ class LaneKeepingExperiment:
         first = metrics["first_intervention_time"]
         record["latest_rescue_time"] = t_star
         record["rescue_margin"] = None if t_star is None or first is None else t_star - first
+        departure = record["departure_time"]
+        warned = None
+        if self.rescue_time and departure is not None:
+            warned = self.first_warning_time(name, u_max, traj)
+        record["warning_lead_time"] = None if warned is None else departure - warned
         return record, traj
 
     def pairs(self) -> list[tuple[float, str]]:

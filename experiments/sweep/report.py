@@ -10,7 +10,13 @@ Written to ``DIR``:
   ``first_intervention_time``; runs that never intervene keep the curve below 1;
 - ``figures/stopping_time.png``: distribution of each run's ``stopping_time_median``;
 - ``figures/filter_time.png``: filter compute time per step (each run's median and p99, us);
+- ``figures/paired_METRIC.png``: per-pair differences of two filters run on the same road
+  (first intervention, intervention L1 and L2, input total variation, feasibility), sorted
+  (:mod:`.paired`);
 - ``summary.csv`` and ``summary.md``: one row per (condition, filter, u_max);
+- ``paired.csv``: median, bootstrap interval and sign test of each paired difference
+  (:func:`.paired.paired_table`), and ``margins.csv``: each filter's margin before the latest
+  rescue time (:func:`.paired.margin_table`), when the runs allow them;
 - ``report.md``: the above embedded, failed runs, and links to ``videos/*.mp4`` if present.
 
 When other parameters (plant, v0, alpha, dt, preview horizon, F0 bound) take several values in
@@ -23,6 +29,7 @@ Runs of the standard CBF with ``a_max <= 0`` are not simulated (no authority for
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import time
@@ -32,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from prevlane.experiments.sweep import paired
 from prevlane.experiments.sweep.store import read_results
 
 __all__ = ["CONDITION_COLUMNS", "MAX_PANELS", "Report", "build_report", "summary_table"]
@@ -40,18 +48,20 @@ __all__ = ["CONDITION_COLUMNS", "MAX_PANELS", "Report", "build_report", "summary
 CONDITION_COLUMNS = ("plant", "v0", "alpha", "dt", "preview_horizon", "f0_bound")
 #: Most panels per figure.
 MAX_PANELS = 9
-FILTER_ORDER = ("none", "standard", "prev", "prev-ct")
+FILTER_ORDER = ("none", "standard", "prev", "prev-ct", "mpc")
 FILTER_COLORS = {
     "none": "0.45",
     "standard": "tab:orange",
     "prev": "tab:blue",
     "prev-ct": "tab:green",
+    "mpc": "tab:purple",
 }
 FILTER_LABELS = {
     "none": "LQR alone",
     "standard": "standard CBF",
     "prev": "Prev-CBF (sampled)",
     "prev-ct": "Prev-CBF (continuous)",
+    "mpc": "MPC safety filter",
 }
 #: Marker and line style per filter (lines often coincide: styles keep them apart).
 FILTER_STYLES = {
@@ -59,6 +69,7 @@ FILTER_STYLES = {
     "standard": ("s", "--"),
     "prev": ("^", "-"),
     "prev-ct": ("v", ":"),
+    "mpc": ("D", "-."),
 }
 U_MAX_UNITS = {"lane-keeping": "rad", "exoskeleton": "N m"}
 VIDEO_SUFFIXES = (".mp4", ".webm", ".gif")
@@ -75,6 +86,10 @@ class Report:
     figures: dict[str, Path] = field(default_factory=dict)
     videos: list[Path] = field(default_factory=list)
     n_rows: int = 0
+    paired_csv: Path | None = None
+    margins_csv: Path | None = None
+    paired_table: Any = None
+    margin_table: Any = None
 
 
 def _numeric(frame: Any, column: str) -> np.ndarray:
@@ -116,14 +131,15 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+def wilson_interval(k: int, n: int) -> tuple[float, float]:
+    """95 % Wilson score interval of the proportion ``k / n`` (NaN, NaN for ``n = 0``):
+    :meth:`scipy.stats.binomtest(k, n).proportion_ci(method="wilson") <scipy.stats.binomtest>`."""
+    from scipy import stats
+
     if n == 0:
         return math.nan, math.nan
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
 
 
 def _simulated(frame: Any) -> Any:
@@ -152,7 +168,7 @@ def summary_table(frame: Any) -> Any:
         safe = _numeric(sim, "safe")
         n_sim = len(sim)
         k_safe = int(np.nansum(safe))
-        lo, hi = _wilson(k_safe, n_sim)
+        lo, hi = wilson_interval(k_safe, n_sim)
         first = _numeric(sim, "first_intervention_time")
         row.update(
             {
@@ -288,7 +304,7 @@ def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
             us, frac, lo, hi = [], [], [], []
             for u, g in sub.groupby("u_max", sort=True):
                 k, n = int(np.nansum(_numeric(g, "safe"))), len(g)
-                a, b = _wilson(k, n)
+                a, b = wilson_interval(k, n)
                 us.append(u)
                 frac.append(k / n)
                 lo.append(a)
@@ -353,17 +369,31 @@ def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
     return _save(fig, path, pdf)
 
 
+def ecdf_steps(values: np.ndarray, total: int) -> tuple[np.ndarray, np.ndarray]:
+    """The empirical distribution of the finite entries of ``values`` over ``total`` runs, as
+    step vertices ``(x, F)`` for ``step(where="post")``: ``F(x) = #{v <= x} / total`` from
+    :func:`scipy.stats.ecdf`, starting at 0 at the smallest value. Runs without a value (NaN)
+    count in ``total``, so the curve ends at ``#values / total``; empty arrays when there is no
+    value."""
+    from scipy import stats
+
+    values = values[~np.isnan(values)]
+    if values.size == 0 or total == 0:
+        return np.empty(0), np.empty(0)
+    cdf = stats.ecdf(values).cdf
+    x = cdf.quantiles
+    y = cdf.probabilities * (values.size / total)
+    return np.concatenate([[x[0]], x]), np.concatenate([[0.0], y])
+
+
 def _ecdf(ax, values: np.ndarray, total: int, **kwargs: Any) -> None:
-    values = np.sort(values[~np.isnan(values)])
     if total == 0:
         return
-    if values.size == 0:
+    x, y = ecdf_steps(values, total)
+    if x.size == 0:
         ax.plot([], [], **kwargs)
         return
-    y = np.arange(1, values.size + 1) / total
-    ax.step(
-        np.concatenate([[values[0]], values]), np.concatenate([[0.0], y]), where="post", **kwargs
-    )
+    ax.step(x, y, where="post", **kwargs)
 
 
 def _fig_ecdf(
@@ -450,8 +480,6 @@ def render_run_videos(
     :func:`experiments.cmd_render.render_videos`. Raises ``LookupError`` for an unknown run id
     and ``RuntimeError`` when rendering is not available.
     """
-    import argparse
-
     from prevlane.experiments.sweep.worker import build_experiment, run_from_row
 
     try:
@@ -473,7 +501,8 @@ def render_run_videos(
         experiment = build_experiment(run)
         path = out / "videos" / f"{run_id}.mp4"
         path.parent.mkdir(parents=True, exist_ok=True)
-        args = argparse.Namespace(
+        args = _render_defaults()
+        args.__dict__.update(
             size=size,
             lanes=None,
             traffic=0,
@@ -486,6 +515,15 @@ def render_run_videos(
         render_videos(experiment, [run.params["filter"]], args)
         paths.append(path)
     return paths
+
+
+def _render_defaults() -> argparse.Namespace:
+    """The options of ``prevlane render`` at their defaults (what its renderer reads)."""
+    from prevlane.experiments import cmd_render
+
+    parser = argparse.ArgumentParser(prog="prevlane")
+    cmd_render.add_parser(parser.add_subparsers())
+    return parser.parse_args(["render"])
 
 
 # -- the report ----------------------------------------------------------------------------------
@@ -556,12 +594,123 @@ def build_report(out_dir: str | Path, *, pdf: bool = False, title: str | None = 
             of_all=False,
         )
         figs["filter_time"] = _fig_filter_time(sim, filters, figures_dir / "filter_time.png", pdf)
+    if len(frame):
+        _paired_outputs(frame, report, figures_dir, pdf)
 
     videos_dir = out / "videos"
     if videos_dir.is_dir():
         report.videos = sorted(p for p in videos_dir.iterdir() if p.suffix in VIDEO_SUFFIXES)
     report.report.write_text(_report_text(out, frame, meta, report, pooled, title))
     return report
+
+
+#: Parameters besides the condition columns that make a paired condition when they vary.
+PAIRED_CONDITIONS = ("legacy", "scenario")
+
+
+def _paired_outputs(frame: Any, report: Report, figures_dir: Path, pdf: bool) -> None:
+    """The paired tables (paired.csv, margins.csv) and figures (figures/paired_*.png)."""
+    conditions = _conditions(frame) + [
+        c for c in PAIRED_CONDITIONS if c in frame and frame[c].nunique(dropna=True) > 1
+    ]
+    table = paired.paired_table(frame, conditions)
+    if not table.empty:
+        report.paired_table = table
+        report.paired_csv = report.out_dir / "paired.csv"
+        table.to_csv(report.paired_csv, index=False)
+        for metric in paired.METRICS:
+            path = paired.paired_figure(
+                frame,
+                metric,
+                figures_dir / f"paired_{metric.column}.png",
+                labels=FILTER_LABELS,
+                pdf=pdf,
+            )
+            if path is not None:
+                report.figures[f"paired_{metric.column}"] = path
+    margins = paired.margin_table(frame, conditions)
+    if not margins.empty:
+        report.margin_table = margins
+        report.margins_csv = report.out_dir / "margins.csv"
+        margins.to_csv(report.margins_csv, index=False)
+
+
+def _paired_text(report: Report) -> list[str]:
+    """The report.md section of the paired comparisons (empty without pairs)."""
+    table = report.paired_table
+    if table is None:
+        return []
+    lines = [
+        "## Paired comparisons",
+        "",
+        "Runs are paired when only the filter differs (same road, initial state, speed, "
+        "u_max, alpha, timing). `A - B`: median of the per-pair differences with its 95 % "
+        "bootstrap interval; `A better`: pairs where A intervened later / has the smaller "
+        "value / is feasible where B is not, out of the pairs that are not tied, with the "
+        "two-sided sign-test p-value. A run that never intervened counts as later than any "
+        "that did; pairs where neither filter intervened are left out of the intervention "
+        "metrics (`neither`) and kept for the feasibility. Also as CSV: "
+        f"[{report.paired_csv.name}]({report.paired_csv.name}).",
+        "",
+    ]
+    cond = [c for c in table.columns if c not in _PAIRED_FIELDS]
+    head = [*cond, "A - B", "metric", "pairs", "neither", "median (95 % CI)", "A better", "p"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---:"] * len(head)) + "|"]
+    for _, row in table.iterrows():
+        ci = (
+            f"{_fmt(row['median'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]"
+            if not _missing(row["median"])
+            else "-"
+        )
+        signed = row["n_better"] + row["n_worse"]
+        better = f"{row['n_better']}/{signed} {row['better']}" if signed else "all tied"
+        cells = [_fmt(row[c]) for c in cond] + [
+            f"{FILTER_LABELS.get(row['first'], row['first'])} - "
+            f"{FILTER_LABELS.get(row['second'], row['second'])}",
+            f"{row['metric']} ({row['unit']})",
+            str(row["n_pairs"]),
+            str(row["n_neither"]),
+            ci,
+            better,
+            _fmt(row["p_value"]),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    margins = report.margin_table
+    if margins is not None:
+        lines += [
+            "### Margin before the latest rescue time",
+            "",
+            "`rescue_margin = t* - first intervention` (s), t* the latest instant from which "
+            "some admissible input still keeps the LQR-alone run in the band: >= 0 when the "
+            f"filter acted in time. Also as CSV: [{report.margins_csv.name}]"
+            f"({report.margins_csv.name}).",
+            "",
+        ]
+        cond = [c for c in margins.columns if c not in _MARGIN_FIELDS]
+        head = [*cond, "runs", "median (95 % CI) (s)", "margin >= 0"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "|".join(["---:"] * len(head)) + "|"]
+        for _, row in margins.iterrows():
+            cells = [_fmt(row[c]) for c in cond] + [
+                str(row["runs"]),
+                f"{_fmt(row['median'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]",
+                _fmt(row["nonnegative_fraction"]),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    return lines
+
+
+_PAIRED_FIELDS = (
+    "first",
+    "second",
+    "metric",
+    "unit",
+    "better",
+    "n_neither",
+    *paired.PairedStats.__dataclass_fields__,
+)
+_MARGIN_FIELDS = ("runs", "median", "ci_low", "ci_high", "nonnegative_fraction")
 
 
 FIGURE_CAPTIONS = {
@@ -574,6 +723,12 @@ FIGURE_CAPTIONS = {
     "stopping_time": "Distribution of each run's median stopping time T_s (runs with T_s).",
     "filter_time": "Filter compute time per step: per-run median (box) and the median of the "
     "per-run 99th percentiles (diamonds).",
+    **{
+        f"paired_{m.column}": f"Paired {m.label} ({m.unit}): difference A - B of two filters "
+        "on the same road, one point per pair, sorted; one line per u_max; dashed: no "
+        "difference."
+        for m in paired.METRICS
+    },
 }
 
 
@@ -650,6 +805,8 @@ def _report_text(
         for key, path in report.figures.items():
             rel = path.relative_to(out).as_posix()
             lines += [f"![{key}]({rel})", "", FIGURE_CAPTIONS.get(key, ""), ""]
+
+    lines += _paired_text(report)
 
     if n_err or n_lost:
         failed = frame[frame["status"] != "ok"]

@@ -9,13 +9,16 @@ into chunks with bounding boxes, and every frame draws the chunks that intersect
 So every visible part of the road is drawn, curves are polylines (chord error below 1 cm for
 radii above 13 m), and the cost does not depend on the road's length.
 
-Overlays (``overlays=True``): the corridor ``|y| <= y_max`` around the ego's lane centre, the
-preview window (the road over ``[s, s + v0 T_p]``, with a tick every second), the ego's trail
-(red where the safety filter changed the input, magenta where the ego is outside the corridor).
-HUD (``hud=True``): label, time, ``y``, steering, ``u - k``, ``h``, stopping time, a
-lateral-offset gauge, a chart of ``y`` over the trail's time window, and a badge: "FILTER
-ACTIVE" when the filter changes the input, "OUTSIDE CORRIDOR", "OFF ROAD". Vehicles are drawn
-with highway-env's ``VehicleGraphics``.
+Overlays (``overlays=True``): the corridor ``|y| <= y_max`` around the ego's lane centre (a
+tinted band between solid amber edges), the preview window (a blue strip on the centre
+line over ``[s, s + v0 T_p]``, a tick every second and a bar at its end, which lies beyond the
+window when ``v0 T_p`` exceeds the view), the ego's trail (green, red where the safety filter
+changed the input, magenta where the ego is outside the corridor), and a colour legend. HUD
+(``hud=True``): label, time, ``y``, steering, ``u - k``, ``h`` and stopping time (or "no safety
+filter"), the early departure warning when the scene carries one (``departure_warning_time``,
+s ahead), a lateral-offset gauge with its scale, a chart of ``y`` over the trail's time window
+with its scale, and a badge: "FILTER ACTIVE" when the filter changes the input, "OUTSIDE
+CORRIDOR", "OFF ROAD". Vehicles are drawn with highway-env's ``VehicleGraphics``.
 
 No display is opened (plain ``pygame.Surface``; only ``pygame.font`` is initialised), so the
 frames are the same whatever ``SDL_VIDEODRIVER`` is, including ``dummy`` (with which highway-env's
@@ -46,6 +49,7 @@ __all__ = [
     "VIEW_SPAN",
     "SceneRenderer",
     "SceneWindow",
+    "departure_warning",
     "no_display_reason",
     "raw_frame",
 ]
@@ -64,6 +68,13 @@ ASPHALT = (92, 94, 98)
 SHOULDER = (120, 120, 116)
 MARKING = (238, 238, 232)
 CORRIDOR = (255, 176, 40)
+#: Fill of the corridor band: the asphalt tinted towards :data:`CORRIDOR` (opaque, so that a
+#: pixel of the band has this exact colour).
+CORRIDOR_BAND = (128, 112, 84)
+#: Half-width (m) of the preview strip on the centre line.
+PREVIEW_HALF_WIDTH = 0.12
+WARNING = (255, 190, 40)
+SCALE_TEXT = (170, 176, 184)
 PREVIEW = (62, 108, 170)
 PREVIEW_TICK = (150, 200, 255)
 TRAIL_FREE = (90, 230, 130)
@@ -75,6 +86,19 @@ TRAIL_COLORS = (TRAIL_FREE, TRAIL_ACTIVE, TRAIL_OUTSIDE)
 HUD_BG = (18, 20, 24, 180)
 TEXT = (235, 238, 240)
 ALERT = (250, 60, 50)
+
+
+def departure_warning(scene: Any) -> float | None:
+    """The early departure warning of a scene: ``departure_warning_time`` (s ahead: when the
+    car will leave the band whatever the input) of the scene, or of its filter info; None when
+    there is none (or it is not finite)."""
+    value = getattr(scene, "departure_warning_time", None)
+    if value is None:
+        value = (getattr(scene, "filter_info", None) or {}).get("departure_warning_time")
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
 
 
 def _fmt(value: Any, spec: str, unit: str = "") -> str:
@@ -120,6 +144,7 @@ class SceneRenderer:
         self._font = pygame.font.Font(None, size)
         self._font_big = pygame.font.Font(None, round(size * 1.6))
         self._font_title = pygame.font.Font(None, round(size * 1.25))
+        self._font_small = pygame.font.Font(None, max(10, round(size * 0.8)))
         self._road: Road | None = None
         self._origin = np.zeros(2)
         self.set_road(road)
@@ -217,6 +242,7 @@ class SceneRenderer:
             right, left = self._edges[0][i0 : i1 + 1], self._edges[1][i0 : i1 + 1]
             pygame.draw.polygon(surf, ASPHALT, self._px(np.concatenate((right, left[::-1]))))
         if self.overlays:
+            self._draw_corridor_fill(scene, visible)
             self._draw_preview(scene)
         for c in visible:
             i0, i1 = self._chunks[c]
@@ -241,25 +267,64 @@ class SceneRenderer:
             VehicleGraphics.display(vehicle, surf, offscreen=True)
         if self.hud:
             self._draw_hud(scene)
+            if self.overlays:
+                self._draw_legend(scene)
         return surf
 
+    def _draw_corridor_fill(self, scene: SceneState, visible: np.ndarray) -> None:
+        """The corridor ``|y| <= y_max`` as a tinted band (drawn under the markings)."""
+        lo, hi = self._corridor_lines(scene.y_max)
+        for c in visible:
+            i0, i1 = self._chunks[c]
+            band = np.concatenate((lo[i0 : i1 + 1], hi[i0 : i1 + 1][::-1]))
+            pygame.draw.polygon(self.surface, CORRIDOR_BAND, self._px(band))
+
+    def _draw_legend(self, scene: SceneState) -> None:
+        """Colour legend at the bottom left: corridor, preview, trail."""
+        horizon = float(scene.preview_times[-1])
+        items = [
+            (CORRIDOR, f"corridor |y| <= {scene.y_max:g} m"),
+            (PREVIEW, f"preview {horizon:g} s = {scene.v0 * horizon:.0f} m ahead, tick 1 s"),
+            (TRAIL_FREE, "trail: legacy input"),
+            (TRAIL_ACTIVE, "trail: filter changed the input"),
+            (TRAIL_OUTSIDE, "trail: outside the corridor"),
+        ]
+        pad = max(4, self.height // 120)
+        line_h = self._font.get_linesize()
+        swatch = max(8, line_h - 4)
+        w = max(self._font.size(text)[0] for _, text in items) + swatch + 3 * pad
+        h = len(items) * line_h + 2 * pad
+        x0, y0 = pad, self.height - h - pad
+        box = pygame.Surface((w, h), pygame.SRCALPHA)
+        box.fill(HUD_BG)
+        self.surface.blit(box, (x0, y0))
+        for i, (color, text) in enumerate(items):
+            top = y0 + pad + i * line_h
+            pygame.draw.rect(self.surface, color, (x0 + pad, top + 2, swatch, swatch - 2))
+            self._text(text, (x0 + 2 * pad + swatch, top))
+
     def _draw_preview(self, scene: SceneState) -> None:
-        """The previewed road ahead: a band over the corridor from ``s`` to ``s + v0 T_p``."""
+        """The previewed road ahead: a strip on the centre line from ``s`` to ``s + v0 T_p``,
+        a tick across the corridor every second and a wider bar at its end."""
         horizon = float(scene.preview_times[-1])
         length = scene.v0 * horizon
         n = max(2, math.ceil(length / SAMPLE_STEP) + 1)
         s = scene.s + np.linspace(0.0, length, n)
-        half = scene.y_max
+        half = PREVIEW_HALF_WIDTH
         a, b = self._world(s, -half), self._world(s, half)
         pygame.draw.polygon(self.surface, PREVIEW, self._px(np.concatenate((a, b[::-1]))))
         tick_w = max(1, round(0.1 * self.scaling))
         seconds = np.arange(1, math.floor(horizon + 1e-9) + 1, dtype=float)
         if seconds.size:
             st = scene.s + scene.v0 * seconds
-            p = self._px(self._world(st, -half - 0.3))
-            q = self._px(self._world(st, half + 0.3))
+            p = self._px(self._world(st, -scene.y_max))
+            q = self._px(self._world(st, scene.y_max))
             for a_px, b_px in zip(p, q, strict=True):
                 pygame.draw.line(self.surface, PREVIEW_TICK, a_px, b_px, tick_w)
+        end = np.array([scene.s + length])
+        p = self._px(self._world(end, -scene.y_max - 0.3))[0]
+        q = self._px(self._world(end, scene.y_max + 0.3))[0]
+        pygame.draw.line(self.surface, PREVIEW, p, q, 3 * tick_w)
 
     def _draw_trail(self, scene: SceneState) -> None:
         """The ego's recent path, coloured by :data:`TRAIL_COLORS`."""
@@ -284,31 +349,52 @@ class SceneRenderer:
         self.surface.blit(image, pos)
         return image.get_height()
 
-    def _draw_hud(self, scene: SceneState) -> None:
+    def hud_lines(self, scene: SceneState) -> list[tuple[str, tuple[int, int, int]]]:
+        """The HUD's text lines and their colours: time and arc length, ``y``, steering, then
+        ``u - k``, ``h`` and ``T_s`` with a filter ("no safety filter" without), and the early
+        departure warning when the scene has one (:func:`departure_warning`)."""
         info = scene.filter_info
         y = float(scene.x[0])
         u = scene.u
-        u_legacy = info.get("u_legacy", math.nan)
-        du = u - u_legacy if info.get("filter") is not None else math.nan
-        h = info.get("h", math.nan)
         lines = [
             f"t = {scene.t:6.2f} s    s = {scene.s:6.1f} m",
             f"y = {y:+.3f} m   (|y| <= {scene.y_max:g} m)",
             f"steering u = {_fmt(u, '+.4f')} rad  (|u| <= {scene.u_max:g})",
-            f"u - k = {_fmt(du, '+.4f')} rad",
-            f"h = {_fmt(h, '.3f', ' m')}    T_s = {_fmt(info.get('stopping_time'), '.2f', ' s')}",
         ]
+        if info.get("filter") is None:
+            lines.append("no safety filter: u = legacy input k")
+        else:
+            du = u - info.get("u_legacy", math.nan)
+            lines += [
+                f"u - k = {_fmt(du, '+.4f')} rad",
+                f"h = {_fmt(info.get('h', math.nan), '.3f', ' m')}    "
+                f"T_s = {_fmt(info.get('stopping_time'), '.2f', ' s')}",
+            ]
+        out = [(text, TEXT) for text in lines]
+        warning = departure_warning(scene)
+        if warning is not None:
+            out.append((f"DEPARTURE WARNING: leaves the band in {warning:.2f} s", WARNING))
+        return out
+
+    def _draw_hud(self, scene: SceneState) -> None:
+        info = scene.filter_info
+        y = float(scene.x[0])
+        pairs = self.hud_lines(scene)
+        lines = [text for text, _ in pairs]
+        colors = [color for _, color in pairs]
         pad = max(6, self.height // 90)
         line_h = self._font.get_linesize()
+        small_h = self._font_small.get_linesize()
         title_h = self._font_title.get_linesize() if self.label else 0
         box_w = max(self._font.size(text)[0] for text in lines) + 2 * pad
+        box_w = max(box_w, self._font_small.size(self._chart_label(scene))[0] + 2 * pad)
         if self.label:
             box_w = max(box_w, self._font_title.size(self.label)[0] + 2 * pad)
         gauge_h = line_h
         chart_h = 3 * line_h if len(scene.trail) > 1 else 0
-        box_h = (
-            title_h + len(lines) * line_h + gauge_h + chart_h + 3 * pad + (pad if chart_h else 0)
-        )
+        box_h = title_h + len(lines) * line_h + gauge_h + small_h + 3 * pad
+        if chart_h:
+            box_h += small_h + chart_h + pad
         panel = pygame.Surface((box_w, box_h), pygame.SRCALPHA)
         panel.fill(HUD_BG)
         self.surface.blit(panel, (pad, pad))
@@ -316,12 +402,14 @@ class SceneRenderer:
         if self.label:
             self._text(self.label, (2 * pad, cursor), self._font_title)
             cursor += title_h
-        for text in lines:
-            self._text(text, (2 * pad, cursor))
+        for text, color in zip(lines, colors, strict=True):
+            self._text(text, (2 * pad, cursor), color=color)
             cursor += line_h
-        self._draw_gauge(scene, 2 * pad, cursor + pad // 2, box_w - 2 * pad, gauge_h - 2)
+        cursor += pad // 2
+        self._draw_gauge(scene, 2 * pad, cursor, box_w - 2 * pad, gauge_h - 2)
+        cursor += gauge_h + small_h + pad // 2
         if chart_h:
-            self._draw_chart(scene, 2 * pad, cursor + gauge_h + pad, box_w - 2 * pad, chart_h)
+            self._draw_chart(scene, 2 * pad, cursor + small_h, box_w - 2 * pad, chart_h)
         badge = None
         if scene.off_road:
             badge = ("OFF ROAD", ALERT)
@@ -346,7 +434,8 @@ class SceneRenderer:
             self.surface.blit(image, (x0, y0))
 
     def _draw_gauge(self, scene: SceneState, x0: int, y0: int, w: int, h: int) -> None:
-        """Lateral offset gauge: the road between its edges, the corridor, the ego's ``y``."""
+        """Lateral offset gauge: the road between its edges, the corridor, the ego's ``y``, and
+        below it the scale (m; left of travel, ``y > 0``, on the left)."""
         right, left = scene.road.edge_offsets
         span = max(abs(right), abs(left), scene.y_max * 1.5)
 
@@ -355,19 +444,36 @@ class SceneRenderer:
 
         pygame.draw.rect(self.surface, ASPHALT, (x0, y0, w, h))
         c0, c1 = px(scene.y_max), px(-scene.y_max)
-        pygame.draw.rect(self.surface, PREVIEW, (c0, y0, max(1, c1 - c0), h))
+        pygame.draw.rect(self.surface, CORRIDOR_BAND, (c0, y0, max(1, c1 - c0), h))
         for lat in (scene.y_max, -scene.y_max):
             pygame.draw.line(self.surface, CORRIDOR, (px(lat), y0), (px(lat), y0 + h - 1), 2)
+        pygame.draw.line(self.surface, TEXT, (px(0.0), y0), (px(0.0), y0 + h - 1), 1)
         y = float(scene.x[0])
         color = TRAIL_OUTSIDE if abs(y) > scene.y_max + 1e-9 else TRAIL_FREE
         xm = min(max(px(y), x0), x0 + w - 1)
         pygame.draw.rect(self.surface, color, (xm - 2, y0 - 2, 5, h + 4))
+        marks = [(span, f"+{span:g}"), (scene.y_max, f"+{scene.y_max:g}"), (0.0, "0")]
+        marks += [(-scene.y_max, f"-{scene.y_max:g}"), (-span, f"-{span:g}")]
+        for lat, text in marks:
+            image = self._font_small.render(text, True, SCALE_TEXT)
+            col = min(max(px(lat) - image.get_width() // 2, x0), x0 + w - image.get_width())
+            self.surface.blit(image, (col, y0 + h + 1))
+
+    @staticmethod
+    def _chart_label(scene: SceneState) -> str:
+        return f"y (m), last {scene.trail_seconds:g} s, now at the right"
 
     def _draw_chart(self, scene: SceneState, x0: int, y0: int, w: int, h: int) -> None:
-        """``y`` over the trail's time window (newest on the right), with ``+-y_max``."""
+        """``y`` over the trail's time window (newest on the right), with ``+-y_max``; its
+        label above it and the values of its lines in a margin on the left, where the trace
+        never goes."""
         ys = np.array([p[3] for p in scene.trail])
         span = max(1.6 * scene.y_max, float(np.max(np.abs(ys))) * 1.1)
         n_max = max(2, scene.trail_capacity)
+        label = self._font_small.render(self._chart_label(scene), True, SCALE_TEXT)
+        self.surface.blit(label, (x0, y0 - label.get_height() - 1))
+        margin = self._font_small.size(f"+{scene.y_max:g}")[0] + 4
+        x0, w = x0 + margin, w - margin
         pygame.draw.rect(self.surface, (40, 44, 50), (x0, y0, w, h))
 
         def row(value: float) -> int:  # y > 0 (left of travel) up
@@ -376,12 +482,12 @@ class SceneRenderer:
         pygame.draw.line(self.surface, (90, 96, 104), (x0, row(0.0)), (x0 + w - 1, row(0.0)), 1)
         for bound in (scene.y_max, -scene.y_max):
             pygame.draw.line(self.surface, CORRIDOR, (x0, row(bound)), (x0 + w - 1, row(bound)), 1)
+            image = self._font_small.render(f"{bound:+g}", True, SCALE_TEXT)
+            self.surface.blit(image, (x0 - margin, row(bound) - image.get_height() // 2))
         cols = x0 + w - 1 - (len(ys) - 1 - np.arange(len(ys))) * (w - 1) / (n_max - 1)
         rows = y0 + 0.5 * h * (1.0 - ys / span)
         pts = np.column_stack((cols, rows)).astype(np.int64).tolist()
         pygame.draw.lines(self.surface, TEXT, False, pts, 2)
-        label = self._font.render(f"y, last {scene.trail_seconds:g} s", True, (170, 176, 184))
-        self.surface.blit(label, (x0 + 4, y0 + 2))
 
     # -- output ----------------------------------------------------------------------------------
 

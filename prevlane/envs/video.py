@@ -204,6 +204,8 @@ def record(
     fps: float = 25.0,
     progress: bool = True,
     description: str = "render",
+    poster: str | Path | None = None,
+    poster_time: float | None = None,
 ) -> dict[str, Any]:
     """Write an mp4 of the panels side by side (left to right) over ``duration`` seconds.
 
@@ -212,10 +214,16 @@ def record(
     after the last frame (``t = duration - 1 / fps``) every panel is run on to ``t = duration``,
     so the episodes (and ``infos``) cover the whole duration, ``duration / dt`` steps. Each
     panel's environment renders at its configured size; the heights must agree and the widths
-    add up to the video's width. A progress bar (tqdm) goes to stderr if ``progress``. Returns
-    ``{"path", "frames", "size", "fps", "infos"}`` (``infos``: each panel's step infos).
+    add up to the video's width. A progress bar (tqdm) goes to stderr if ``progress``.
+    ``poster``: also save the frame at ``poster_time`` (s; None: the middle of the video) as a
+    PNG there (a poster frame for an HTML ``<video>``). Returns ``{"path", "frames", "size",
+    "fps", "infos", "poster"}`` (``infos``: each panel's step infos; ``poster``: its path or
+    None).
     """
     path = check_mp4_path(path)
+    poster_path = None if poster is None else Path(poster)
+    if poster_path is not None and poster_path.suffix.lower() != ".png":
+        raise ConfigurationError(f"poster must be a .png file, got {str(poster_path)!r}")
     if not panels:
         raise ConfigurationError("record needs at least one panel")
     renderers = [p.env.unwrapped.renderer for p in panels]
@@ -225,6 +233,8 @@ def record(
     width = sum(r.width for r in renderers)
     height = heights.pop()
     n_frames = max(1, round(duration * fps))
+    poster_frame = n_frames // 2 if poster_time is None else round(poster_time * fps)
+    poster_frame = min(max(poster_frame, 0), n_frames - 1)
     canvas = pygame.Surface((width, height)) if len(panels) > 1 else None
     probe = canvas if canvas is not None else renderers[0].surface
     _, pix_fmt = raw_frame(probe)
@@ -243,6 +253,7 @@ def record(
                     panel.advance_to(t)
                 if canvas is None:
                     data, _ = renderers[0].render_raw(panels[0].env.unwrapped.scene())
+                    frame = renderers[0].surface
                 else:
                     x0 = 0
                     for panel, renderer in zip(panels, renderers, strict=True):
@@ -251,6 +262,10 @@ def record(
                             pygame.draw.line(canvas, DIVIDER, (x0, 0), (x0, height), 3)
                         x0 += renderer.width
                     data, _ = raw_frame(canvas)
+                    frame = canvas
+                if poster_path is not None and j == poster_frame:
+                    poster_path.parent.mkdir(parents=True, exist_ok=True)
+                    pygame.image.save(frame, str(poster_path))
                 writer.write(data)
                 if bar is not None:
                     bar.update(1)
@@ -265,4 +280,5 @@ def record(
         "size": (width, height),
         "fps": fps,
         "infos": [p.infos for p in panels],
+        "poster": None if poster_path is None else str(poster_path),
     }

@@ -26,6 +26,7 @@ ROAD_COLOURS = {
     rendering.PREVIEW_TICK,
     rendering.MARKING,
     rendering.CORRIDOR,
+    rendering.CORRIDOR_BAND,
     rendering.SHOULDER,
 }
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pandas as pd
 import pytest
 from prevlane.experiments import cli
 from prevlane.experiments.sweep import load_spec, read_results, run_sweep
+from prevlane.experiments.sweep import report as sweep_report
 
 from .conftest import SMALL_SPEC, load_with_missing_road, write_spec
 
@@ -58,6 +60,24 @@ def test_report_files(swept: Path, capsys) -> None:
     md = (swept / "summary.md").read_text()
     assert md.startswith("| filter | u_max |") and md.count("\n") == 2 + len(summary)
 
+    # paired comparisons: prev against standard on the same roads
+    for metric in ("first_intervention_time", "intervention_l1", "feasible"):
+        path = swept / "figures" / f"paired_{metric}.png"
+        assert path.is_file() and f"](figures/paired_{metric}.png)" in report
+    assert "## Paired comparisons" in report and "[paired.csv](paired.csv)" in report
+    table = pd.read_csv(swept / "paired.csv")
+    assert set(zip(table["first"], table["second"], strict=True)) == {("prev", "standard")}
+    # 2 roads per bound; at 0.08 the standard CBF has no authority: only feasibility pairs
+    feasible = table[table["metric"] == "feasible"].set_index("u_max")
+    assert feasible.loc[0.08, "n_pairs"] == 2 and feasible.loc[0.08, "n_better"] == 2
+    first = table[table["metric"] == "first_intervention_time"]
+    assert list(first["u_max"]) == [0.18]
+    rows = read_results(swept)
+    rows = rows[(rows["u_max"] == 0.18) & (rows["status"] == "ok")]
+    seeds_intervened = set(rows[rows["first_intervention_time"].notna()]["road_seed"])
+    assert first["n_pairs"].iloc[0] == len(seeds_intervened) >= 1
+    assert first["n_neither"].iloc[0] == 2 - len(seeds_intervened)
+
 
 def test_report_of_a_missing_directory(tmp_path: Path, capsys) -> None:
     assert cli.main(["report", str(tmp_path / "nothing")]) == 2
@@ -86,3 +106,51 @@ def test_report_renders_a_video_of_a_run(swept: Path) -> None:
     video = swept / "videos" / f"{run_id}.mp4"
     assert video.is_file() and video.stat().st_size > 1000
     assert f"(videos/{run_id}.mp4): prev" in (swept / "report.md").read_text()
+
+
+def _wilson_by_hand(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score interval written out (the report's former implementation), at the
+    exact normal quantile."""
+    from scipy.stats import norm
+
+    z = norm.ppf(0.975)
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def test_wilson_interval_equals_the_formula() -> None:
+    for n in range(1, 41):
+        for k in range(n + 1):
+            got = sweep_report.wilson_interval(k, n)
+            assert got == pytest.approx(_wilson_by_hand(k, n), rel=1e-12, abs=1e-15), (k, n)
+    assert all(math.isnan(v) for v in sweep_report.wilson_interval(0, 0))
+
+
+def test_ecdf_equals_counting() -> None:
+    rng = np.random.default_rng(4)
+    values = np.round(rng.normal(size=30), 1)  # ties included
+    values[[3, 8]] = np.nan  # runs without a value
+    total = 35
+    x, y = sweep_report.ecdf_steps(values, total)
+    finite = values[~np.isnan(values)]
+    assert x[0] == finite.min() and y[0] == 0.0
+    for xi, yi in zip(x[1:], y[1:], strict=True):
+        assert yi == pytest.approx(np.count_nonzero(finite <= xi) / total, rel=1e-14)
+    assert np.all(np.diff(x[1:]) > 0) and y[-1] == pytest.approx(finite.size / total)
+    assert sweep_report.ecdf_steps(np.array([np.nan]), 3)[0].size == 0
+
+
+def test_report_html_without_videos(swept: Path, capsys) -> None:
+    assert cli.main(["report", str(swept), "--html", "--no-videos"]) == 0
+    assert "html:" in capsys.readouterr().out
+    page = (swept / "index.html").read_text()
+    assert '<table class="sortable" id="summary">' in page
+    assert '<table class="sortable" id="paired">' in page
+    assert "<video" not in page and "http" not in page
+    for name in (*FIGURES, "paired_first_intervention_time"):
+        assert f'src="figures/{name}.png"' in page
+    assert cli.main(["report", str(swept), "--no-videos"]) == 2
+    assert "--no-videos applies to --html only" in capsys.readouterr().err

@@ -1,0 +1,127 @@
+"""Side-by-side videos of a lane-keeping experiment's runs, with a poster frame.
+
+:func:`render_comparison` puts one panel per composition (``none``, ``standard``, ``prev``,
+``mpc``, ...) of a :class:`~experiments.lane_keeping.LaneKeepingExperiment` at one input bound
+into one H.264 mp4 (:func:`prevlane.envs.video.record`, offscreen) and saves a PNG poster frame
+beside it. Every panel is ``prevlane/LaneKeeping-v0`` on the experiment's road, speed, period,
+preview and initial state, driven by its own copy of the experiment's legacy driver (drivers
+with a memory must not be shared by panels stepped in lockstep), through the experiment's own
+safety filter (:meth:`~experiments.lane_keeping.LaneKeepingExperiment.composition`), so a
+panel shows the run the table measured.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["PANEL_LABELS", "experiment_panel", "render_comparison"]
+
+#: Panel titles of the compositions.
+PANEL_LABELS = {
+    "none": "LQR alone",
+    "standard": "LQR + standard CBF",
+    "prev": "LQR + Prev-CBF",
+    "prev-ct": "LQR + Prev-CBF (continuous-time)",
+    "mpc": "LQR + MPC safety filter",
+}
+
+
+def _label(experiment: Any, name: str) -> str:
+    label = PANEL_LABELS.get(name, name)
+    if experiment.legacy_driver != "lqr":
+        label = label.replace("LQR", f"driver {experiment.legacy_driver}")
+    return label
+
+
+def experiment_panel(
+    experiment: Any,
+    name: str,
+    u_max: float,
+    width: int,
+    height: int,
+    *,
+    seed: int = 0,
+    departure_warning: bool = False,
+) -> Any:
+    """A :class:`prevlane.envs.video.Panel` of composition ``name`` at ``u_max`` (rad),
+    ``width x height`` px; ``departure_warning``: the environment computes the early departure
+    warning at every step (a feasibility LP each), which the HUD shows."""
+    import gymnasium as gym
+
+    import prevlane.envs as penvs
+    from prevlane.envs.video import Panel
+
+    config = {
+        "road": experiment.road_geometry,
+        "v0": experiment.v0,
+        "u_max": u_max,
+        "dt": experiment.dt,
+        "duration": experiment.derived_duration,
+        "screen_width": width,
+        "screen_height": height,
+        "label": _label(experiment, name),
+        "preview_horizon": experiment.preview_horizon,
+        "preview_step": experiment.preview_step,
+        "initial_state": tuple(float(v) for v in experiment.x0),
+    }
+    if departure_warning:
+        config["departure_warning"] = True
+    env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
+    if name != "none":
+        env = penvs.SafetyFilterWrapper(env, experiment.composition(name, u_max).safety_filter)
+    base = env.unwrapped
+    legacy = experiment.legacy
+    legacy = legacy.fresh() if hasattr(legacy, "fresh") else legacy
+
+    def policy(observation):
+        x, preview = base.decode(observation)
+        return legacy(base.t, x, preview)
+
+    return Panel(env, policy, reset={"seed": seed})
+
+
+def render_comparison(
+    experiment: Any,
+    names: Sequence[str],
+    u_max: float,
+    path: str | Path,
+    *,
+    fps: float = 25.0,
+    size: tuple[int, int] = (1280, 480),
+    progress: bool = False,
+    poster_time: float | None = None,
+    departure_warning: bool = False,
+) -> dict[str, Any]:
+    """Render the compositions ``names`` side by side at ``u_max`` to ``path`` (.mp4) with the
+    poster ``path.with_suffix(".png")`` at ``poster_time`` (s; None: the middle), with the
+    early departure warning in the HUD if ``departure_warning`` (:func:`experiment_panel`);
+    returns :func:`prevlane.envs.video.record`'s result plus ``"filters"``."""
+    from prevlane.envs.video import check_mp4_path, record
+
+    path = check_mp4_path(path)
+    width, height = size
+    panel_width = (width // len(names)) // 2 * 2
+    panels = [
+        experiment_panel(
+            experiment, n, u_max, panel_width, height, departure_warning=departure_warning
+        )
+        for n in names
+    ]
+    try:
+        result = record(
+            panels,
+            path,
+            duration=experiment.derived_duration,
+            fps=fps,
+            progress=progress,
+            description=f"render {path.name}",
+            poster=path.with_suffix(".png"),
+            poster_time=poster_time,
+        )
+    finally:
+        for panel in panels:
+            panel.env.close()
+    result["filters"] = list(names)
+    return result
