@@ -118,7 +118,7 @@ def _figure_legend(fig, axes) -> None:
             list(seen.values()),
             list(seen),
             loc="outside lower center",
-            ncols=min(len(seen), 4),
+            ncols=min(len(seen), 2 if len(axes) == 1 else 4),  # one panel is narrow
             fontsize=8,
         )
 
