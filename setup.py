@@ -1,8 +1,9 @@
-"""Build the optional compiled braking-prediction kernel (``prevlane._kernel``).
+"""Build the optional compiled kernels: the braking prediction (``prevlane._kernel``) and the
+limited-preview Prev-CBF's per-step evaluation (``prevlane._limited_kernel``).
 
-Everything else is configured in ``pyproject.toml``. The extension is optional: where no C
-compiler is available the build goes on without it and prevlane uses the pure-Python path
-(the same algorithm, slower; ``prevlane --version`` says which is in use).
+Everything else is configured in ``pyproject.toml``. The extensions are optional: where no C
+compiler is available the build goes on without them and prevlane uses the pure-Python paths
+(the same algorithms, slower; ``prevlane --version`` says which is in use).
 """
 
 from Cython.Build import cythonize
@@ -14,7 +15,14 @@ extensions = [
         ["prevlane/_kernel.pyx"],
         extra_compile_args=["-O3"],
         optional=True,
-    )
+    ),
+    Extension(
+        "prevlane._limited_kernel",
+        ["prevlane/_limited_kernel.pyx"],
+        # no fused multiply-add: the kernel repeats its pure-Python reference's arithmetic
+        extra_compile_args=["-O3", "-ffp-contract=off"],
+        optional=True,
+    ),
 ]
 
 compiled = cythonize(extensions, compiler_directives={"language_level": "3"})

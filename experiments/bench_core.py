@@ -22,7 +22,13 @@ to one thread (``threadpoolctl``); the first ``warmup`` cases are run but not ti
     period ``DT``, its default plan and terminal set) on the first :data:`MPC_STEPS` timed cases
     of (a) (same states, previews and legacy inputs; after the same warm-up), with the ratio of
     its median to (a)'s median on those cases. Its OSQP warm start carries over between the
-    unrelated cases, as it would not in a closed loop.
+    unrelated cases, as it would not in a closed loop;
+(g) ``prev``, the sampled-data Prev-CBF step (``SafetyFilter(SampledPreviewCBF(..., period=DT))``,
+    the default filter) on the cases of (a);
+(h) the limited-preview Prev-CBF step (``SafetyFilter(LimitedPreviewCBF(...))``, issue 12) on the
+    same states and legacy inputs with the first :data:`LIMITED_HORIZON` seconds of each preview
+    window and the curvature bound :data:`LIMITED_KAPPA_MAX` beyond it (no preview error, no
+    delay), with the ratio of its median to (g)'s: :data:`TARGET_LIMITED_RATIO` at most.
 
 The standard CBF needs ``a_max = (Cf u_max - F0_max) / M``. Here ``F0_max = M v0^2 / R_min`` with
 ``R_min = 100 m`` is the road term of ``F0`` alone at the sharpest curve of the benchmark: a
@@ -69,6 +75,11 @@ TARGET_P99_US = 60.0
 TARGET_SPEEDUP = 8.0
 #: Agreement required between (a) and (b) on u (rad).
 TARGET_MAX_DU = 1e-6
+#: (h): the preview horizon (s) and the curvature bound beyond it (1/m) of the limited-preview
+#: Prev-CBF, and the most its median step may take relative to (g)'s.
+LIMITED_HORIZON = 1.0
+LIMITED_KAPPA_MAX = 0.01
+TARGET_LIMITED_RATIO = 2.0
 
 
 def _curvature_window(rng: np.random.Generator, tau: np.ndarray) -> np.ndarray:
@@ -144,10 +155,39 @@ def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
     return out, ns
 
 
+def _time_alternately(
+    first: Any, second: Any, n: int, warmup: int
+) -> tuple[tuple[list[Any], list[int]], tuple[list[Any], list[int]]]:
+    """:func:`_time_calls` of ``first`` and ``second``, called in turn on each ``i < n`` (the
+    ratio of their times is then measured under the same load)."""
+    outs: tuple[list[Any], list[Any]] = ([], [])
+    times: tuple[list[int], list[int]] = ([], [])
+    clock = time.perf_counter_ns
+    gc.collect()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for i in range(n):
+            t0 = clock()
+            a = first(i)
+            t1 = clock()
+            b = second(i)
+            t2 = clock()
+            outs[0].append(a)
+            outs[1].append(b)
+            if i >= warmup:
+                times[0].append(t1 - t0)
+                times[1].append(t2 - t1)
+    finally:
+        if was_enabled:
+            gc.enable()
+    return (outs[0], times[0]), (outs[1], times[1])
+
+
 def run_core_benchmark(
     steps: int = 2000, seed: int = 0, u_max: float = U_MAX, gamma: float = GAMMA
 ) -> dict[str, Any]:
-    """Time (a)-(f) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
+    """Time (a)-(h) of the module docstring on ``steps`` cases; return a JSON-ready dict."""
     check_counts(steps=steps)
     with single_threaded_blas():
         result = _run_core_benchmark(steps, seed, u_max, gamma)
@@ -160,7 +200,15 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     import scipy
     import scipy.sparse as sp
 
-    from prevlane import Preview, PreviewCBF, PreviewGrid, SafetyFilter, StandardCBF
+    from prevlane import (
+        Preview,
+        PreviewCBF,
+        PreviewGrid,
+        SafetyFilter,
+        SampledPreviewCBF,
+        StandardCBF,
+    )
+    from prevlane.limited import LimitedPreviewCBF
     from prevlane.mpc import MpcSafetyFilter
     from prevlane.plants import bicycle
     from prevlane.prediction import KERNEL_DESCRIPTION
@@ -241,11 +289,34 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
 
     res_d, ns_d = _time_calls(osqp_solve, total, warmup)
 
+    # (g) and (h), timed after (f).
+    sampled_filter = SafetyFilter(
+        SampledPreviewCBF(system, params.y_max, u_max, period=DT, alpha=gamma), solver="exact"
+    )
+    kappa = LIMITED_KAPPA_MAX * params.v0
+    limited_filter = SafetyFilter(
+        LimitedPreviewCBF(
+            system, params.y_max, u_max, period=DT, disturbance_bounds=(-kappa, kappa), alpha=gamma
+        ),
+        solver="exact",
+    )
+    limited_grid = PreviewGrid.uniform(LIMITED_HORIZON, DT)
+    limited_previews = [Preview(limited_grid, d[: limited_grid.n_samples]) for d in ds]
+
     # (f) the MPC safety filter on the first timed cases of (a).
     mpc_filter = MpcSafetyFilter(system, params.y_max, u_max, period=DT)
     mpc_steps = min(steps, MPC_STEPS)
     res_f, ns_f = _time_calls(
         lambda i: mpc_filter.step(xs[i], previews[i], ks[i]), warmup + mpc_steps, warmup
+    )
+
+    # (g) prev, the sampled-data Prev-CBF, and (h) the limited-preview Prev-CBF on its cases,
+    # case by case in turn, so that a change of the machine's load weighs on both alike.
+    (res_g, ns_g), (res_h, ns_h) = _time_alternately(
+        lambda i: sampled_filter.step(xs[i], previews[i], ks[i]),
+        lambda i: limited_filter.step(xs[i], limited_previews[i], ks[i]),
+        total,
+        warmup,
     )
 
     # Agreement of (a) and (b), over the timed cases.
@@ -274,6 +345,8 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     f_med, f_p99 = _stats(ns_f)
     a_med_same, _ = _stats(ns_a[:mpc_steps])  # (a) on the cases of (f)
     du_python = [abs(float(res_a[i].u[0]) - float(res_e[i].u[0])) for i in timed]
+    g_med, g_p99 = _stats(ns_g)
+    h_med, h_p99 = _stats(ns_h)
     return {
         "prevcbf_us_median": a_med,
         "prevcbf_us_p99": a_p99,
@@ -293,6 +366,17 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
         "mpc_vs_prevcbf_median_ratio": f_med / a_med_same,
         "mpc_intervened_fraction": float(np.mean([r.intervened for r in res_f[warmup:]])),
         "mpc_infeasible_fraction": float(np.mean([not r.feasible for r in res_f[warmup:]])),
+        "prev_sampled_us_median": g_med,
+        "prev_sampled_us_p99": g_p99,
+        "limited_us_median": h_med,
+        "limited_us_p99": h_p99,
+        "limited_vs_prev_median_ratio": h_med / g_med,
+        "limited_vs_prevcbf_median_ratio": h_med / a_med,
+        "limited_horizon": LIMITED_HORIZON,
+        "limited_kappa_max": LIMITED_KAPPA_MAX,
+        "limited_intervened_fraction": float(np.mean([res_h[i].intervened for i in timed])),
+        "limited_infeasible_fraction": float(np.mean([not res_h[i].feasible for i in timed])),
+        "target_limited_vs_prev_median_ratio_le": TARGET_LIMITED_RATIO,
         "kernel": KERNEL_DESCRIPTION,
         "speedup_vs_straightforward": b_med / a_med,
         "max_abs_du_vs_straightforward": float(max(du)),
@@ -372,6 +456,8 @@ def format_report(result: dict[str, Any]) -> str:
         ("OSQP update+solve (1-D QP)", "osqp"),
         ("Prev-CBF step, pure-Python predict", "prevcbf_python"),
         ("MPC safety filter step (OSQP)", "mpc"),
+        ("prev step (sampled-data Prev-CBF)", "prev_sampled"),
+        (f"limited-preview step ({result['limited_horizon']:g} s)", "limited"),
     ):
         lines.append(
             f"{label:<34}{result[key + '_us_median']:>12.1f}{result[key + '_us_p99']:>12.1f}"
@@ -391,6 +477,14 @@ def format_report(result: dict[str, Any]) -> str:
         f"Prev-CBF's on the same cases; intervened in "
         f"{100 * result['mpc_intervened_fraction']:.0f} %, infeasible in "
         f"{100 * result['mpc_infeasible_fraction']:.1f} %",
+        f"limited-preview Prev-CBF ({result['limited_horizon']:g} s preview, kappa_max = "
+        f"{result['limited_kappa_max']:g} 1/m beyond it): median "
+        f"{result['limited_vs_prev_median_ratio']:.2f}x prev's (at most "
+        f"{result['target_limited_vs_prev_median_ratio_le']:g}x: "
+        f"{'PASS' if result['limited_vs_prev_median_ratio'] <= TARGET_LIMITED_RATIO else 'FAIL'}"
+        f"), p99 {result['limited_us_p99'] / result['prev_sampled_us_p99']:.2f}x; intervened in "
+        f"{100 * result['limited_intervened_fraction']:.0f} %, infeasible in "
+        f"{100 * result['limited_infeasible_fraction']:.1f} %",
     ]
     return report(lines, target_checks(result))
 
@@ -408,7 +502,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``core`` under ``prevlane bench``."""
     parser = subparsers.add_parser(
         "core",
-        help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP, MPC)",
+        help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP, MPC, "
+        "sampled-data and limited-preview Prev-CBF)",
         description=__doc__.split("\n\n")[0] if __doc__ else None,
     )
     parser.add_argument("--steps", type=int, default=2000, help="timed steps")

@@ -418,6 +418,19 @@ def add_legacy_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def experiment_builder(args: argparse.Namespace):
+    """What builds the lane-keeping experiment of ``args``: the ``--scenario``'s
+    ``experiment`` (whose keyword arguments replace the scenario's values), else
+    :class:`~experiments.lane_keeping.LaneKeepingExperiment`."""
+    if args.scenario is not None:
+        from prevlane.experiments.scenarios import get_scenario
+
+        return get_scenario(args.scenario).experiment
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+
+    return LaneKeepingExperiment
+
+
 def legacy_options(args: argparse.Namespace) -> dict[str, object]:
     """The settings of :func:`add_legacy_arguments` that were given (not ``--scenario``)."""
     return given(

@@ -20,6 +20,7 @@ from prevlane.experiments.cli_args import (
     add_road_arguments,
     add_run_arguments,
     defaults_of,
+    experiment_builder,
     given,
     knowledge_options,
     legacy_options,
@@ -191,15 +192,8 @@ def run(args: argparse.Namespace) -> int:
 def _experiment(args: argparse.Namespace, lqr: dict):
     """The experiment of the options given (the library fills in the rest)."""
     from prevlane.controllers.lqr import LqrWeights
-    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
-    if args.scenario is not None:
-        from prevlane.experiments.scenarios import get_scenario
-
-        build = get_scenario(args.scenario).experiment
-    else:
-        build = LaneKeepingExperiment
-    return build(
+    return experiment_builder(args)(
         **road_options(args),
         **run_options(args),
         **knowledge_options(args),

@@ -25,25 +25,20 @@ from pathlib import Path
 from prevlane.experiments.cli_args import (
     add_barrier_arguments,
     add_knowledge_arguments,
+    add_legacy_arguments,
     add_road_arguments,
+    experiment_builder,
     given,
     knowledge_options,
+    legacy_options,
     library_default,
     naming_flags,
     road_options,
 )
+from prevlane.experiments.run_videos import PANEL_LABELS
 
 #: Default ``--out``: next to the records of ``prevlane lane-keeping`` (its default ``--out``).
 DEFAULT_OUT = Path("results/lane-keeping/lane-keeping.mp4")
-
-#: Panel titles of the compositions.
-LABELS = {
-    "none": "LQR alone",
-    "standard": "LQR + standard CBF",
-    "prev": "LQR + Prev-CBF",
-    "prev-ct": "LQR + Prev-CBF (continuous-time)",
-    "mpc": "LQR + MPC safety filter",
-}
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -89,7 +84,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "--filters",
         nargs="+",
         default=None,
-        choices=tuple(LABELS),
+        choices=tuple(PANEL_LABELS),
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
     add_barrier_arguments(parser)
@@ -109,6 +104,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         help=library_default("preview (s)", DEFAULT_PREVIEW_HORIZON),
     )
     add_knowledge_arguments(parser)
+    add_legacy_arguments(parser)
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
     parser.add_argument(
         "--departure-warning",
@@ -144,7 +140,6 @@ def run(args: argparse.Namespace) -> int:
     :class:`prevlane.errors.ConfigurationError` before anything is simulated (the ``prevlane``
     entry point prints them as one line, exit status 2)."""
     import numpy as np
-    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 
     from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
@@ -155,12 +150,17 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
     with naming_flags():
-        experiment = LaneKeepingExperiment(
+        if args.u_max is not None:
+            u_max_values = (args.u_max,)
+        else:  # a scenario's own bound, else the library's default steering bound
+            u_max_values = None if args.scenario is not None else (DEFAULT_U_MAX,)
+        experiment = experiment_builder(args)(
             **road_options(args),
             **knowledge_options(args),
+            **legacy_options(args),
             **given(
                 v0=args.v0,
-                u_max_values=(DEFAULT_U_MAX if args.u_max is None else args.u_max,),
+                u_max_values=u_max_values,
                 filters=tuple(filters),
                 alpha=args.alpha,
                 dt=args.dt,
@@ -188,60 +188,37 @@ def run(args: argparse.Namespace) -> int:
 
 
 def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> list[dict]:
-    """Render the requested videos; returns :func:`prevlane.envs.video.record`'s results."""
-    import gymnasium as gym
+    """Render the requested videos; returns :func:`prevlane.envs.video.record`'s results.
+    Each panel is :func:`prevlane.experiments.run_videos.experiment_panel`: the run the
+    experiment's table measures, with its own copy of the legacy driver."""
+    from prevlane.experiments.run_videos import experiment_panel
 
-    import prevlane.envs as penvs
-    from prevlane.envs.video import Panel, record
+    from prevlane.envs.video import record
 
     u_max = float(experiment.u_max_values[0])
     duration = experiment.derived_duration
     width, height = args.size
-    legacy = experiment.legacy
+    scene = given(lanes=args.lanes, traffic=args.traffic)
 
-    def panel(name: str, panel_width: int) -> Panel:
-        config = {
-            "road": experiment.road_geometry,
-            "v0": experiment.v0,
-            "u_max": u_max,
-            "dt": experiment.dt,
-            "duration": duration,
-            "screen_width": panel_width,
-            "screen_height": height,
-            "label": LABELS[name],
-            "preview_horizon": experiment.preview_horizon,
-            "preview_step": experiment.preview_step,
-            **experiment.knowledge.record(),
-            **given(lanes=args.lanes, traffic=args.traffic),
-            "departure_warning": args.departure_warning,
-        }
-        env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
-        if name == "standard":
-            env = penvs.SafetyFilterWrapper(
-                env, "standard", alpha=experiment.alpha, f0_max=experiment.f0_max
+    def panel(name: str, panel_width: int):
+        made = experiment_panel(
+            experiment,
+            name,
+            u_max,
+            panel_width,
+            height,
+            seed=0 if args.seed is None else args.seed,
+            departure_warning=args.departure_warning,
+            scene=scene,
+        )
+        a_max = getattr(made.env, "a_max", None)
+        if name == "standard" and a_max is not None and a_max <= 0.0:
+            print(
+                f"prevlane render: note: the standard CBF has a_max = {a_max:.3g} "
+                "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
+                file=sys.stderr,
             )
-            if env.a_max <= 0.0:
-                print(
-                    f"prevlane render: note: the standard CBF has a_max = {env.a_max:.3g} "
-                    "m/s^2 <= 0 at this u_max (infeasible: it brakes at every step)",
-                    file=sys.stderr,
-                )
-        elif name == "prev" and experiment.knowledge.given:
-            # the experiment's prev: the Prev-CBF for what the configuration says is known
-            env = penvs.SafetyFilterWrapper(env, experiment.composition(name, u_max).safety_filter)
-        elif name != "none":
-            env = penvs.SafetyFilterWrapper(env, name, alpha=experiment.alpha)
-        base = env.unwrapped
-        barrier = getattr(getattr(env, "safety_filter", None), "barrier", None)
-        delay_aware = base.input_delay > 0.0 and hasattr(barrier, "inputs_in_flight")
-
-        def policy(observation):
-            x, preview = base.decode(observation)
-            if delay_aware:  # the wrapper filters the action next, from t + input_delay
-                barrier.inputs_in_flight = base.inputs_in_flight
-            return legacy(base.t, x, preview)
-
-        return Panel(env, policy, reset={"seed": 0 if args.seed is None else args.seed})
+        return made
 
     out = Path(args.out)
     jobs: list[tuple[Path, list[str]]] = []

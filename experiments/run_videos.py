@@ -44,10 +44,14 @@ def experiment_panel(
     *,
     seed: int = 0,
     departure_warning: bool = False,
+    scene: dict[str, Any] | None = None,
 ) -> Any:
     """A :class:`prevlane.envs.video.Panel` of composition ``name`` at ``u_max`` (rad),
-    ``width x height`` px; ``departure_warning``: the environment computes the early departure
-    warning at every step (a feasibility LP each), which the HUD shows."""
+    ``width x height`` px, on the experiment's road, speed, period, preview, initial state and
+    knowledge (curvature bound, preview error, input delay); ``departure_warning``: the
+    environment computes the early departure warning at every step (a feasibility LP each),
+    which the HUD shows; ``scene``: further environment config keys of the scene alone
+    (``lanes``, ``traffic``), checked by the environment."""
     import gymnasium as gym
 
     import prevlane.envs as penvs
@@ -65,6 +69,8 @@ def experiment_panel(
         "preview_horizon": experiment.preview_horizon,
         "preview_step": experiment.preview_step,
         "initial_state": tuple(float(v) for v in experiment.x0),
+        **experiment.knowledge.record(),
+        **(scene or {}),
     }
     if departure_warning:
         config["departure_warning"] = True

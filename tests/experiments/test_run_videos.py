@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -41,3 +42,33 @@ def test_panels_replay_the_measured_runs(tmp_path, driver: str) -> None:
         else:  # the episode of a car that left the road ends there
             assert ys.size == full.size or abs(ys[-1]) > 1.0
         np.testing.assert_allclose(ys, full[: ys.size], rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_prevlane_render_shows_the_scenarios_runs_with_their_driver(tmp_path, capsys) -> None:
+    """``prevlane render --scenario NAME --legacy DRIVER`` renders the runs that
+    ``prevlane lane-keeping`` with the same options measures: the scenario's road, speed and
+    bound, the driver (its own copy per panel) and the initial state; the maximum |y| it prints
+    per panel is the experiment's."""
+    from prevlane.experiments import cli
+    from prevlane.experiments.scenarios import get_scenario
+
+    out = tmp_path / "r.mp4"
+    argv = ["render", "--side-by-side", "--scenario", "curve-entry", "--legacy", "hold"]
+    argv += ["--filters", "none", "prev", "--duration", "5", "--fps", "5"]
+    argv += ["--size", "320x96", "--no-progress", "--out", str(out)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cli.main(argv) == 0
+    printed = capsys.readouterr().out
+    experiment = get_scenario("curve-entry").experiment(
+        legacy_driver="hold", duration=5.0, filters=("none", "prev"), rescue_time=False
+    )
+    u_max = experiment.u_max_values[0]
+    for name in ("none", "prev"):
+        line = next(text for text in printed.splitlines() if text.strip().startswith(name))
+        steps = int(re.search(r"of (\d+) steps", line).group(1))  # an episode ends off the road
+        traj = experiment.run_trajectory(name, u_max)
+        worst = np.max(np.abs(np.append(traj.y, traj.x[-1, 0])[: steps + 1]))
+        assert f"max|y| = {worst:.3f} m" in line, (name, line)
+    assert "of 500 steps" in printed  # the filtered run stays on the road for all 5 s
+    assert out.stat().st_size > 1000
