@@ -433,6 +433,11 @@ def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
             result["max_abs_du_vs_straightforward"] <= TARGET_MAX_DU,
             f"{result['max_abs_du_vs_straightforward']:.2e}",
         ),
+        (
+            f"limited-preview step median <= {TARGET_LIMITED_RATIO:g}x prev's",
+            result["limited_vs_prev_median_ratio"] <= TARGET_LIMITED_RATIO,
+            f"{result['limited_vs_prev_median_ratio']:.2f}x",
+        ),
     ]
 
 
@@ -479,10 +484,8 @@ def format_report(result: dict[str, Any]) -> str:
         f"{100 * result['mpc_infeasible_fraction']:.1f} %",
         f"limited-preview Prev-CBF ({result['limited_horizon']:g} s preview, kappa_max = "
         f"{result['limited_kappa_max']:g} 1/m beyond it): median "
-        f"{result['limited_vs_prev_median_ratio']:.2f}x prev's (at most "
-        f"{result['target_limited_vs_prev_median_ratio_le']:g}x: "
-        f"{'PASS' if result['limited_vs_prev_median_ratio'] <= TARGET_LIMITED_RATIO else 'FAIL'}"
-        f"), p99 {result['limited_us_p99'] / result['prev_sampled_us_p99']:.2f}x; intervened in "
+        f"{result['limited_vs_prev_median_ratio']:.2f}x prev's, "
+        f"p99 {result['limited_us_p99'] / result['prev_sampled_us_p99']:.2f}x; intervened in "
         f"{100 * result['limited_intervened_fraction']:.0f} %, infeasible in "
         f"{100 * result['limited_infeasible_fraction']:.1f} %",
     ]

@@ -98,7 +98,7 @@ def test_bench_core_table(capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "median us" in out and "MPC safety filter step (OSQP)" in out
     assert "on the first 20 cases: median" in out
-    assert out.count("target: ") == 4
+    assert out.count("target: ") == 5
     assert "PASS" in out or "FAIL" in out
     assert f"kernel: {prediction.KERNEL_DESCRIPTION}" in out
 
