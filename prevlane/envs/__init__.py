@@ -27,9 +27,13 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 import gymnasium as gym  # noqa: E402
 
 from prevlane.envs.config import LaneKeepingConfig  # noqa: E402
-from prevlane.envs.lane_keeping import FILTER_INFO_KEYS, LaneKeepingEnv  # noqa: E402
+from prevlane.envs.lane_keeping import LaneKeepingEnv  # noqa: E402
 from prevlane.envs.lanes import RoadLane, road_network  # noqa: E402
-from prevlane.envs.wrapper import WRAPPER_FILTERS, SafetyFilterWrapper  # noqa: E402
+from prevlane.envs.wrapper import (  # noqa: E402
+    FILTER_INFO_KEYS,
+    WRAPPER_FILTERS,
+    SafetyFilterWrapper,
+)
 
 __all__ = [
     "ENV_ID",
@@ -50,7 +54,12 @@ ENV_ID = "prevlane/LaneKeeping-v0"
 def register_envs() -> None:
     """Register :data:`ENV_ID` with gymnasium (idempotent; done on import)."""
     if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="prevlane.envs.lane_keeping:LaneKeepingEnv")
+        gym.register(
+            id=ENV_ID,
+            entry_point="prevlane.envs.lane_keeping:LaneKeepingEnv",
+            # gym.make_vec(ENV_ID, num_envs=N): N episodes on one batch loop (no rendering)
+            vector_entry_point="prevlane.envs.vector:LaneKeepingVectorEnv",
+        )
 
 
 register_envs()

@@ -67,11 +67,9 @@ Info
 ----
 ``t`` (s), ``s`` (m), ``y`` (m) of the new state; ``u`` (rad) the steering applied over the
 step (the action of ``input_delay`` earlier); ``r_d`` (rad/s) the current desired yaw rate as
-previewed; ``off_road``, ``crashed`` (traffic collision). Filter
-fields (set by :class:`prevlane.envs.SafetyFilterWrapper` for the step just taken, evaluated at
-the previous state): ``filter``, ``u_legacy``, ``intervened``,
-``feasible``, ``status``, ``h_up``, ``h_lo``, ``h`` (= min), ``stopping_time``, ``filter_time``.
-Without a wrapper they are None; ``u`` is None in the info of ``reset``.
+previewed; ``off_road``, ``crashed`` (traffic collision); ``u`` is None in the info of
+``reset``. A :class:`prevlane.envs.SafetyFilterWrapper` adds its own fields (what the filter
+did at the step just taken) to the ``info`` it returns.
 ``departure_warning_time`` (s ahead of the new state's instant, or None): with
 ``config["departure_warning"]`` the early departure warning from the new state and the preview
 (:class:`prevlane.warning.DepartureWarning` at the action bound ``u_max``, refreshed every
@@ -109,24 +107,9 @@ from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
 from prevlane.warning import DepartureWarning
 
-__all__ = ["FILTER_INFO_KEYS", "EgoVehicle", "LaneKeepingEnv", "SceneState"]
+__all__ = ["EgoVehicle", "LaneKeepingEnv", "SceneState"]
 
-#: Info keys filled by a safety-filter wrapper (None without one).
-FILTER_INFO_KEYS = (
-    "filter",
-    "u_legacy",
-    "intervened",
-    "feasible",
-    "status",
-    "h_up",
-    "h_lo",
-    "h",
-    "stopping_time",
-    "filter_time",
-)
-
-# None rather than NaN, so that infos of equal episodes compare equal (gymnasium's checker).
-_NO_FILTER: dict[str, Any] = dict.fromkeys(FILTER_INFO_KEYS)
+_NO_FILTER: dict[str, Any] = {}  # what a frame shows of a filter without one: nothing
 
 _RESET_OPTIONS = {"initial_state"}
 
@@ -450,7 +433,7 @@ class LaneKeepingEnv(gym.Env):
         lane = int(min(max(round(y / road.lane_width), 0), road.n_lanes - 1))
         self.vehicle.set_pose(x_pos, -y_pos, -heading, (START, END, highway_lane_id(road, lane)))
         if self._trail_len:
-            if self._filter_info()["intervened"]:
+            if self._filter_info().get("intervened"):
                 code = TRAIL_FILTER
             elif abs(y) > self.y_max:
                 code = TRAIL_OUTSIDE
@@ -549,15 +532,17 @@ class LaneKeepingEnv(gym.Env):
     def show_filter(self, source: Callable[[], dict[str, Any] | None] | None) -> None:
         """Draw a safety filter's activity (HUD, trail) until the next :meth:`reset`.
 
-        ``source()`` returns the filter's fields (:data:`FILTER_INFO_KEYS`) for the step being
-        taken, or None; it is read while the step is drawn. Called by
+        ``source()`` returns the filter's fields for the step being taken (a dict the frame
+        reads by key, such as the info fields of a safety-filter wrapper), or
+        None; it is read while the step is drawn. Called by
         :class:`~prevlane.envs.SafetyFilterWrapper` after each reset; the wrapper adds the same
-        fields to the ``info`` it returns, this environment's own ``info`` has them None.
+        fields to the ``info`` it returns, as gymnasium's wrappers add theirs: this environment's
+        own ``info`` knows nothing of them.
         """
         self._filter_source = source
 
     def _filter_info(self) -> dict[str, Any]:
-        """The shown filter's fields (not a copy), or all None."""
+        """The shown filter's fields (not a copy), or none."""
         fields = None if self._filter_source is None else self._filter_source()
         return _NO_FILTER if fields is None else fields
 
@@ -594,7 +579,6 @@ class LaneKeepingEnv(gym.Env):
             "off_road": self.off_road,
             "crashed": bool(self.vehicle.crashed),
         }
-        info.update(_NO_FILTER)  # a safety-filter wrapper sets its own fields
         info["departure_warning_time"] = self._warning_time
         return info
 

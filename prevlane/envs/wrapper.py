@@ -20,7 +20,7 @@ that it fits (:meth:`~prevlane.envs.LaneKeepingEnv.check_filter`: the same model
 the action bound, and a sampled-data barrier built for the control period ``dt``).
 
 What the filter did is added by the wrapper to the environment's ``info`` (keys
-:data:`prevlane.envs.FILTER_INFO_KEYS`, None in the environment's own ``info``):
+:data:`FILTER_INFO_KEYS`; the environment's own ``info`` does not have them):
 ``u_legacy`` (the policy's action), ``u`` (applied), ``intervened``, ``feasible``, ``status``
 (:class:`prevlane.FilterStatus` value), ``h_up``, ``h_lo``, ``h`` (their minimum, m),
 ``stopping_time`` (``T_s``, s) and ``filter_time`` (s), all for the step just taken.
@@ -42,10 +42,25 @@ from prevlane.filter import FilterResult, SafetyFilter
 from prevlane.mpc import MpcSafetyFilter
 from prevlane.standard import StandardCBF
 
-__all__ = ["WRAPPER_FILTERS", "SafetyFilterWrapper"]
+__all__ = ["FILTER_INFO_KEYS", "WRAPPER_FILTERS", "SafetyFilterWrapper"]
 
 #: Filter names accepted by :class:`SafetyFilterWrapper`.
 WRAPPER_FILTERS = ("prev", "prev-ct", "standard", "mpc")
+
+
+#: The info keys this wrapper adds to every step's ``info`` (and that the frames draw).
+FILTER_INFO_KEYS = (
+    "filter",
+    "u_legacy",
+    "intervened",
+    "feasible",
+    "status",
+    "h_up",
+    "h_lo",
+    "h",
+    "stopping_time",
+    "filter_time",
+)
 
 
 class SafetyFilterWrapper(gym.Wrapper):
@@ -142,7 +157,7 @@ class SafetyFilterWrapper(gym.Wrapper):
         return self.safety_filter.step(base.state, base.preview, k)
 
     def _filter_fields(self, res: FilterResult) -> dict[str, Any]:
-        """The info fields of ``res`` (keys :data:`prevlane.envs.FILTER_INFO_KEYS`)."""
+        """The info fields of ``res`` (keys :data:`FILTER_INFO_KEYS`)."""
         return {
             "filter": self.filter_name,
             "u_legacy": float(res.u_legacy[0]),

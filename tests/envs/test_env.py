@@ -302,8 +302,7 @@ def test_info_without_wrapper() -> None:
     env = penvs.LaneKeepingEnv()
     _, info = env.reset(seed=0)
     *_, info = env.step(np.array([0.0]))
-    for key in penvs.FILTER_INFO_KEYS:
-        assert info[key] is None, key
+    assert not set(penvs.FILTER_INFO_KEYS) & set(info)  # the wrapper's keys are the wrapper's
     assert {"t", "s", "y", "u", "r_d", "off_road", "crashed"} <= set(info)
 
 

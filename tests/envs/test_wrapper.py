@@ -86,11 +86,11 @@ class _TwoSteps(gym.Wrapper):
 def test_the_wrapper_adds_its_own_info() -> None:
     """The filter's fields in ``info`` come from the wrapper's own ``step``, whatever lies between
     it and the environment (here a wrapper that steps twice); the scene draws the same fields, and
-    the environment's own ``info`` has them None."""
+    the environment's own ``info`` does not have them."""
     env = penvs.SafetyFilterWrapper(_TwoSteps(gym.make(penvs.ENV_ID)), "prev")
     base = env.unwrapped
     _, info = env.reset(seed=0)
-    assert info["filter"] == "prev" and base.scene().filter_info["filter"] is None
+    assert info["filter"] == "prev" and base.scene().filter_info.get("filter") is None
     _, _, _, _, info = env.step(np.array([0.05]))
     result = env.last_result
     assert info["filter"] == "prev" and info["u_legacy"] == 0.05
@@ -99,9 +99,9 @@ def test_the_wrapper_adds_its_own_info() -> None:
     drawn = base.scene().filter_info
     assert drawn == {key: info[key] for key in penvs.FILTER_INFO_KEYS}
     *_, own = base.step(np.array([0.0]))
-    assert all(own[key] is None for key in penvs.FILTER_INFO_KEYS)
+    assert not set(penvs.FILTER_INFO_KEYS) & set(own)
     base.reset(seed=0)  # an episode not reset by the wrapper draws no filter
-    assert base.scene().filter_info["filter"] is None
+    assert base.scene().filter_info == {}
 
 
 def test_standard_and_continuous_filters() -> None:
