@@ -10,22 +10,16 @@ The core (this package without :mod:`prevlane.envs`) depends on numpy, scipy and
 - :class:`StandardCBF` — the Ames et al. baseline (paper eq. 18-21);
 - :class:`SafetyFilter` — Prop. 2's QP, exact for one input, OSQP otherwise, around any
   barrier that follows the :class:`Barrier` protocol.
+
+Errors: every error prevlane raises is a :class:`PrevlaneError`; bad arguments raise a
+:class:`ConfigurationError` (a ``ValueError``) or one of its refinements in
+:mod:`prevlane.errors` (shapes, non-finite values, unknown keys, too short a preview, ...),
+trouble while running a :class:`PrevlaneRuntimeError`.
 """
 
 from prevlane.barrier import Barrier, BarrierEvaluation, BarrierStatus
 from prevlane.classk import DEFAULT_GAMMA, LinearClassK
-from prevlane.errors import (
-    ClassKError,
-    ConfigurationError,
-    NonFiniteError,
-    PreviewError,
-    PreviewTooShortError,
-    PrevlaneError,
-    PrevlaneRuntimeError,
-    RelativeDegreeError,
-    ShapeError,
-    UnknownKeyError,
-)
+from prevlane.errors import ConfigurationError, PrevlaneError, PrevlaneRuntimeError
 from prevlane.filter import INTERVENTION_TOL, FilterResult, FilterStatus, SafetyFilter
 from prevlane.prediction import BrakingPrediction, StopStatus, predict_braking
 from prevlane.prevcbf import PreviewCBF
@@ -43,27 +37,20 @@ __all__ = [
     "BarrierEvaluation",
     "BarrierStatus",
     "BrakingPrediction",
-    "ClassKError",
     "ConfigurationError",
     "FilterResult",
     "FilterStatus",
     "LinearClassK",
     "LinearSystem",
-    "NonFiniteError",
     "PrevlaneError",
     "PrevlaneRuntimeError",
     "Preview",
     "PreviewCBF",
-    "PreviewError",
     "PreviewGrid",
-    "PreviewTooShortError",
-    "RelativeDegreeError",
     "SafetyFilter",
     "SampledPreviewCBF",
-    "ShapeError",
     "StandardCBF",
     "StopStatus",
-    "UnknownKeyError",
     "__version__",
     "predict_braking",
 ]

@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 from prevlane.experiments.lane_keeping import LaneKeepingExperiment
 from scipy.optimize import linprog
 
-from prevlane import ConfigurationError, NonFiniteError, Preview, PreviewGrid, ShapeError
+from prevlane import ConfigurationError, Preview, PreviewGrid
+from prevlane.errors import NonFiniteError, ShapeError
 from prevlane.mpc import MpcSafetyFilter
 from prevlane.rescue import (
     FEASIBILITY_TOL,

@@ -22,7 +22,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prevlane import NonFiniteError, Preview, PreviewGrid, prediction
+from prevlane import Preview, PreviewGrid, prediction
 from prevlane import limited as limited_module
 from prevlane._limited_step import (
     CERTIFIED,
@@ -31,6 +31,7 @@ from prevlane._limited_step import (
     NO_STOP_NOW,
     _Step,
 )
+from prevlane.errors import NonFiniteError
 from prevlane.limited import LimitedPreviewCBF
 from prevlane.plants import bicycle, exoskeleton
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from prevlane import ConfigurationError, NonFiniteError, PreviewCBF, SafetyFilter, ShapeError
+from prevlane import ConfigurationError, PreviewCBF, SafetyFilter
+from prevlane.errors import NonFiniteError, ShapeError
 from prevlane.plants import exoskeleton as exo
 from prevlane.sampled import SampledPreviewCBF
 from prevlane.signals import SampledSignal, as_signal
