@@ -40,6 +40,26 @@ from typing import Any
 
 import numpy as np
 from prevlane.experiments.sweep import paired
+from prevlane.experiments.sweep.frame import (
+    FILTER_LABELS,
+    FILTER_ORDER,
+    _filters,
+    _fmt,
+    _missing,
+    _nanmean,
+    _nanmedian,
+    _numeric,
+    _simulated,
+    wilson_interval,
+)
+from prevlane.experiments.sweep.report_figures import (
+    _fig_ecdf,
+    _fig_filter_time,
+    _fig_l1,
+    _fig_safe,
+    _panels,
+    _u_label,
+)
 from prevlane.experiments.sweep.store import read_results
 
 __all__ = ["CONDITION_COLUMNS", "MAX_PANELS", "Report", "build_report", "summary_table"]
@@ -48,30 +68,6 @@ __all__ = ["CONDITION_COLUMNS", "MAX_PANELS", "Report", "build_report", "summary
 CONDITION_COLUMNS = ("plant", "v0", "alpha", "dt", "preview_horizon", "f0_bound")
 #: Most panels per figure.
 MAX_PANELS = 9
-FILTER_ORDER = ("none", "standard", "prev", "prev-ct", "mpc")
-FILTER_COLORS = {
-    "none": "0.45",
-    "standard": "tab:orange",
-    "prev": "tab:blue",
-    "prev-ct": "tab:green",
-    "mpc": "tab:purple",
-}
-FILTER_LABELS = {
-    "none": "LQR alone",
-    "standard": "standard CBF",
-    "prev": "Prev-CBF (sampled)",
-    "prev-ct": "Prev-CBF (continuous)",
-    "mpc": "MPC safety filter",
-}
-#: Marker and line style per filter (lines often coincide: styles keep them apart).
-FILTER_STYLES = {
-    "none": ("o", "-"),
-    "standard": ("s", "--"),
-    "prev": ("^", "-"),
-    "prev-ct": ("v", ":"),
-    "mpc": ("D", "-."),
-}
-U_MAX_UNITS = {"lane-keeping": "rad", "exoskeleton": "N m"}
 VIDEO_SUFFIXES = (".mp4", ".webm", ".gif")
 
 
@@ -92,62 +88,8 @@ class Report:
     margin_table: Any = None
 
 
-def _numeric(frame: Any, column: str) -> np.ndarray:
-    import pandas as pd
-
-    if column not in frame:
-        return np.full(len(frame), np.nan)
-    values = frame[column]
-    if values.dtype == object:
-        values = values.map(lambda v: np.nan if v is None else float(v))
-    return pd.to_numeric(values, errors="coerce").to_numpy(dtype=float)
-
-
-def _filters(frame: Any) -> list[str]:
-    names = list(dict.fromkeys(frame["filter"].dropna())) if "filter" in frame else []
-    return sorted(names, key=lambda n: (FILTER_ORDER.index(n) if n in FILTER_ORDER else 99, n))
-
-
 def _conditions(frame: Any) -> list[str]:
     return [c for c in CONDITION_COLUMNS if c in frame and frame[c].nunique(dropna=True) > 1]
-
-
-def _missing(value: Any) -> bool:
-    import pandas as pd
-
-    try:
-        return value is None or bool(pd.isna(value))
-    except (TypeError, ValueError):  # arrays
-        return False
-
-
-def _fmt(value: Any) -> str:
-    if _missing(value):
-        return "-"
-    if isinstance(value, bool | np.bool_):
-        return "yes" if value else "no"
-    if isinstance(value, float | np.floating):
-        return f"{value:.4g}"
-    return str(value)
-
-
-def wilson_interval(k: int, n: int) -> tuple[float, float]:
-    """95 % Wilson score interval of the proportion ``k / n`` (NaN, NaN for ``n = 0``):
-    :meth:`scipy.stats.binomtest(k, n).proportion_ci(method="wilson") <scipy.stats.binomtest>`."""
-    from scipy import stats
-
-    if n == 0:
-        return math.nan, math.nan
-    ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return float(ci.low), float(ci.high)
-
-
-def _simulated(frame: Any) -> Any:
-    """Rows that have a trajectory (status ok and not a standard CBF with a_max <= 0)."""
-    ok = frame[frame["status"] == "ok"] if "status" in frame else frame
-    if "max_abs_y" in ok:
-        ok = ok[~np.isnan(_numeric(ok, "max_abs_y"))]
-    return ok
 
 
 def summary_table(frame: Any) -> Any:
@@ -202,16 +144,6 @@ def summary_table(frame: Any) -> Any:
     return table.sort_values(sort_keys + ["u_max"]).drop(columns="_f").reset_index(drop=True)
 
 
-def _nanmedian(values: np.ndarray) -> float:
-    values = values[~np.isnan(values)]
-    return float(np.median(values)) if values.size else math.nan
-
-
-def _nanmean(values: np.ndarray) -> float:
-    values = values[~np.isnan(values)]
-    return float(np.mean(values)) if values.size else math.nan
-
-
 def _markdown_table(table: Any, columns: Sequence[tuple[str, str]]) -> str:
     present = [(k, h) for k, h in columns if k in table]
     lines = [
@@ -251,215 +183,6 @@ SUMMARY_MD_COLUMNS = [
 
 
 # -- figures -------------------------------------------------------------------------------------
-
-
-def _panels(frame: Any, conditions: list[str]) -> list[tuple[str, Any]]:
-    if not conditions:
-        return [("", frame)]
-    out = []
-    for values, group in frame.groupby(conditions, dropna=False, sort=True):
-        values = values if isinstance(values, tuple) else (values,)
-        title = ", ".join(f"{c} = {_fmt(v)}" for c, v in zip(conditions, values, strict=True))
-        out.append((title, group))
-    return out
-
-
-def _figure(n_panels: int, width: float = 4.6, height: float = 3.4):
-    import matplotlib.pyplot as plt
-
-    cols = min(3, n_panels)
-    rows = math.ceil(n_panels / cols)
-    fig, axes = plt.subplots(
-        rows, cols, figsize=(width * cols, height * rows), squeeze=False, constrained_layout=True
-    )
-    for ax in axes.flat[n_panels:]:
-        ax.set_visible(False)
-    return fig, list(axes.flat[:n_panels])
-
-
-def _u_label(frame: Any) -> str:
-    plants = list(frame["plant"].dropna().unique()) if "plant" in frame else []
-    unit = U_MAX_UNITS.get(plants[0]) if len(plants) == 1 else None
-    return f"input bound u_max ({unit})" if unit else "input bound u_max"
-
-
-def _save(fig: Any, path: Path, pdf: bool) -> Path:
-    import matplotlib.pyplot as plt
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150)
-    if pdf:
-        fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-    return path
-
-
-def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
-    fig, axes = _figure(len(panels))
-    for ax, (title, group) in zip(axes, panels, strict=True):
-        for name in filters:
-            sub = _simulated(group[group["filter"] == name])
-            if sub.empty:
-                continue
-            us, frac, lo, hi = [], [], [], []
-            for u, g in sub.groupby("u_max", sort=True):
-                k, n = int(np.nansum(_numeric(g, "safe"))), len(g)
-                a, b = wilson_interval(k, n)
-                us.append(u)
-                frac.append(k / n)
-                lo.append(a)
-                hi.append(b)
-            color = FILTER_COLORS.get(name)
-            marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(
-                us,
-                frac,
-                marker=marker,
-                linestyle=line,
-                color=color,
-                markersize=5,
-                label=FILTER_LABELS.get(name, name),
-            )
-            ax.fill_between(us, lo, hi, color=color, alpha=0.15, linewidth=0)
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel(u_label)
-        ax.set_ylabel("fraction of runs safe")
-        ax.set_title(title or "fraction safe (95 % Wilson interval)", fontsize=9)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
-    return _save(fig, path, pdf)
-
-
-def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
-    fig, axes = _figure(len(panels))
-    for ax, (title, group) in zip(axes, panels, strict=True):
-        for name in filters:
-            if name == "none":
-                continue
-            sub = _simulated(group[group["filter"] == name])
-            if sub.empty:
-                continue
-            stats = []
-            for u, g in sub.groupby("u_max", sort=True):
-                v = _numeric(g, "intervention_l1")
-                v = v[~np.isnan(v)]
-                if v.size:
-                    stats.append((u, *np.percentile(v, [25, 50, 75])))
-            if not stats:
-                continue
-            u, q1, q2, q3 = np.array(stats).T
-            color = FILTER_COLORS.get(name)
-            marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(
-                u,
-                q2,
-                marker=marker,
-                linestyle=line,
-                color=color,
-                markersize=5,
-                label=FILTER_LABELS.get(name, name),
-            )
-            ax.fill_between(u, q1, q3, color=color, alpha=0.15, linewidth=0)
-        ax.set_xlabel(u_label)
-        ax.set_ylabel("intervention L1 = integral |u - k| dt")
-        ax.set_title(title or "intervention (median, interquartile range)", fontsize=9)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    return _save(fig, path, pdf)
-
-
-def ecdf_steps(values: np.ndarray, total: int) -> tuple[np.ndarray, np.ndarray]:
-    """The empirical distribution of the finite entries of ``values`` over ``total`` runs, as
-    step vertices ``(x, F)`` for ``step(where="post")``: ``F(x) = #{v <= x} / total`` from
-    :func:`scipy.stats.ecdf`, starting at 0 at the smallest value. Runs without a value (NaN)
-    count in ``total``, so the curve ends at ``#values / total``; empty arrays when there is no
-    value."""
-    from scipy import stats
-
-    values = values[~np.isnan(values)]
-    if values.size == 0 or total == 0:
-        return np.empty(0), np.empty(0)
-    cdf = stats.ecdf(values).cdf
-    x = cdf.quantiles
-    y = cdf.probabilities * (values.size / total)
-    return np.concatenate([[x[0]], x]), np.concatenate([[0.0], y])
-
-
-def _ecdf(ax, values: np.ndarray, total: int, **kwargs: Any) -> None:
-    if total == 0:
-        return
-    x, y = ecdf_steps(values, total)
-    if x.size == 0:
-        ax.plot([], [], **kwargs)
-        return
-    ax.step(x, y, where="post", **kwargs)
-
-
-def _fig_ecdf(
-    panels, filters, column, xlabel, ylabel, title0, path, pdf, skip=("none",), of_all: bool = True
-) -> Path:
-    fig, axes = _figure(len(panels))
-    for ax, (title, group) in zip(axes, panels, strict=True):
-        for name in filters:
-            if name in skip:
-                continue
-            sub = _simulated(group[group["filter"] == name])
-            values = _numeric(sub, column)
-            n_with = int(np.count_nonzero(~np.isnan(values)))
-            total = len(sub) if of_all else n_with
-            if total == 0:
-                continue
-            label = f"{FILTER_LABELS.get(name, name)} ({n_with}/{len(sub)})"
-            _ecdf(
-                ax,
-                values,
-                total,
-                color=FILTER_COLORS.get(name),
-                label=label,
-                linestyle=FILTER_STYLES.get(name, ("o", "-"))[1],
-            )
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_title(title or title0, fontsize=9)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    return _save(fig, path, pdf)
-
-
-def _fig_filter_time(frame, filters, path, pdf) -> Path:
-    fig, axes = _figure(1, width=6.0)
-    ax = axes[0]
-    data, labels, p99 = [], [], []
-    for name in filters:
-        sub = _simulated(frame[frame["filter"] == name])
-        med = _numeric(sub, "filter_us_median")
-        med = med[~np.isnan(med)]
-        if med.size == 0:
-            continue
-        data.append(med)
-        labels.append(FILTER_LABELS.get(name, name))
-        tail = _numeric(sub, "filter_us_p99")
-        p99.append(_nanmedian(tail))
-    if data:
-        ax.boxplot(data, showfliers=True)
-        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
-        ax.plot(
-            range(1, len(p99) + 1),
-            p99,
-            "D",
-            color="tab:red",
-            label="median over runs of the per-run p99",
-        )
-        ax.legend(fontsize=8)
-    else:
-        ax.text(0.5, 0.5, "no filter timings", ha="center", va="center", transform=ax.transAxes)
-    ax.set_ylabel("filter time per step (us): per-run median")
-    ax.set_title("filter compute time", fontsize=9)
-    ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path, pdf)
 
 
 # -- videos --------------------------------------------------------------------------------------

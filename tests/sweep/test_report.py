@@ -9,8 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from prevlane.experiments import cli
-from prevlane.experiments.sweep import load_spec, read_results, run_sweep
-from prevlane.experiments.sweep import report as sweep_report
+from prevlane.experiments.sweep import frame, load_spec, read_results, report_figures, run_sweep
 
 from .conftest import SMALL_SPEC, load_with_missing_road, write_spec
 
@@ -124,9 +123,9 @@ def _wilson_by_hand(k: int, n: int) -> tuple[float, float]:
 def test_wilson_interval_equals_the_formula() -> None:
     for n in range(1, 41):
         for k in range(n + 1):
-            got = sweep_report.wilson_interval(k, n)
+            got = frame.wilson_interval(k, n)
             assert got == pytest.approx(_wilson_by_hand(k, n), rel=1e-12, abs=1e-15), (k, n)
-    assert all(math.isnan(v) for v in sweep_report.wilson_interval(0, 0))
+    assert all(math.isnan(v) for v in frame.wilson_interval(0, 0))
 
 
 def test_ecdf_equals_counting() -> None:
@@ -134,13 +133,13 @@ def test_ecdf_equals_counting() -> None:
     values = np.round(rng.normal(size=30), 1)  # ties included
     values[[3, 8]] = np.nan  # runs without a value
     total = 35
-    x, y = sweep_report.ecdf_steps(values, total)
+    x, y = report_figures.ecdf_steps(values, total)
     finite = values[~np.isnan(values)]
     assert x[0] == finite.min() and y[0] == 0.0
     for xi, yi in zip(x[1:], y[1:], strict=True):
         assert yi == pytest.approx(np.count_nonzero(finite <= xi) / total, rel=1e-14)
     assert np.all(np.diff(x[1:]) > 0) and y[-1] == pytest.approx(finite.size / total)
-    assert sweep_report.ecdf_steps(np.array([np.nan]), 3)[0].size == 0
+    assert report_figures.ecdf_steps(np.array([np.nan]), 3)[0].size == 0
 
 
 def test_report_html_without_videos(swept: Path, capsys) -> None:
