@@ -13,12 +13,12 @@ from scipy.optimize import brentq, linprog
 from prevlane import (
     ConfigurationError,
     FilterStatus,
-    NonFiniteError,
     Preview,
     PreviewGrid,
     SafetyFilter,
     SampledPreviewCBF,
 )
+from prevlane.errors import NonFiniteError
 from prevlane.limited import LimitedPreviewCBF
 from prevlane.plants import bicycle, exoskeleton
 from prevlane.sampled import BOUNDARY_TOL

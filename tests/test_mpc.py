@@ -22,14 +22,12 @@ from prevlane import (
     ConfigurationError,
     FilterStatus,
     LinearSystem,
-    NonFiniteError,
     Preview,
     PreviewGrid,
-    PreviewTooShortError,
     SampledPreviewCBF,
-    ShapeError,
 )
 from prevlane import mpc as mpc_module
+from prevlane.errors import NonFiniteError, PreviewTooShortError, ShapeError
 from prevlane.mpc import DEFAULT_HORIZON, TIGHTENING, MpcSafetyFilter
 from prevlane.plants import bicycle, exoskeleton
 from prevlane.schedule import PreviewSchedule

@@ -22,13 +22,13 @@ from prevlane import (
     BarrierStatus,
     FilterStatus,
     LinearSystem,
-    NonFiniteError,
     Preview,
     PreviewCBF,
     PreviewGrid,
     SafetyFilter,
     StandardCBF,
 )
+from prevlane.errors import NonFiniteError
 from prevlane.qp import OsqpProjection
 from tests.core.core_oracles import (
     EXO_U_MAX,

@@ -8,14 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from prevlane import (
-    ConfigurationError,
-    NonFiniteError,
-    PreviewCBF,
-    PrevlaneRuntimeError,
-    SafetyFilter,
-    ShapeError,
-)
+from prevlane import ConfigurationError, PreviewCBF, PrevlaneRuntimeError, SafetyFilter
+from prevlane.errors import NonFiniteError, ShapeError
 from prevlane.loop import ClosedLoop, StepRecord
 from prevlane.plants import exoskeleton as exo
 from prevlane.preview import PreviewGrid

@@ -13,19 +13,21 @@ import numpy as np
 import pytest
 
 from prevlane import (
-    ClassKError,
     ConfigurationError,
     LinearSystem,
-    NonFiniteError,
     Preview,
     PreviewCBF,
-    PreviewError,
     PreviewGrid,
+    SafetyFilter,
+    StandardCBF,
+)
+from prevlane.errors import (
+    ClassKError,
+    NonFiniteError,
+    PreviewError,
     PreviewTooShortError,
     RelativeDegreeError,
-    SafetyFilter,
     ShapeError,
-    StandardCBF,
 )
 
 A = [[0.0, 1.0], [-2.0, -2.0]]
