@@ -27,6 +27,12 @@ A spec is a TOML file (read with :mod:`tomllib`)::
     f0_bound = "state-bounds"   # lane keeping: f0_bound, lqr = {q = [...], r = ...}, nu_max,
                                 # r_max; exoskeleton: edot_max (number or "derived"),
                                 # tau_amplitude
+    rescue_time = true          # lane keeping: false skips the latest rescue time and the
+                                # warning lead (feasibility LPs), null in the records
+    curvature_bound = 0.0125    # lane keeping, what the filter knows (controllers.knowledge):
+    preview_error = [0.001, 0.001]   # |kappa| <= K (1/m); preview error E0 + E1 sigma (1/m,
+    preview_error_seed = 0      # 1/m per s) and its seed; input delay (s); each optional,
+    input_delay = 0.1           # omitted: not given (null in the records)
 
 One *run* is one options table x road x v0 x dt x preview_horizon x alpha x u_max x filter. Its
 :attr:`Run.params` (a JSON-able dict of every parameter, defaults filled in, so that writing a
@@ -91,8 +97,10 @@ GRID_KEYS = {
     "lane-keeping": ("v0", "u_max", "filters", "alpha", "dt", "preview_horizon"),
     "exoskeleton": ("u_max", "filters", "alpha", "dt", "preview_horizon"),
 }
+#: The lane-keeping options of what the filter knows, in the run ids only when given.
+KNOWLEDGE_OPTIONS = ("curvature_bound", "preview_error", "preview_error_seed", "input_delay")
 OPTION_KEYS = {
-    "lane-keeping": ("f0_bound", "lqr", "nu_max", "r_max"),
+    "lane-keeping": ("f0_bound", "lqr", "nu_max", "r_max", "rescue_time", *KNOWLEDGE_OPTIONS),
     "exoskeleton": ("edot_max", "tau_amplitude"),
 }
 #: The experiment's field of each grid key whose name differs.
@@ -569,6 +577,12 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
         }
         for key in ("nu_max", "r_max"):
             out[key] = _number(f"{where}.{key}", table[key]) if key in table else None
+        rescue_time = table.get("rescue_time", True)
+        if not isinstance(rescue_time, bool):
+            raise SpecError(f"{where}.rescue_time must be true or false, got {_show(rescue_time)}")
+        if not rescue_time:  # only when off, so the default keeps the run ids as they were
+            out["rescue_time"] = False
+        out.update(_knowledge(where, table))
         return out
     from prevlane.plants import exoskeleton as exo
 
@@ -576,6 +590,28 @@ def _options(plant: str, where: str, table: Mapping[str, Any]) -> dict[str, Any]
     edot_max = None if edot == "derived" else _number(f"{where}.edot_max", edot)
     tau = table.get("tau_amplitude", exo.TAU_AMPLITUDE)
     return {"edot_max": edot_max, "tau_amplitude": _number(f"{where}.tau_amplitude", tau)}
+
+
+def _knowledge(where: str, table: Mapping[str, Any]) -> dict[str, Any]:
+    """The options of :data:`KNOWLEDGE_OPTIONS` that are given (finite numbers; the experiment
+    checks what is allowed), so that a spec without them keeps its run ids."""
+    out: dict[str, Any] = {}
+    for key in ("curvature_bound", "input_delay"):
+        if key in table:
+            out[key] = _number(f"{where}.{key}", table[key])
+    if "preview_error" in table:
+        value = table["preview_error"]
+        values = value if isinstance(value, list) else [value]
+        if not 1 <= len(values) <= 2:
+            raise SpecError(
+                f"{where}.preview_error must be E0 or [E0, E1] (1/m, 1/m per s), got {_show(value)}"
+            )
+        out["preview_error"] = [_number(f"{where}.preview_error", v) for v in values]
+    if "preview_error_seed" in table:
+        out["preview_error_seed"] = integer(
+            f"{where}.preview_error_seed", table["preview_error_seed"], minimum=0, error=SpecError
+        )
+    return out
 
 
 # -- every run checked by its experiment -----------------------------------------------------------

@@ -25,7 +25,7 @@ from collections import OrderedDict
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
-from prevlane.experiments.sweep.spec import Run
+from prevlane.experiments.sweep.spec import KNOWLEDGE_OPTIONS, Run
 
 from prevlane.errors import PrevlaneRuntimeError
 
@@ -188,6 +188,11 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
         }
         if options.get("lqr") is not None:
             data["lqr"] = {"q": tuple(options["lqr"]["q"]), "r": options["lqr"]["r"]}
+        if options.get("rescue_time") is False:
+            data["rescue_time"] = False
+        for key in KNOWLEDGE_OPTIONS:
+            if options.get(key) is not None:
+                data[key] = options[key]
         if p.get("road_file") is not None:
             data["road_file"] = run.road_path or p["road_file"]
         else:
