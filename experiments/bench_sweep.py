@@ -14,8 +14,19 @@
     reference run the F0 bound needs is computed once beforehand), median over ``--repeats``;
     the full record (``run_one``: simulation + metrics) is timed too, and ``prev-ct`` and the
     standard CBF for comparison.
+(c) Batch: ``--batch`` 10 s Prev-CBF episodes on as many random roads (lane keeping at 20 m/s,
+    100 Hz), in process, one by one (each ``run_trajectory``, today's path of a run) and stepped
+    together by :func:`prevlane.sim.simulate_batch` (one plant step for all, the filter row by
+    row); episodes per second of each (best of ``--rounds``) and whether every trajectory is the
+    same bit for bit.
+(d) Vector environment: ``--vector-envs`` lane-keeping episodes with the Prev-CBF filtering
+    small random actions, :data:`VECTOR_STEPS` steps of the native vector environment
+    (:class:`prevlane.envs.vector.LaneKeepingVectorEnv`) and of gymnasium's ``SyncVectorEnv``
+    over as many ``SafetyFilterWrapper(gym.make(...), "prev")``; environment steps per second
+    of each (construction and reset excluded).
 
-Targets (printed with PASS/FAIL): ratio >= 1.7 on 2 workers, and the Prev-CBF episode <= 0.15 s.
+Targets (printed with PASS/FAIL): ratio >= 1.7 on 2 workers, the Prev-CBF episode <= 0.15 s,
+batched >= 10 x one by one and the native vector env >= 10 x SyncVectorEnv (issue 16).
 """
 
 from __future__ import annotations
@@ -41,6 +52,11 @@ from prevlane.plants.bicycle import DEFAULT_U_MAX
 #: Targets printed with PASS/FAIL.
 TARGET_RATIO = 1.7
 TARGET_EPISODE_S = 0.15
+TARGET_BATCH_SPEEDUP = 10.0
+#: Steps of each vector environment in (d).
+VECTOR_STEPS = 100
+#: Trajectory columns compared between the batched and the one-by-one episodes of (c).
+BATCH_COLUMNS = ("x", "u", "u_legacy", "h_up", "h_lo", "stopping_time", "intervened", "status")
 
 COMMAND_GROUP = "bench"
 
@@ -183,12 +199,118 @@ def episode_benchmark(repeats: int = 7, u_max: float = DEFAULT_U_MAX) -> dict[st
     return out
 
 
+def batch_benchmark(
+    episodes: int = 32, rounds: int = 2, u_max: float = DEFAULT_U_MAX
+) -> dict[str, Any]:
+    """(c): ``episodes`` 10 s Prev-CBF episodes one by one and as one batch (best of
+    ``rounds``); the batch's filters are built on the first experiment's model (all the
+    experiments have the same speed, hence the same matrices)."""
+    import numpy as np
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+
+    from prevlane.factory import make_filter
+    from prevlane.sim import simulate_batch
+
+    experiments = [
+        LaneKeepingExperiment(
+            road="random",
+            road_seed=seed,
+            road_params={"length": 320.0, "design_speed": 12.0},
+            duration=10.0,
+            u_max_values=(u_max,),
+            filters=("prev",),
+        )
+        for seed in range(episodes)
+    ]
+    first = experiments[0]
+    system, config = first.system, first.config()
+
+    def one_by_one() -> list[Any]:
+        return [e.run_trajectory("prev", u_max) for e in experiments]
+
+    def batched() -> list[Any]:
+        filters = [
+            make_filter("prev", system, e.params.y_max, u_max, alpha=e.alpha, period=e.dt)
+            for e in experiments
+        ]
+        return simulate_batch(
+            system,
+            np.array([e.x0 for e in experiments]),
+            [e.disturbance for e in experiments],
+            [e.legacy for e in experiments],
+            config,
+            filters,
+        )
+
+    alone_rates, batch_rates = [], []
+    with single_threaded_blas():
+        for e in experiments:
+            _ = e.reference  # the LQR-alone run behind the F0 bound: once, outside the timing
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            alone = one_by_one()
+            alone_rates.append(episodes / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            together = batched()
+            batch_rates.append(episodes / (time.perf_counter() - t0))
+    identical = all(
+        np.array_equal(getattr(a, name), getattr(b, name))
+        for a, b in zip(alone, together, strict=True)
+        for name in BATCH_COLUMNS
+    )
+    return {
+        "batch_episodes": episodes,
+        "episodes_per_s_one_by_one": max(alone_rates),
+        "episodes_per_s_batched": max(batch_rates),
+        "batch_speedup": max(batch_rates) / max(alone_rates),
+        "batch_identical_results": identical,
+    }
+
+
+def vector_env_benchmark(num_envs: int = 64, steps: int = VECTOR_STEPS) -> dict[str, Any]:
+    """(d): environment steps per second of the native vector environment and of
+    ``SyncVectorEnv``, both ``num_envs`` wide with the ``prev`` filter."""
+    import gymnasium as gym
+    import numpy as np
+
+    from prevlane.envs import ENV_ID, SafetyFilterWrapper
+    from prevlane.envs.vector import LaneKeepingVectorEnv
+
+    keys = {"road": "random", "u_max": DEFAULT_U_MAX}
+
+    def wrapped() -> Any:
+        return SafetyFilterWrapper(gym.make(ENV_ID, **keys), "prev")
+
+    rates = {}
+    with single_threaded_blas():
+        for name, env in (
+            ("vector_env_steps_per_s", LaneKeepingVectorEnv(num_envs, filter="prev", **keys)),
+            ("sync_vector_env_steps_per_s", gym.vector.SyncVectorEnv([wrapped] * num_envs)),
+        ):
+            env.reset(seed=0)
+            rng = np.random.default_rng(0)
+            actions = rng.uniform(-0.05, 0.05, (steps, num_envs, 1))
+            t0 = time.perf_counter()
+            for a in actions:
+                env.step(a)
+            rates[name] = num_envs * steps / (time.perf_counter() - t0)
+            env.close()
+    return {
+        "vector_envs": num_envs,
+        **rates,
+        "vector_env_speedup": rates["vector_env_steps_per_s"]
+        / rates["sync_vector_env_steps_per_s"],
+    }
+
+
 def run_benchmark(
     roads: int = 16,
     duration: float = 10.0,
     dask_workers: int = 2,
     repeats: int = 7,
     rounds: int = 2,
+    batch: int = 32,
+    vector_envs: int = 64,
 ) -> dict[str, Any]:
     """(a) and (b) of the module docstring; returns a JSON-ready dict."""
     import numpy
@@ -196,7 +318,14 @@ def run_benchmark(
     from prevlane._validation import positive_float
     from prevlane.prediction import KERNEL_DESCRIPTION
 
-    check_counts(roads=roads, dask_workers=dask_workers, repeats=repeats, rounds=rounds)
+    check_counts(
+        roads=roads,
+        dask_workers=dask_workers,
+        repeats=repeats,
+        rounds=rounds,
+        batch=batch,
+        vector_envs=vector_envs,
+    )
     positive_float("duration", duration)
     result: dict[str, Any] = {
         "python": platform.python_version(),
@@ -205,6 +334,8 @@ def run_benchmark(
         "kernel": KERNEL_DESCRIPTION,
     }
     result.update(episode_benchmark(repeats))
+    result.update(batch_benchmark(batch, rounds))
+    result.update(vector_env_benchmark(vector_envs))
     before = cpu_capacity(dask_workers)
     result.update(throughput_benchmark(roads, duration, dask_workers, rounds))
     result["cpu_capacity"] = [before, cpu_capacity(dask_workers)]
@@ -227,6 +358,22 @@ def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
             "identical results in process and on Dask",
             result["identical_results"],
             "yes" if result["identical_results"] else "no",
+        ),
+        (
+            f"batched episodes/s >= {TARGET_BATCH_SPEEDUP:g} x one by one",
+            result["batch_speedup"] >= TARGET_BATCH_SPEEDUP,
+            f"{result['batch_speedup']:.2f} x",
+        ),
+        (
+            f"native vector env steps/s >= {TARGET_BATCH_SPEEDUP:g} x SyncVectorEnv "
+            f"({result['vector_envs']} envs, prev)",
+            result["vector_env_speedup"] >= TARGET_BATCH_SPEEDUP,
+            f"{result['vector_env_speedup']:.2f} x",
+        ),
+        (
+            "identical trajectories batched and one by one",
+            result["batch_identical_results"],
+            "yes" if result["batch_identical_results"] else "no",
         ),
     ]
 
@@ -267,6 +414,20 @@ def format_report(result: dict[str, Any]) -> str:
         )
     full = r["episode_prev_run_one_s_median"]
     lines.append(f"    {'prev with metrics (run_one)':<32}{full:.3f} s")
+    lines += [
+        "",
+        f"(c) {r['batch_episodes']} Prev-CBF episodes of 10 s at 100 Hz, best of {r['rounds']} "
+        f"rounds:",
+        f"    one by one:          {r['episodes_per_s_one_by_one']:7.2f} episodes/s",
+        f"    batched:             {r['episodes_per_s_batched']:7.2f} episodes/s "
+        f"({r['batch_speedup']:.2f} x); identical: {r['batch_identical_results']}",
+        "",
+        f"(d) {r['vector_envs']} lane-keeping environments with the Prev-CBF, "
+        f"{VECTOR_STEPS} steps:",
+        f"    native vector env:   {r['vector_env_steps_per_s']:9.0f} env steps/s "
+        f"({r['vector_env_speedup']:.2f} x)",
+        f"    SyncVectorEnv:       {r['sync_vector_env_steps_per_s']:9.0f} env steps/s",
+    ]
     return report(lines, target_checks(r))
 
 
@@ -277,6 +438,8 @@ def _run(args: argparse.Namespace) -> int:
         dask_workers=args.dask_workers,
         repeats=args.repeats,
         rounds=args.rounds,
+        batch=args.batch,
+        vector_envs=args.vector_envs,
     )
     return emit(result, args, format_report, target_checks)
 
@@ -298,6 +461,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         "--dask-workers", type=int, default=2, help="worker processes of the local Dask cluster"
     )
     parser.add_argument("--repeats", type=int, default=7, help="repeats of the 30 s episode")
+    parser.add_argument(
+        "--batch", type=int, default=32, help="episodes of the batched-vs-one-by-one comparison"
+    )
+    parser.add_argument(
+        "--vector-envs", type=int, default=64, help="environments of the vector-env comparison"
+    )
     parser.add_argument(
         "--rounds",
         type=int,

@@ -24,6 +24,9 @@ Two options model what a real controller has (issue 12, ``docs/limited_preview.m
 
 Left at their defaults (no delay, the plant's own previews) the loop is the plain one, step for
 step the same arithmetic.
+
+:class:`BatchClosedLoop` steps ``B`` such loops in lockstep (:func:`prevlane.sim.simulate_batch`):
+each episode is a :class:`ClosedLoop`, and one call advances the plants of all of them.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DELAY_RTOL",
     "PERIOD_RTOL",
+    "BatchClosedLoop",
     "ClosedLoop",
     "StepRecord",
     "check_filter",
@@ -234,15 +238,10 @@ class ClosedLoop:
 
     Batches
     -------
-    The loop steps one episode: ``B = 1`` today, left implicit (``x`` is (n,)). ``B``
-    episodes in lockstep (the same ``dt`` and ``n_steps``) would go through this same class with
-    a leading batch axis everywhere: ``x`` (B, n), the legacy input and ``u`` (B, m), the
-    schedule's samples (B, T, l) so that the preview is (B, N+1, l), the bound (B, m) or (m,),
-    and the :class:`StepRecord` fields (B, ...) with ``result`` a batched filter result. The
-    plant step becomes ``[x, u, d_k, d_k+1] @ stacked.T`` on (B, n + m + 2 l) rows (one matrix
-    product for all episodes), the checks apply row-wise and name the episode, and the filter
-    needs a batched ``step`` (or a loop over the rows until it has one); the environment keeps a
-    per-episode ``done`` mask. ``step`` keeps its order: check, filter or clip, advance.
+    This class is one episode (``x`` is (n,)). :class:`BatchClosedLoop` steps ``B`` of them in
+    lockstep: each episode is a :class:`ClosedLoop` (this class, unchanged: its checks, filter
+    or clip, delay and previews) whose stepper only collects ``[x, u, d_k, d_{k+1}]``, and the
+    batch advances the plant of all ``B`` with one matrix product.
     """
 
     __slots__ = (
@@ -466,3 +465,345 @@ class ClosedLoop:
             raise ShapeError(
                 f"{self._source} returned {u_legacy!r}, not an input of shape {self._input_shape}"
             ) from exc
+
+
+class _RowStepper:
+    """The plant step of episode ``row`` of a :class:`BatchClosedLoop`, with the interface of
+    :class:`prevlane.sim.ExactStepper` (``system``, ``dt``, ``step``).
+
+    ``step(x, u, d_now, d_next)`` writes ``[x; u; d_now; d_next]`` (n + m + 2 l,) into row
+    ``row`` of the batch's step inputs and returns row ``row`` of the batch's next states, which
+    :meth:`BatchClosedLoop.step` fills (one call for all rows) once every episode has chosen its
+    input. Only the batch steps the episode that holds it.
+    """
+
+    __slots__ = ("_batch", "_row", "dt", "system")
+
+    def __init__(self, batch: BatchClosedLoop, row: int, stepper: ExactStepper) -> None:
+        self._batch = batch
+        self._row = row
+        self.system = stepper.system
+        self.dt = stepper.dt
+
+    def step(
+        self, x: np.ndarray, u: np.ndarray, d_now: np.ndarray, d_next: np.ndarray
+    ) -> np.ndarray:
+        batch = self._batch
+        np.concatenate((x, u, d_now, d_next), out=batch._inputs[self._row])
+        return batch._x_next[self._row]
+
+
+def _per_episode(name: str, value: Any, B: int, meaning: str) -> list[Any]:
+    """``value`` as a list of ``B`` per-episode entries: a list or tuple of ``B`` entries as
+    given, anything else (None, a callable, a scalar) the same for every episode."""
+    if isinstance(value, list | tuple):
+        if len(value) != B:
+            raise ShapeError(
+                f"{name} must be one value shared by the batch or {B} values (one per "
+                f"episode: {meaning}), got {len(value)}",
+                field=name,
+            )
+        return list(value)
+    return [value] * B
+
+
+def _name_episode(exc: ConfigurationError, i: int) -> ConfigurationError:
+    """``exc`` again (its class where it takes a message and a field), its message prefixed
+    with the episode ``i`` it concerns."""
+    message = f"episode {i}: {exc}"
+    try:
+        return type(exc)(message, field=exc.field)
+    except TypeError:
+        return ConfigurationError(message, field=exc.field)
+
+
+class BatchClosedLoop:
+    """``B`` episodes of :class:`ClosedLoop` with the same plant and control period stepped in
+    lockstep; the plants of all ``B`` advance with one numpy call per step.
+
+    Episode ``i`` is the :class:`ClosedLoop` ``episodes[i]``: the legacy input, its checks, the
+    filter (or clip), the inputs in flight and the previews are that class's, row by row; its
+    stepper collects the row ``z_i = [x_i; u_i; d_i(t_k); d_i(t_{k+1})]`` (n + m + 2 l,) and
+    :meth:`step` computes every ``x_i(t_{k+1}) = S z_i`` in one call, ``matmul(S, Z[:, :,
+    None])`` (Z (B, n + m + 2 l), ``S = [Phi, Gu, Gd - Gs, Gs]`` (n, n + m + 2 l), the
+    ``stacked`` matrix of the :class:`~prevlane.sim.ExactStepper`): numpy evaluates it as one
+    matrix-vector product per row, the very product of ``ExactStepper.step``, so a batched
+    episode is its episode alone bit for bit (a matrix-matrix product ``Z S^T`` would round
+    differently, and a filter near its bound can amplify that rounding). With ``B = 1``, or a
+    stepper without a ``stacked`` matrix (a plant that is not one linear map of ``z``), every
+    episode keeps ``stepper`` itself and steps its own plant: with ``B = 1`` the batch is the
+    :class:`ClosedLoop`, bit for bit.
+
+    Parameters
+    ----------
+    stepper : the plant over one period shared by the batch (:class:`prevlane.sim.ExactStepper`,
+        ``n`` states, ``m`` inputs, ``l`` disturbances, period ``dt`` s).
+    schedules : ``B >= 1`` :class:`~prevlane.schedule.PreviewSchedule`, one per episode, with
+        ``dt`` and the same ``n_steps`` (their roads, times and preview grids may differ).
+    x0 : the initial states (B, n), finite.
+    legacy, safety_filters, u_max, inputs_in_flight0, observed : as :class:`ClosedLoop`'s
+        ``legacy``, ``safety_filter``, ``u_max``, ``inputs_in_flight0`` and ``observed``, either
+        one value for every episode or a list (or tuple) of ``B`` values, one per episode (a
+        list or tuple is always read per episode: give a value shared by the batch that is a
+        sequence itself, such as the inputs in flight, as a numpy array). A filter keeps state
+        between steps (its warm start, a delay-aware barrier's inputs in
+        flight), so a filter is given per episode, each built on ``stepper.system``. A bound
+        shared by the batch is a scalar; give a vector bound as a list of ``B`` (m,) values.
+    source, input_delay : as :class:`ClosedLoop`'s, the same for every episode.
+
+    A bad argument raises the :class:`~prevlane.errors.ConfigurationError` (or subclass) of
+    :class:`ClosedLoop` with the episode it concerns named (``episode 2: x0 must ...``), before
+    any step.
+    """
+
+    __slots__ = (
+        "_broken",
+        "_delay",
+        "_episodes",
+        "_inputs",
+        "_n_steps",
+        "_product",
+        "_source",
+        "_stepper",
+        "_x_next",
+    )
+
+    def __init__(
+        self,
+        stepper: ExactStepper,
+        schedules: Any,
+        x0: Any,
+        *,
+        legacy: Any = None,
+        safety_filters: Any = None,
+        u_max: Any = None,
+        source: str = "the legacy controller",
+        input_delay: Any = 0.0,
+        inputs_in_flight0: Any = None,
+        observed: Any = None,
+    ) -> None:
+        if isinstance(schedules, PreviewSchedule) or not isinstance(schedules, list | tuple):
+            raise ConfigurationError(
+                f"schedules must be a list of PreviewSchedule, one per episode, got "
+                f"{type(schedules).__name__}",
+                field="schedules",
+            )
+        B = len(schedules)
+        if B < 1:
+            raise ShapeError("schedules must hold at least one episode, got 0", field="schedules")
+        system = stepper.system
+        n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
+        try:
+            states = np.array(x0, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(
+                f"x0 must be the {B} initial states, shape ({B}, {n}), got {x0!r}", field="x0"
+            ) from exc
+        if states.shape != (B, n):
+            raise ShapeError(
+                f"x0 must be the {B} initial states, shape ({B}, {n}), got shape {states.shape}",
+                field="x0",
+            )
+        per_episode = {
+            "legacy": _per_episode("legacy", legacy, B, "legacy(t, x, preview) -> u"),
+            "safety_filter": _per_episode(
+                "safety_filters", safety_filters, B, "a SafetyFilter or None"
+            ),
+            "u_max": _per_episode("u_max", u_max, B, "a bound, scalar or (m,), or None"),
+            "inputs_in_flight0": _per_episode(
+                "inputs_in_flight0", inputs_in_flight0, B, "the inputs in flight at t_0"
+            ),
+            "observed": _per_episode("observed", observed, B, "the observed previews or None"),
+        }
+        filters = [f for f in per_episode["safety_filter"] if f is not None]
+        if B > 1 and len({id(f) for f in filters}) < len(filters):
+            raise ConfigurationError(
+                "safety_filters must be one filter per episode, not one object shared by "
+                "several episodes: a filter keeps state between steps",
+                field="safety_filters",
+            )
+        n_steps = {getattr(s, "n_steps", None) for s in schedules}
+        if len(n_steps) > 1:
+            raise ConfigurationError(
+                f"schedules must all have the same n_steps (the episodes step in lockstep), "
+                f"got {sorted(n_steps, key=str)}",
+                field="schedules",
+            )
+        stacked = getattr(stepper, "stacked", None)
+        shared = B > 1 and stacked is not None
+        self._inputs = np.empty((B, n + m + 2 * nd))
+        self._x_next = states
+        self._product = stacked if shared else None
+        self._source = source
+        self._stepper = stepper
+        self._delay = input_delay
+        self._broken: str | None = None
+        episodes = []
+        for i in range(B):
+            own = _RowStepper(self, i, stepper) if shared else stepper
+            try:
+                episodes.append(
+                    ClosedLoop(
+                        own,
+                        schedules[i],
+                        states[i],
+                        source=source,
+                        input_delay=input_delay,
+                        **{key: values[i] for key, values in per_episode.items()},
+                    )
+                )
+            except ConfigurationError as exc:
+                if B == 1:  # the batch of one is the ClosedLoop, with its messages
+                    raise
+                raise _name_episode(exc, i) from exc
+        self._episodes = episodes
+        self._n_steps = episodes[0].n_steps
+
+    @property
+    def episodes(self) -> tuple[ClosedLoop, ...]:
+        """The ``B`` episodes, each a :class:`ClosedLoop` (read their ``x``, ``k``, ``preview``;
+        step them only through :meth:`step`)."""
+        return tuple(self._episodes)
+
+    def restart(self, i: int, schedule: PreviewSchedule, x0: Any, **options: Any) -> ClosedLoop:
+        """Replace episode ``i`` by a new one from ``x0`` (n,) on ``schedule`` (any
+        ``n_steps``; ``dt`` the batch's), with ``options`` of :class:`ClosedLoop` (``legacy``,
+        ``safety_filter``, ``u_max``, ``inputs_in_flight0``, ``observed``; the batch's
+        ``source`` and ``input_delay``); returns it. The other episodes go on where they are
+        (a vector environment resets one episode when it ends): afterwards the episodes may be
+        at different steps."""
+        if (
+            isinstance(i, bool)
+            or not isinstance(i, int | np.integer)
+            or not 0 <= i < len(self._episodes)
+        ):
+            raise ConfigurationError(
+                f"i must be an episode index 0 .. {len(self._episodes) - 1}, got {i!r}", field="i"
+            )
+        own = self._stepper if self._product is None else _RowStepper(self, int(i), self._stepper)
+        episode = ClosedLoop(
+            own, schedule, x0, source=self._source, input_delay=self._delay, **options
+        )
+        self._episodes[i] = episode
+        return episode
+
+    @property
+    def size(self) -> int:
+        """``B``, the number of episodes."""
+        return len(self._episodes)
+
+    @property
+    def k(self) -> int:
+        """Index of the current instant, ``0 .. n_steps``, shared by the episodes (in lockstep;
+        after :meth:`restart` or a step of some episodes, ask each episode)."""
+        steps = {episode.k for episode in self._episodes}
+        if len(steps) > 1:
+            raise PrevlaneRuntimeError(
+                f"the episodes are at different steps {sorted(steps)}: read episodes[i].k"
+            )
+        return steps.pop()
+
+    @property
+    def n_steps(self) -> int:
+        """Steps of every episode as built (an episode of :meth:`restart` has its own)."""
+        return self._n_steps
+
+    @property
+    def done(self) -> bool:
+        """True once every episode has taken all its steps."""
+        return all(episode.done for episode in self._episodes)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The states of the episodes at their current instants (B, n), a new array."""
+        return np.stack([episode.x for episode in self._episodes])
+
+    def step(self, u_legacy: Any = None, active: Any = None) -> list[StepRecord | None]:
+        """Take one control period in every episode (or in the ``active`` ones); return their
+        :class:`StepRecord`, in order (None for an episode not stepped).
+
+        ``u_legacy``: None (each episode asks its legacy controller), or the legacy inputs
+        (B, m) (also (B,) for one input), row ``i`` for episode ``i`` (each checked by its
+        episode as in :meth:`ClosedLoop.step`; the rows of episodes not stepped are ignored).
+        ``active``: None (all) or a bool mask (B,) of the episodes to step. Given inputs of the
+        wrong shape or not finite, or an active episode that has taken all its steps, raise
+        before any episode advances. A legacy controller's bad output raises naming its
+        episode and leaves the batch unusable (the episodes before it have taken the step):
+        start a new batch.
+        """
+        if self._broken is not None:
+            raise PrevlaneRuntimeError(self._broken)
+        episodes = self._episodes
+        B = len(episodes)
+        if active is None:
+            mask: Any = (True,) * B
+        else:
+            mask = np.asarray(active)
+            if mask.dtype != np.bool_ or mask.shape != (B,):
+                raise ShapeError(
+                    f"active must be a bool mask of shape ({B},), got {mask.dtype} of shape "
+                    f"{mask.shape}",
+                    field="active",
+                )
+            mask = mask.tolist()
+        if u_legacy is None:
+            rows: Any = (None,) * B
+        else:
+            rows = self._as_inputs(u_legacy, mask)
+        if B == 1:
+            return [episodes[0].step(rows[0])] if mask[0] else [None]
+        for i, episode in enumerate(episodes):
+            if mask[i] and episode.done:
+                raise PrevlaneRuntimeError(
+                    f"episode {i} has taken all its {episode.n_steps} steps (the closed loop "
+                    f"has taken all its steps); restart it or leave it out of active"
+                )
+        product = self._product
+        if product is not None:  # a new array: the records of earlier steps keep theirs
+            out = np.empty(self._x_next.shape + (1,))
+            self._x_next = out[:, :, 0]
+        records: list[StepRecord | None] = []
+        for i, episode in enumerate(episodes):
+            if not mask[i]:
+                records.append(None)
+                continue
+            try:
+                records.append(episode.step(rows[i]))
+            except ConfigurationError as exc:
+                self._broken = (
+                    f"the batch stopped at step {episode.k} when episode {i} failed ({exc}); "
+                    f"start a new batch"
+                )
+                raise _name_episode(exc, i) from exc
+        if product is not None:
+            np.matmul(product, self._inputs[:, :, None], out=out)
+        return records
+
+    def _as_inputs(self, u_legacy: Any, mask: Any) -> Any:
+        """The legacy inputs as (B, m) rows, or :class:`~prevlane.errors.ShapeError`."""
+        B = len(self._episodes)
+        m = self._episodes[0].bound.size
+        try:
+            rows = np.asarray(u_legacy, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ShapeError(
+                f"u_legacy must be the {B} legacy inputs, shape ({B}, {m}), got {u_legacy!r}",
+                field="u_legacy",
+            ) from exc
+        if m == 1 and rows.shape == (B,):
+            rows = rows[:, None]
+        if rows.shape != (B, m):
+            raise ShapeError(
+                f"u_legacy must be the {B} legacy inputs, shape ({B}, {m}), got shape {rows.shape}",
+                field="u_legacy",
+            )
+        finite = np.isfinite(rows).all(axis=1) | ~np.asarray(mask, dtype=bool)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            episode = self._episodes[i]
+            raise NonFiniteError(
+                f"episode {i}: {self._source} returned a non-finite input at t = "
+                f"{episode.t:.6g} s (step {episode.k}): {rows[i].tolist()}",
+                field="u_legacy",
+            )
+        return rows

@@ -9,13 +9,15 @@ controller is called on the state and the preview (from the
 modifies its input, the plant advances, and everything is recorded in a :class:`Trajectory`.
 
 The highway-env environment steps the same :class:`~prevlane.loop.ClosedLoop` (with the action
-as the legacy input), so a video shows exactly what a table measured.
+as the legacy input), so a video shows exactly what a table measured. :func:`simulate_batch`
+runs ``B`` episodes of one plant and timing together (:class:`prevlane.loop.BatchClosedLoop`),
+each the :func:`simulate` of its episode.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from operator import attrgetter
 from typing import Any
@@ -26,7 +28,7 @@ from scipy.linalg import expm
 from prevlane._validation import finite_float, positive_float
 from prevlane.errors import ConfigurationError, PreviewError
 from prevlane.filter import SafetyFilter
-from prevlane.loop import ClosedLoop
+from prevlane.loop import BatchClosedLoop, ClosedLoop, StepRecord
 from prevlane.prediction import augmented_matrix
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.schedule import PreviewSchedule
@@ -56,7 +58,15 @@ class ExactStepper:
         self.Gs = np.ascontiguousarray(block[:, n + m + nd :] / self.dt)
         # x(t + dt) = [Phi, Gu, Gd - Gs, Gs] [x; u; d_now; d_next]: one product per step
         self._stacked = np.hstack([self.Phi, self.Gu, self.Gd - self.Gs, self.Gs])
+        self._stacked.flags.writeable = False
         self._free = np.hstack([self.Phi, self.Gd - self.Gs, self.Gs])
+
+    @property
+    def stacked(self) -> np.ndarray:
+        """``S = [Phi, Gu, Gd - Gs, Gs]`` (n, n + m + 2 l), read-only: ``x(t + dt) = S z`` with
+        ``z = [x; u; d_now; d_next]`` (:meth:`step`); a batch of rows ``Z`` (B, n + m + 2 l) steps
+        as ``matmul(S, Z[:, :, None])`` (:class:`prevlane.loop.BatchClosedLoop`)."""
+        return self._stacked
 
     def step(
         self, x: np.ndarray, u: np.ndarray, d_now: np.ndarray, d_next: np.ndarray
@@ -219,60 +229,158 @@ def simulate(
         inputs_in_flight0=inputs_in_flight0,
         observed=None if observed is None else observed(schedule),
     )
-    delayed = loop.inputs_in_flight.size > 0
-    n, m = system.n_states, system.n_inputs
-    xs = np.empty((K + 1, n))
-    us = np.empty((K, m))
-    applied = np.empty((K, m)) if delayed else us
-    legacy_u = np.empty((K, m))
-    xs[0] = loop.x
+    recorder = _Recorder(loop, K)
+    add = recorder.add
     step = loop.step
-    # the filter's fields as scalars: a FilterResult is not kept beyond its step
-    fields = attrgetter(
-        "h_up", "h_lo", "stopping_time", "intervened", "feasible", "status", "solve_time"
-    )
-    results: list = []
     for k in range(K):
-        record = step()
-        legacy_u[k] = record.u_legacy
-        us[k] = record.u
-        if delayed:
-            applied[k] = record.u_applied
-        xs[k + 1] = record.x_next
+        add(k, step())
+    return recorder.trajectory(system, loop, schedule, config.dt)
+
+
+def simulate_batch(
+    system: LinearSystem,
+    x0: Any,
+    disturbances: Sequence[Signal | Callable[[Any], Any]],
+    legacy: LegacyController | Sequence[LegacyController],
+    config: SimulationConfig,
+    safety_filters: Sequence[SafetyFilter | None] | None = None,
+    u_max: Any = None,
+    t0: float = 0.0,
+    *,
+    input_delay: Any = 0.0,
+    inputs_in_flight0: Any = None,
+    observed: Any = None,
+) -> list[Trajectory]:
+    """:func:`simulate` of ``B`` episodes of one plant and one timing, stepped together
+    (:class:`prevlane.loop.BatchClosedLoop`: one numpy call advances every plant).
+
+    ``x0`` (B, n): the initial states; ``disturbances``: ``B`` signals (or callables ``d(t)``),
+    one per episode; ``legacy``: one controller for all or a list of ``B``; ``safety_filters``:
+    None or a list of ``B`` filters (each a :class:`~prevlane.filter.SafetyFilter` on
+    ``system`` or None; one object per episode, a filter keeps state); ``u_max``: one scalar
+    bound or a list of ``B`` (each None, scalar or (m,)); ``t0`` (s) and ``input_delay`` (s):
+    shared; ``inputs_in_flight0``: None or a list of ``B``; ``observed``: None, one
+    ``observed(schedule)`` for all, or a list of ``B`` (each a callable or None). Returns the
+    ``B`` :class:`Trajectory`, each what :func:`simulate` gives for its episode: the same
+    arithmetic row by row (bit for bit where numpy evaluates the batched plant product as one
+    matrix-vector product per row, as it does with a BLAS; always for ``B = 1``).
+
+    Bad inputs raise :class:`~prevlane.errors.ConfigurationError` naming the parameter (and the
+    episode), before the run.
+    """
+    t0 = finite_float("t0", t0)
+    if not isinstance(disturbances, list | tuple):
+        raise ConfigurationError(
+            f"disturbances must be a list of signals, one per episode, got "
+            f"{type(disturbances).__name__}",
+            field="disturbances",
+        )
+    stepper = ExactStepper(system, config.dt)
+    K = config.n_steps
+    schedules = [PreviewSchedule(as_signal(d), config.grid, t0, config.dt, K) for d in disturbances]
+    B = len(schedules)
+    if isinstance(observed, list | tuple) and len(observed) == B:
+        views = [None if o is None else o(s) for o, s in zip(observed, schedules, strict=True)]
+    elif observed is None or isinstance(observed, list | tuple):
+        views = observed  # None, or a list of the wrong length the loop names
+    else:
+        views = [observed(s) for s in schedules]
+    loop = BatchClosedLoop(
+        stepper,
+        schedules,
+        x0,
+        legacy=list(legacy) if isinstance(legacy, list | tuple) else legacy,
+        safety_filters=None if safety_filters is None else list(safety_filters),
+        u_max=u_max,
+        input_delay=input_delay,
+        inputs_in_flight0=inputs_in_flight0,
+        observed=views,
+    )
+    episodes = loop.episodes
+    recorders = [_Recorder(episode, K) for episode in episodes]
+    adds = [recorder.add for recorder in recorders]
+    step = loop.step
+    for k in range(K):
+        for add, record in zip(adds, step(), strict=True):
+            add(k, record)
+    return [
+        recorder.trajectory(system, episode, schedule, config.dt)
+        for recorder, episode, schedule in zip(recorders, episodes, schedules, strict=True)
+    ]
+
+
+#: The fields of a :class:`~prevlane.filter.FilterResult` kept as columns, as scalars: a result
+#: is not kept beyond its step.
+_RESULT_FIELDS = attrgetter(
+    "h_up", "h_lo", "stopping_time", "intervened", "feasible", "status", "solve_time"
+)
+
+
+class _Recorder:
+    """The columns of one episode's :class:`Trajectory`, filled one :class:`StepRecord` at a
+    time (:meth:`add`), then assembled (:meth:`trajectory`)."""
+
+    __slots__ = ("applied", "delayed", "legacy_u", "results", "us", "xs")
+
+    def __init__(self, loop: ClosedLoop, K: int) -> None:
+        self.delayed = loop.inputs_in_flight.size > 0
+        n, m = loop.x.size, loop.bound.size
+        self.xs = np.empty((K + 1, n))
+        self.us = np.empty((K, m))
+        self.applied = np.empty((K, m)) if self.delayed else self.us
+        self.legacy_u = np.empty((K, m))
+        self.xs[0] = loop.x
+        self.results: list = []
+
+    def add(self, k: int, record: StepRecord) -> None:
+        """Store the record of step ``k``."""
+        self.legacy_u[k] = record.u_legacy
+        self.us[k] = record.u
+        if self.delayed:
+            self.applied[k] = record.u_applied
+        self.xs[k + 1] = record.x_next
         result = record.result
         if result is not None:
-            results.append(fields(result))
-    if results:
-        columns = list(zip(*results, strict=True))
-        h_up, h_lo, stop = (np.array(c, dtype=float) for c in columns[:3])
-        intervened, feasible = (np.array(c, dtype=bool) for c in columns[3:5])
-        status = np.array([value.value for value in columns[5]], dtype=str)
-        ftime = np.array(columns[6], dtype=float)
-    else:
-        h_up = np.full(K, math.nan)
-        h_lo = np.full(K, math.nan)
-        stop = np.full(K, math.nan)
-        intervened = np.zeros(K, dtype=bool)
-        feasible = np.ones(K, dtype=bool)
-        status = np.full(K, "none")
-        ftime = np.full(K, math.nan)
-    y = xs[:-1] @ system.C[0]
-    bound = loop.bound
-    return Trajectory(
-        t=schedule.step_times[:K].copy(),
-        x=xs,
-        y=y,
-        u=us,
-        u_legacy=legacy_u,
-        u_nominal=np.clip(legacy_u, -bound, bound),
-        h_up=h_up,
-        h_lo=h_lo,
-        stopping_time=stop,
-        intervened=intervened,
-        feasible=feasible,
-        status=status,
-        filter_time=ftime,
-        d=schedule.at_steps[:K],
-        dt=config.dt,
-        u_applied=applied,
-    )
+            self.results.append(_RESULT_FIELDS(result))
+
+    def trajectory(
+        self, system: LinearSystem, loop: ClosedLoop, schedule: PreviewSchedule, dt: float
+    ) -> Trajectory:
+        """The :class:`Trajectory` of the ``K`` recorded steps of ``loop`` (on ``system``,
+        period ``dt`` s) on ``schedule``."""
+        xs, legacy_u, results = self.xs, self.legacy_u, self.results
+        K = legacy_u.shape[0]
+        if results:
+            columns = list(zip(*results, strict=True))
+            h_up, h_lo, stop = (np.array(c, dtype=float) for c in columns[:3])
+            intervened, feasible = (np.array(c, dtype=bool) for c in columns[3:5])
+            status = np.array([value.value for value in columns[5]], dtype=str)
+            ftime = np.array(columns[6], dtype=float)
+        else:
+            h_up = np.full(K, math.nan)
+            h_lo = np.full(K, math.nan)
+            stop = np.full(K, math.nan)
+            intervened = np.zeros(K, dtype=bool)
+            feasible = np.ones(K, dtype=bool)
+            status = np.full(K, "none")
+            ftime = np.full(K, math.nan)
+        y = xs[:-1] @ system.C[0]
+        bound = loop.bound
+        return Trajectory(
+            t=schedule.step_times[:K].copy(),
+            x=xs,
+            y=y,
+            u=self.us,
+            u_legacy=legacy_u,
+            u_nominal=np.clip(legacy_u, -bound, bound),
+            h_up=h_up,
+            h_lo=h_lo,
+            stopping_time=stop,
+            intervened=intervened,
+            feasible=feasible,
+            status=status,
+            filter_time=ftime,
+            d=schedule.at_steps[:K],
+            dt=dt,
+            u_applied=self.applied,
+        )

@@ -21,7 +21,15 @@ Executors:
 - ``client=``: a ``distributed.Client`` the caller manages (tests, benchmarks).
 
 With a pool or a cluster a batch is stored when it comes back, so a kill loses at most the runs
-of the batches in flight (never a run that was stored). Results do not depend on the executor:
+of the batches in flight (never a run that was stored). A Dask worker that dies (killed, out of
+memory, its node gone) takes the tasks it was executing or holding back to the scheduler, which
+runs them again on another worker; a task on which ``distributed.scheduler.allowed-failures``
+workers (the scheduler's setting, 3 by default) have died already comes back as
+``KilledWorker``, and its runs are stored with status ``lost``, ``error_type`` and ``error``
+saying so; the sweep goes on with the other batches, and the next :func:`run_sweep` of the same
+spec and directory runs the ``lost`` runs again (``tests/sweep/test_worker_death.py``). A process
+pool whose worker dies breaks as a whole: the runs of its unfinished batches are stored ``lost``
+the same way. Results do not depend on the executor:
 every run is a pure function of its parameters (the timing columns of
 :data:`~.worker.TIMING_COLUMNS` aside).
 """
