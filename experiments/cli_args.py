@@ -122,9 +122,10 @@ def output_file(path: Path, option: str) -> Path:
     return path
 
 
-def run_recorded(experiment: Any, out: Path) -> tuple[list[dict], dict]:
-    """``experiment.run()`` writing records.jsonl in ``out`` as the runs finish (kept if a later
-    run fails) and records.json at the end, with the progress on stderr; returns its records and
+def run_recorded(experiment: Any, out: Path, run: Any = None) -> tuple[list[dict], dict]:
+    """``experiment.run()`` (or ``run(progress=..., on_record=...)``, which may ignore them)
+    writing records.jsonl in ``out`` as the runs finish (kept if a later run fails) and
+    records.json at the end, with the progress on stderr; returns its records and
     trajectories."""
     partial = out / "records.jsonl"
     partial.write_text("")
@@ -136,7 +137,8 @@ def run_recorded(experiment: Any, out: Path) -> tuple[list[dict], dict]:
     def progress(done: int, total: int) -> None:
         print(f"\r  run {done}/{total}", end="", file=sys.stderr, flush=True)
 
-    records, trajectories = experiment.run(progress=progress, on_record=on_record)
+    run = experiment.run if run is None else run
+    records, trajectories = run(progress=progress, on_record=on_record)
     print(file=sys.stderr)
     (out / "records.json").write_text(json.dumps(records, indent=1))
     return records, trajectories

@@ -74,6 +74,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_knowledge_arguments(parser)
     add_legacy_arguments(parser)
+    from prevlane.experiments.vehicle_study import add_vehicle_arguments
+
+    add_vehicle_arguments(parser.add_argument_group("plant (a CommonRoad vehicle)"))
     parser.add_argument(
         "--lqr-q",
         type=float,
@@ -167,10 +170,20 @@ def run(args: argparse.Namespace) -> int:
     from prevlane.experiments.tables import lane_keeping_table
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
+    from prevlane.experiments.vehicle_study import run_vehicle_experiment, vehicle_options
+
+    vehicle, margin = vehicle_options(args)
     with naming_flags({**KNOWLEDGE_FLAGS, **LEGACY_FLAGS}):
         experiment = _experiment(args, lqr)
     out = output_directory(args.out)
-    records, trajectories = run_recorded(experiment, out)
+    if vehicle is None:
+        records, trajectories = run_recorded(experiment, out)
+    else:
+        records, trajectories = run_recorded(
+            experiment,
+            out,
+            run=lambda **kw: run_vehicle_experiment(experiment, vehicle, margin, **kw),
+        )
     figures = []
     if not args.no_figures:
         from prevlane.experiments.lane_figures import all_figures

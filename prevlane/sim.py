@@ -194,6 +194,7 @@ def simulate(
     input_delay: Any = 0.0,
     inputs_in_flight0: Any = None,
     observed: Callable[[PreviewSchedule], Any] | None = None,
+    stepper: Any = None,
 ) -> Trajectory:
     """Run the sampled-data closed loop for ``config.n_steps`` control periods.
 
@@ -207,7 +208,12 @@ def simulate(
     input delay of the plant and the inputs in flight at ``t0`` (:class:`prevlane.loop.ClosedLoop`);
     ``observed``: ``observed(schedule)`` gives the previews the legacy controller and the filter
     see (for example a :class:`prevlane.preview_error.PreviewErrorSchedule` of ``schedule``);
-    None: the true previews.
+    None: the true previews. ``stepper``: the plant over one period, with the interface of
+    :class:`ExactStepper` (``system``, ``dt``, ``step(x, u, d_now, d_next)`` returning the next
+    measured state), whose ``system`` is ``system`` (the filter's and the legacy controller's
+    model) and whose ``dt`` is ``config.dt``; for example a vehicle plant whose own state is
+    not the model's (:class:`prevlane.plants.vehicle.VehiclePlant`). None: the exact
+    discretisation of ``system``.
 
     Bad inputs raise :class:`~prevlane.errors.ConfigurationError` before the run; a legacy
     controller returning NaN or infinity raises :class:`~prevlane.errors.NonFiniteError` naming
@@ -215,7 +221,13 @@ def simulate(
     """
     t0 = finite_float("t0", t0)
     signal = as_signal(disturbance)
-    stepper = ExactStepper(system, config.dt)
+    if stepper is None:
+        stepper = ExactStepper(system, config.dt)
+    elif getattr(stepper, "system", None) is not system:
+        raise ConfigurationError(
+            f"stepper must advance the plant of system (stepper.system is system), got "
+            f"{type(stepper).__name__}"
+        )
     K = config.n_steps
     schedule = PreviewSchedule(signal, config.grid, t0, config.dt, K)
     loop = ClosedLoop(

@@ -256,3 +256,46 @@ def test_a_legacy_controller_that_is_not_callable_is_rejected_before_the_run():
 def test_inconsistent_timing_is_rejected(kwargs, pattern):
     with pytest.raises(ConfigurationError, match=pattern):
         SimulationConfig(**kwargs)
+
+
+def test_a_given_stepper_advances_the_plant_and_must_be_on_the_system():
+    """``simulate(..., stepper=...)`` steps the plant it is given (here the exact
+    discretisation built by hand, which must give the default run bit for bit, and one that
+    records its calls) and refuses a stepper of another system before the run."""
+    system = exo.joint_system()
+    config = SimulationConfig(dt=2e-3, duration=1.0)
+    flt = SafetyFilter(PreviewCBF(system, 0.2, 1.2))
+
+    def legacy(t, x, p):
+        return [0.0]
+
+    base = simulate(system, np.zeros(2), exo.interaction_torque, legacy, config, flt)
+
+    class Counting(ExactStepper):
+        calls = 0
+
+        def step(self, x, u, d_now, d_next):
+            Counting.calls += 1
+            return super().step(x, u, d_now, d_next)
+
+    given = simulate(
+        system,
+        np.zeros(2),
+        exo.interaction_torque,
+        legacy,
+        config,
+        SafetyFilter(PreviewCBF(system, 0.2, 1.2)),
+        stepper=Counting(system, 2e-3),
+    )
+    assert Counting.calls == config.n_steps
+    np.testing.assert_array_equal(given.x, base.x)
+    np.testing.assert_array_equal(given.u, base.u)
+    with pytest.raises(ConfigurationError, match="stepper must advance the plant of system"):
+        simulate(
+            system,
+            np.zeros(2),
+            exo.interaction_torque,
+            legacy,
+            config,
+            stepper=ExactStepper(exo.joint_system(), 2e-3),
+        )

@@ -1,0 +1,117 @@
+"""The model-error margin: the braking-prediction error (M1) against an independent oracle, and
+the tightened band in the closed loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from prevlane.experiments.vehicle_study import (
+    VehicleScenario,
+    _road,
+    calibrate_margin,
+    parse_model_margin,
+)
+from prevlane.roads import make_road
+from scipy.integrate import solve_ivp
+
+from prevlane.errors import ConfigurationError
+from prevlane.plants.margin import braking_error, braking_error_margin
+from prevlane.plants.vehicle import VehicleModel, VehiclePlant
+from prevlane.sim import ExactStepper
+
+DT = 0.01
+V0 = 20.0
+
+
+def test_braking_error_is_the_servo_lag_on_a_straight_road() -> None:
+    """From straight driving with a small bound (servo below its rate limit) the st plant is
+    the linear bicycle with the servo lag (tests/test_vehicle_plant.py), so (M1) is the gap
+    between the lagged and the instant responses to the braking input, computed here with
+    solve_ivp and the exact discretisation."""
+    road = make_road("straight", length=400.0)
+    model = VehicleModel()
+    u_max = 0.004
+    start = VehiclePlant(model, road, V0, DT)
+    x0 = np.array([0.0, 0.05, 0.002, 0.0])  # drifting left: the braking input steers right
+    # put the plant in the road-frame state x0: y = 0, beta = nu / v0, yaw = psi
+    state = start.state
+    state[4], state[6] = x0[2], np.arcsin(x0[1] / V0)
+    error = braking_error(model, road, V0, DT, u_max, state, 0.0)
+    p = start.params
+    T = model.servo_time_constant
+    system = start.system
+    stepper = ExactStepper(system, DT)
+    c_a = (system.C @ system.A)[0]
+    instant, lagged = x0.copy(), np.concatenate((x0, [0.0]))
+    worst = 0.0
+    while c_a @ instant > 0.0:
+        instant = stepper.step(instant, np.array([-u_max]), np.zeros(1), np.zeros(1))
+
+        def rhs(_t, z):
+            return np.concatenate((p.A @ z[:4] + p.B[:, 0] * z[4], [(-u_max - z[4]) / T]))
+
+        lagged = solve_ivp(rhs, (0.0, DT), lagged, method="DOP853", rtol=1e-11, atol=1e-12).y[:, -1]
+        worst = max(worst, abs(lagged[0] - instant[0]))
+    assert worst > 1e-4
+    assert error == pytest.approx(worst, rel=0.02)
+
+
+def test_margin_is_the_largest_error_over_the_samples() -> None:
+    road = make_road("straight", length=400.0)
+    model = VehicleModel()
+    state = VehiclePlant(model, road, V0, DT).state
+    drifting = state.copy()
+    drifting[6] = 0.002
+    samples = [(state, 0.0), (drifting, 0.0)]
+    errors = [braking_error(model, road, V0, DT, 0.1, s, st) for s, st in samples]
+    assert braking_error_margin(model, road, V0, DT, 0.1, samples) == max(errors)
+    assert braking_error_margin(model, road, V0, DT, 0.1, []) == 0.0
+    with pytest.raises(ConfigurationError, match="^u_max must be > 0, got -0.1"):
+        braking_error_margin(model, road, V0, DT, -0.1, samples)
+
+
+def test_a_margin_tightens_the_band_of_the_filter() -> None:
+    """With a fast steering actuator (1.6 rad/s; at the parameter set's 0.4 rad/s the filter's
+    late, full interventions make the loop oscillate, tests/test_vehicle_loop.py) the filter
+    holds the car at its band, and a margin moves that band inwards."""
+    road, label = _road(None)
+    fast = VehicleModel(steering_rate_limit=1.6)
+    scenario = VehicleScenario(road, label, V0, fast, y_max=0.3)
+    record = scenario.run("prev", 0.5)[0]
+    assert record["max_abs_y"] > 0.29  # the filter holds the car at its band
+    tight = scenario.run("prev", 0.5, margin=0.1)[0]
+    assert tight["model_margin"] == 0.1
+    assert tight["max_abs_y"] < record["max_abs_y"] - 0.05
+    assert tight["intervention_l2"] > record["intervention_l2"]
+    skipped = scenario.run("prev", 0.5, margin=0.3)[0]
+    assert skipped["reason"] == "model_margin >= y_max" and skipped["violations"] is None
+    with pytest.raises(ConfigurationError, match="^model_margin must be >= 0"):
+        scenario.run("prev", 0.5, margin=-0.1)
+
+
+@pytest.mark.parametrize(
+    ("value", "expected"),
+    [("none", "none"), ("AUTO", "auto"), ("0.05", 0.05), (0, 0.0), (np.float32(0.1), 0.1)],
+)
+def test_model_margin_values(value, expected) -> None:
+    assert parse_model_margin(value) == expected
+
+
+@pytest.mark.parametrize("value", ["automatic", "-0.1", -0.1, True, None, "nan"])
+def test_bad_model_margin_names_the_flag(value) -> None:
+    with pytest.raises(ConfigurationError) as info:
+        parse_model_margin(value, "--model-margin")
+    assert str(info.value).startswith("--model-margin must be")
+    assert "\n" not in str(info.value)
+
+
+def test_auto_margin_covers_the_calibration_envelope() -> None:
+    """At 20 m/s on the default road (the filter idle, the LQR inside the band) the auto margin
+    is the braking-prediction error of the envelope's states: positive (servo lag, kinematics)
+    and far below the band."""
+    road, label = _road(None)
+    scenario = VehicleScenario(road, label, V0)
+    margin = calibrate_margin(scenario, 0.18, stride=50)
+    assert 0.0 < margin < 0.1
+    record = scenario.run("prev", 0.18, margin=margin)[0]
+    assert record["violations"] == 0
