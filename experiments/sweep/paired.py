@@ -272,7 +272,11 @@ def paired_stats(
             method="percentile",
             rng=np.random.default_rng(seed),
         )
-        low, high = (float(v) for v in result.confidence_interval)
+        # the medians of resamples lie in the data's range; the percentile interpolation can
+        # round past it by an ulp, which would put the interval outside what was measured
+        low, high = (
+            float(np.clip(v, finite.min(), finite.max())) for v in result.confidence_interval
+        )
     elif finite.size >= 2:
         low = high = median
     else:

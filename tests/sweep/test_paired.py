@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from prevlane.experiments.sweep import paired
 
@@ -188,6 +188,7 @@ def test_bootstrap_is_seeded_and_handles_small_samples() -> None:
     ),
     st.booleans(),
 )
+@example(values=[0.0, 3.4772103457772175e-307], larger=False)  # interpolation rounds past max
 def test_stats_invariants(values: list[float], larger: bool) -> None:
     s = paired.paired_stats(values, larger, 1e-9, seed=0, n_resamples=200)
     d = np.array(values, dtype=float)

@@ -217,7 +217,10 @@ def test_bench_sweep_json(capsys) -> None:
     import json
 
     assert (
-        cli.main(["bench", "sweep", "--json", "--roads", "2", "--duration", "1", "--repeats", "1"])
+        cli.main(
+            ["bench", "sweep", "--json", "--roads", "2", "--duration", "1", "--repeats", "1"]
+            + ["--batch", "2", "--vector-envs", "2"]
+        )
         == 0
     )
     result = json.loads(capsys.readouterr().out)
@@ -228,6 +231,11 @@ def test_bench_sweep_json(capsys) -> None:
         "episode_prev_s_median",
         "cpu_capacity",
         "identical_results",
+        "episodes_per_s_batched",
+        "episodes_per_s_one_by_one",
+        "vector_env_steps_per_s",
+        "sync_vector_env_steps_per_s",
     ):
         assert key in result
     assert result["identical_results"] and result["failed_runs"] == 0
+    assert result["batch_identical_results"]
