@@ -618,17 +618,23 @@ class LaneKeepingExperiment:
         kept: not even its start can be rescued), computed once per bound."""
         if u_max not in self._rescue_times:
             traj = self.run_trajectory("none", u_max)
-            self._rescue_times[u_max] = rescue.latest_rescue_time(
-                self.system,
-                traj.x,
-                traj.t,
-                self.disturbance,
-                u_max,
-                self.params.y_max,
-                self.dt,
-                self.preview_horizon,
-            )
+            self._rescue_times[u_max] = rescue.latest_rescue_time(*self._lp_args(traj, u_max))
         return self._rescue_times[u_max]
+
+    def _lp_args(self, traj: Trajectory, u_max: float) -> tuple:
+        """The arguments of :func:`prevlane.rescue.latest_rescue_time` and
+        :func:`~prevlane.rescue.first_warning_time` for the run ``traj`` at ``u_max``: a
+        rescue must keep the car in the band for the preview horizon."""
+        return (
+            self.system,
+            traj.x,
+            traj.t,
+            self.disturbance,
+            u_max,
+            self.params.y_max,
+            self.dt,
+            self.preview_horizon,
+        )
 
     @cached_property
     def _rescue_times(self) -> dict[float, float | None]:
@@ -650,16 +656,7 @@ class LaneKeepingExperiment:
             if math.isnan(t_star):
                 return float(traj.t[0])
             return float(traj.t[int(np.flatnonzero(traj.t == t_star)[0]) + 1])
-        return rescue.first_warning_time(
-            self.system,
-            traj.x,
-            traj.t,
-            self.disturbance,
-            u_max,
-            self.params.y_max,
-            self.dt,
-            self.preview_horizon,
-        )
+        return rescue.first_warning_time(*self._lp_args(traj, u_max))
 
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record = self.base_record(name, u_max)

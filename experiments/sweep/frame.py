@@ -15,6 +15,7 @@ __all__ = [
     "FILTER_ORDER",
     "FILTER_STYLES",
     "U_MAX_UNITS",
+    "numeric_column",
     "wilson_interval",
 ]
 
@@ -52,7 +53,8 @@ FILTER_STYLES = {
 U_MAX_UNITS = {"lane-keeping": "rad", "exoskeleton": "N m"}
 
 
-def _numeric(frame: Any, column: str) -> np.ndarray:
+def numeric_column(frame: Any, column: str) -> np.ndarray:
+    """Column ``column`` of ``frame`` as floats, NaN where missing (None, or no such column)."""
     import pandas as pd
 
     if column not in frame:
@@ -102,7 +104,7 @@ def _simulated(frame: Any) -> Any:
     """Rows that have a trajectory (status ok and not a standard CBF with a_max <= 0)."""
     ok = frame[frame["status"] == "ok"] if "status" in frame else frame
     if "max_abs_y" in ok:
-        ok = ok[~np.isnan(_numeric(ok, "max_abs_y"))]
+        ok = ok[~np.isnan(numeric_column(ok, "max_abs_y"))]
     return ok
 
 

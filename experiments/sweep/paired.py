@@ -42,6 +42,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from prevlane.experiments.sweep.frame import numeric_column
+from prevlane.experiments.sweep.report_figures import save_figure
 
 from prevlane.filter import INTERVENTION_TOL
 
@@ -154,17 +156,6 @@ class PairedStats:
     p_value: float
 
 
-def _as_float(frame: Any, column: str) -> np.ndarray:
-    import pandas as pd
-
-    if column not in frame:
-        return np.full(len(frame), np.nan)
-    values = frame[column]
-    if values.dtype == object:
-        values = values.map(lambda v: np.nan if v is None else float(v))
-    return pd.to_numeric(values, errors="coerce").to_numpy(dtype=float)
-
-
 def pair_columns(frame: Any) -> list[str]:
     """The columns of :data:`PAIR_COLUMNS` present in ``frame``."""
     return [c for c in PAIR_COLUMNS if c in frame]
@@ -181,9 +172,9 @@ def _key_text(value: Any) -> str:
 
 def _metric_values(frame: Any, column: str) -> np.ndarray:
     """The metric of each row; a first intervention that never happened is ``+inf``."""
-    values = _as_float(frame, column)
+    values = numeric_column(frame, column)
     if column == "first_intervention_time":
-        simulated = ~np.isnan(_as_float(frame, "max_abs_y"))
+        simulated = ~np.isnan(numeric_column(frame, "max_abs_y"))
         values = np.where(simulated & np.isnan(values), np.inf, values)
     return values
 
@@ -192,7 +183,7 @@ def _usable(frame: Any, column: str) -> Any:
     """Rows that enter the comparison of ``column``: status ok; simulated unless feasibility."""
     rows = frame[frame["status"] == "ok"] if "status" in frame else frame
     if column != "feasible" and "max_abs_y" in rows:
-        rows = rows[~np.isnan(_as_float(rows, "max_abs_y"))]
+        rows = rows[~np.isnan(numeric_column(rows, "max_abs_y"))]
     return rows
 
 
@@ -217,7 +208,7 @@ def paired_differences(frame: Any, first: str, second: str, column: str) -> Any:
         ]
         side["value"] = _metric_values(rows[rows["filter"] == name], column)
         side["intervened"] = ~np.isnan(
-            _as_float(rows[rows["filter"] == name], "first_intervention_time")
+            numeric_column(rows[rows["filter"] == name], "first_intervention_time")
         )
         if ids:
             side = side.rename(columns={"run_id": f"run_id_{'a' if name == first else 'b'}"})
@@ -364,7 +355,7 @@ def margin_table(frame: Any, conditions: Sequence[str] = (), *, seed: int = 0) -
     group_cols = [c for c in conditions if c != "u_max" and c in frame] + ["filter", "u_max"]
     rows = []
     for values, group in rows_in.groupby(group_cols, sort=True, dropna=False):
-        margin = _as_float(group, "rescue_margin")
+        margin = numeric_column(group, "rescue_margin")
         margin = margin[~np.isnan(margin)]
         if margin.size == 0:
             continue
@@ -439,9 +430,4 @@ def paired_figure(
         ax.set_xlim(0.0, 1.0)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=150)
-    if pdf:
-        fig.savefig(path.with_suffix(".pdf"))
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, pdf)

@@ -48,8 +48,8 @@ from prevlane.experiments.sweep.frame import (
     _missing,
     _nanmean,
     _nanmedian,
-    _numeric,
     _simulated,
+    numeric_column,
     wilson_interval,
 )
 from prevlane.experiments.sweep.report_figures import (
@@ -107,11 +107,11 @@ def summary_table(frame: Any) -> Any:
         status = group["status"] if "status" in group else pd.Series(["ok"] * len(group))
         ok = group[status == "ok"]
         sim = _simulated(group)
-        safe = _numeric(sim, "safe")
+        safe = numeric_column(sim, "safe")
         n_sim = len(sim)
         k_safe = int(np.nansum(safe))
         lo, hi = wilson_interval(k_safe, n_sim)
-        first = _numeric(sim, "first_intervention_time")
+        first = numeric_column(sim, "first_intervention_time")
         row.update(
             {
                 "runs": len(group),
@@ -121,18 +121,18 @@ def summary_table(frame: Any) -> Any:
                 "safe_fraction": k_safe / n_sim if n_sim else math.nan,
                 "safe_ci_low": lo,
                 "safe_ci_high": hi,
-                "max_abs_y_max": float(np.nanmax(_numeric(sim, "max_abs_y")))
+                "max_abs_y_max": float(np.nanmax(numeric_column(sim, "max_abs_y")))
                 if n_sim
                 else math.nan,
                 "intervened_fraction": float(np.mean(~np.isnan(first))) if n_sim else math.nan,
                 "first_intervention_median": _nanmedian(first),
-                "intervention_l1_median": _nanmedian(_numeric(sim, "intervention_l1")),
-                "infeasible_steps_mean": _nanmean(_numeric(sim, "infeasible_steps")),
-                "stopping_time_median": _nanmedian(_numeric(sim, "stopping_time_median")),
-                "toggles_median": _nanmedian(_numeric(sim, "intervention_toggles")),
-                "input_tv_median": _nanmedian(_numeric(sim, "input_tv")),
-                "filter_us_median": _nanmedian(_numeric(sim, "filter_us_median")),
-                "filter_us_p99_median": _nanmedian(_numeric(sim, "filter_us_p99")),
+                "intervention_l1_median": _nanmedian(numeric_column(sim, "intervention_l1")),
+                "infeasible_steps_mean": _nanmean(numeric_column(sim, "infeasible_steps")),
+                "stopping_time_median": _nanmedian(numeric_column(sim, "stopping_time_median")),
+                "toggles_median": _nanmedian(numeric_column(sim, "intervention_toggles")),
+                "input_tv_median": _nanmedian(numeric_column(sim, "input_tv")),
+                "filter_us_median": _nanmedian(numeric_column(sim, "filter_us_median")),
+                "filter_us_p99_median": _nanmedian(numeric_column(sim, "filter_us_p99")),
             }
         )
         rows.append(row)

@@ -15,12 +15,12 @@ from prevlane.experiments.sweep.frame import (
     U_MAX_UNITS,
     _fmt,
     _nanmedian,
-    _numeric,
     _simulated,
+    numeric_column,
     wilson_interval,
 )
 
-__all__ = ["ecdf_steps"]
+__all__ = ["ecdf_steps", "save_figure"]
 
 
 def _panels(frame: Any, conditions: list[str]) -> list[tuple[str, Any]]:
@@ -53,7 +53,8 @@ def _u_label(frame: Any) -> str:
     return f"input bound u_max ({unit})" if unit else "input bound u_max"
 
 
-def _save(fig: Any, path: Path, pdf: bool) -> Path:
+def save_figure(fig: Any, path: Path, pdf: bool) -> Path:
+    """Write ``fig`` to ``path`` (PNG, 150 dpi; also PDF beside it if ``pdf``) and close it."""
     import matplotlib.pyplot as plt
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -73,7 +74,7 @@ def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
                 continue
             us, frac, lo, hi = [], [], [], []
             for u, g in sub.groupby("u_max", sort=True):
-                k, n = int(np.nansum(_numeric(g, "safe"))), len(g)
+                k, n = int(np.nansum(numeric_column(g, "safe"))), len(g)
                 a, b = wilson_interval(k, n)
                 us.append(u)
                 frac.append(k / n)
@@ -97,7 +98,7 @@ def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
         ax.set_title(title or "fraction safe (95 % Wilson interval)", fontsize=9)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    return _save(fig, path, pdf)
+    return save_figure(fig, path, pdf)
 
 
 def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
@@ -111,7 +112,7 @@ def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
                 continue
             stats = []
             for u, g in sub.groupby("u_max", sort=True):
-                v = _numeric(g, "intervention_l1")
+                v = numeric_column(g, "intervention_l1")
                 v = v[~np.isnan(v)]
                 if v.size:
                     stats.append((u, *np.percentile(v, [25, 50, 75])))
@@ -136,7 +137,7 @@ def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    return _save(fig, path, pdf)
+    return save_figure(fig, path, pdf)
 
 
 def ecdf_steps(values: np.ndarray, total: int) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +176,7 @@ def _fig_ecdf(
             if name in skip:
                 continue
             sub = _simulated(group[group["filter"] == name])
-            values = _numeric(sub, column)
+            values = numeric_column(sub, column)
             n_with = int(np.count_nonzero(~np.isnan(values)))
             total = len(sub) if of_all else n_with
             if total == 0:
@@ -196,7 +197,7 @@ def _fig_ecdf(
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
-    return _save(fig, path, pdf)
+    return save_figure(fig, path, pdf)
 
 
 def _fig_filter_time(frame, filters, path, pdf) -> Path:
@@ -205,13 +206,13 @@ def _fig_filter_time(frame, filters, path, pdf) -> Path:
     data, labels, p99 = [], [], []
     for name in filters:
         sub = _simulated(frame[frame["filter"] == name])
-        med = _numeric(sub, "filter_us_median")
+        med = numeric_column(sub, "filter_us_median")
         med = med[~np.isnan(med)]
         if med.size == 0:
             continue
         data.append(med)
         labels.append(FILTER_LABELS.get(name, name))
-        tail = _numeric(sub, "filter_us_p99")
+        tail = numeric_column(sub, "filter_us_p99")
         p99.append(_nanmedian(tail))
     if data:
         ax.boxplot(data, showfliers=True)
@@ -229,4 +230,4 @@ def _fig_filter_time(frame, filters, path, pdf) -> Path:
     ax.set_ylabel("filter time per step (us): per-run median")
     ax.set_title("filter compute time", fontsize=9)
     ax.grid(alpha=0.3, axis="y")
-    return _save(fig, path, pdf)
+    return save_figure(fig, path, pdf)
