@@ -279,20 +279,30 @@ class SceneRenderer:
             band = np.concatenate((lo[i0 : i1 + 1], hi[i0 : i1 + 1][::-1]))
             pygame.draw.polygon(self.surface, CORRIDOR_BAND, self._px(band))
 
-    def _draw_legend(self, scene: SceneState) -> None:
-        """Colour legend at the bottom left: corridor, preview, trail."""
+    def legend_items(self, scene: SceneState) -> list[tuple[tuple[int, int, int] | None, str]]:
+        """The legend's rows, ``(colour, text)``: corridor, preview, trail, then the scale
+        (colour None: drawn as a 1 m bar) with the smallest lateral difference one pixel shows,
+        so that a viewer knows when two panels differ by less than the picture can tell (the
+        HUD's ``y`` and its sparkline read it to the millimetre)."""
         horizon = float(scene.preview_times[-1])
-        items = [
+        cm_per_px = 100.0 / self.scaling
+        return [
             (CORRIDOR, f"corridor |y| <= {scene.y_max:g} m"),
             (PREVIEW, f"preview {horizon:g} s = {scene.v0 * horizon:.0f} m ahead, tick 1 s"),
             (TRAIL_FREE, "trail: legacy input"),
             (TRAIL_ACTIVE, "trail: filter changed the input"),
             (TRAIL_OUTSIDE, "trail: outside the corridor"),
+            (None, f"1 m; 1 px = {cm_per_px:.0f} cm: smaller gaps, see y above"),
         ]
+
+    def _draw_legend(self, scene: SceneState) -> None:
+        """Colour legend at the bottom left (:meth:`legend_items`)."""
+        items = self.legend_items(scene)
         pad = max(4, self.height // 120)
         line_h = self._font.get_linesize()
         swatch = max(8, line_h - 4)
-        w = max(self._font.size(text)[0] for _, text in items) + swatch + 3 * pad
+        bar = max(swatch, round(self.scaling))  # 1 m on screen
+        w = max(self._font.size(text)[0] for _, text in items) + max(swatch, bar) + 3 * pad
         h = len(items) * line_h + 2 * pad
         x0, y0 = pad, self.height - h - pad
         box = pygame.Surface((w, h), pygame.SRCALPHA)
@@ -300,8 +310,15 @@ class SceneRenderer:
         self.surface.blit(box, (x0, y0))
         for i, (color, text) in enumerate(items):
             top = y0 + pad + i * line_h
-            pygame.draw.rect(self.surface, color, (x0 + pad, top + 2, swatch, swatch - 2))
-            self._text(text, (x0 + 2 * pad + swatch, top))
+            if color is None:
+                mid = top + line_h // 2
+                pygame.draw.line(self.surface, TEXT, (x0 + pad, mid), (x0 + pad + bar, mid), 2)
+                for end in (x0 + pad, x0 + pad + bar):
+                    pygame.draw.line(self.surface, TEXT, (end, mid - 3), (end, mid + 3), 1)
+                self._text(text, (x0 + 2 * pad + bar, top))
+            else:
+                pygame.draw.rect(self.surface, color, (x0 + pad, top + 2, swatch, swatch - 2))
+                self._text(text, (x0 + 2 * pad + max(swatch, bar), top))
 
     def _draw_preview(self, scene: SceneState) -> None:
         """The previewed road ahead: a strip on the centre line from ``s`` to ``s + v0 T_p``,

@@ -96,3 +96,29 @@ def test_corridor_band_and_legend_are_drawn() -> None:
             assert _fraction(legend, colour) > 1e-3, colour
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("scaling", [8.0, 16.0, 40.0])
+def test_the_legend_states_the_scale_and_draws_a_metre(scaling: float) -> None:
+    """The last legend row draws a 1 m bar (``scaling`` px long) and says how many centimetres
+    one pixel is, so a viewer knows that panels differing by less do not show it."""
+    env = gym.make(
+        penvs.ENV_ID,
+        render_mode="rgb_array",
+        config={"screen_width": 640, "screen_height": 360, "scaling": scaling},
+    )
+    try:
+        scene = _scene_after(env, 5)
+        renderer = env.unwrapped.renderer
+        color, text = renderer.legend_items(scene)[-1]
+        assert color is None
+        assert text.startswith(f"1 m; 1 px = {100.0 / scaling:.0f} cm")
+        frame = renderer.render(scene)
+        pad, line_h = 4, renderer._font.get_linesize()  # the legend's layout at 360 px high
+        top = 360 - (6 * line_h + 2 * pad) - pad + pad + 5 * line_h
+        bar = max(max(8, line_h - 4), round(scaling))
+        row = frame[top + line_h // 2, 2 * pad : 2 * pad + bar + 1]
+        assert np.all(row == np.array(rendering.TEXT, dtype=np.uint8))  # the 1 m bar, drawn
+        assert not np.all(frame[top + line_h // 2, 2 * pad + bar + 2] == rendering.TEXT)
+    finally:
+        env.close()
