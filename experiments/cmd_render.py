@@ -8,7 +8,11 @@ stopping time, "FILTER ACTIVE"). ``--side-by-side`` puts one panel per filter in
 ``none prev``: LQR alone | LQR + Prev-CBF, same road, same time). Without it, one video per
 filter (``FILE-<filter>.mp4`` when there are several). H.264 (yuv420p) in an .mp4, streamed to
 ffmpeg; no display needed. ``--duration D`` simulates D s (D / dt steps) and writes D * fps
-frames, frame j showing t = j / fps.
+frames, frame j showing t = j / fps. ``--plant st|std|mb`` (with ``--vehicle N``,
+``--friction MU``, ``--model-margin none|auto|M``) drives a CommonRoad vehicle instead of the
+linear bicycle, as ``prevlane lane-keeping`` does: the ego is drawn from the vehicle's own global
+pose and heading, and each panel is the run ``prevlane lane-keeping`` with the same flags
+measures.
 
 Example (15 s of the default road, side by side, next to the lane-keeping records)::
 
@@ -105,6 +109,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     add_knowledge_arguments(parser)
     add_legacy_arguments(parser)
+    from prevlane.experiments.vehicle_study import add_vehicle_arguments
+
+    add_vehicle_arguments(parser.add_argument_group("plant (a CommonRoad vehicle)"))
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
     parser.add_argument(
         "--departure-warning",
@@ -140,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     :class:`prevlane.errors.ConfigurationError` before anything is simulated (the ``prevlane``
     entry point prints them as one line, exit status 2)."""
     import numpy as np
+    from prevlane.experiments.vehicle_study import vehicle_options, vehicle_scenario
 
     from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
@@ -147,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
 
     filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
     check_mp4_path(args.out, "--out")
+    vehicle, margin = vehicle_options(args)
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
     with naming_flags():
@@ -169,7 +178,9 @@ def run(args: argparse.Namespace) -> int:
                 f0_bound=args.f0_bound,
             ),
         )
-    results = render_videos(experiment, filters, args)
+        if vehicle is not None:  # the options a vehicle plant does not take, before any work
+            vehicle_scenario(experiment, vehicle)
+    results = render_videos(experiment, filters, args, vehicle=vehicle, model_margin=margin)
     y_max = experiment.params.y_max
     for result in results:
         w, h = result["size"]
@@ -187,10 +198,19 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> list[dict]:
+def render_videos(
+    experiment,
+    filters: list[str],
+    args: argparse.Namespace,
+    *,
+    vehicle=None,
+    model_margin="none",
+) -> list[dict]:
     """Render the requested videos; returns :func:`prevlane.envs.video.record`'s results.
     Each panel is :func:`prevlane.experiments.run_videos.experiment_panel`: the run the
-    experiment's table measures, with its own copy of the legacy driver."""
+    experiment's table measures, with its own copy of the legacy driver; ``vehicle`` (a
+    :class:`prevlane.plants.vehicle.VehicleModel`, None: the linear plant) and
+    ``model_margin`` as that function takes them."""
     from prevlane.experiments.run_videos import experiment_panel
 
     from prevlane.envs.video import record
@@ -210,6 +230,8 @@ def render_videos(experiment, filters: list[str], args: argparse.Namespace) -> l
             seed=0 if args.seed is None else args.seed,
             departure_warning=args.departure_warning,
             scene=scene,
+            vehicle=vehicle,
+            model_margin=model_margin,
         )
         a_max = getattr(made.env, "a_max", None)
         if name == "standard" and a_max is not None and a_max <= 0.0:

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from prevlane.errors import ConfigurationError
+
 __all__ = ["PANEL_LABELS", "experiment_panel", "render_comparison"]
 
 #: Panel titles of the compositions.
@@ -45,18 +47,33 @@ def experiment_panel(
     seed: int = 0,
     departure_warning: bool = False,
     scene: dict[str, Any] | None = None,
+    vehicle: Any = None,
+    model_margin: Any = "none",
 ) -> Any:
     """A :class:`prevlane.envs.video.Panel` of composition ``name`` at ``u_max`` (rad),
     ``width x height`` px, on the experiment's road, speed, period, preview, initial state and
     knowledge (curvature bound, preview error, input delay); ``departure_warning``: the
     environment computes the early departure warning at every step (a feasibility LP each),
     which the HUD shows; ``scene``: further environment config keys of the scene alone
-    (``lanes``, ``traffic``), checked by the environment."""
+    (``lanes``, ``traffic``), checked by the environment.
+
+    ``vehicle``: a :class:`prevlane.plants.vehicle.VehicleModel` as the true plant (the env
+    keys ``plant``, ``vehicle``, ``friction``), None: the linear plant. The panel is then the
+    run of :func:`experiments.vehicle_study.run_vehicle_experiment`: its LQR and filter on the
+    identified model (:meth:`~experiments.vehicle_study.VehicleScenario.safety_filter`), the
+    filter's band narrowed by ``model_margin`` (``none``, ``auto`` or metres,
+    :func:`~experiments.vehicle_study.parse_model_margin`)."""
     import gymnasium as gym
 
     import prevlane.envs as penvs
     from prevlane.envs.video import Panel
 
+    scenario = None
+    if vehicle is not None:
+        from prevlane.experiments.vehicle_study import parse_model_margin, vehicle_scenario
+
+        scenario = vehicle_scenario(experiment, vehicle)
+        choice = parse_model_margin(model_margin)
     config = {
         "road": experiment.road_geometry,
         "v0": experiment.v0,
@@ -74,12 +91,29 @@ def experiment_panel(
     }
     if departure_warning:
         config["departure_warning"] = True
+    if vehicle is not None:
+        config.update(plant=vehicle.model, vehicle=vehicle.vehicle, friction=vehicle.friction)
+        config["label"] += f" ({vehicle.model}, set {vehicle.vehicle}, mu {vehicle.friction:g})"
     env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
-    if name != "none":
-        env = penvs.SafetyFilterWrapper(env, experiment.composition(name, u_max).safety_filter)
     base = env.unwrapped
-    legacy = experiment.legacy
-    legacy = legacy.fresh() if hasattr(legacy, "fresh") else legacy
+    if scenario is None:
+        if name != "none":
+            env = penvs.SafetyFilterWrapper(env, experiment.composition(name, u_max).safety_filter)
+        legacy = experiment.legacy
+        legacy = legacy.fresh() if hasattr(legacy, "fresh") else legacy
+    else:
+        if base.vehicle_model != vehicle:
+            env.close()
+            raise ConfigurationError(
+                f"vehicle {vehicle!r} has actuator settings the environment's config keys "
+                f"(plant, vehicle, friction) do not carry; the panel would show another plant",
+                field="vehicle",
+            )
+        margin = 0.0 if name == "none" else scenario.margin(choice, u_max)
+        safety_filter = scenario.safety_filter(name, base.system, u_max, margin)
+        if safety_filter is not None:
+            env = penvs.SafetyFilterWrapper(env, safety_filter)
+        legacy = scenario.legacy
 
     def policy(observation):
         x, preview = base.decode(observation)

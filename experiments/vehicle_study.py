@@ -199,15 +199,7 @@ class VehicleScenario:
             return record, None, None
         plant = VehiclePlant(self.vehicle, self.road, self.v0, self.dt, self.y_max)
         system = plant.system
-        safety_filter = make_filter(
-            name,
-            system,
-            self.y_max - margin,
-            u_max,
-            alpha=self.alpha,
-            period=self.dt,
-            a_max=a_max,
-        )
+        safety_filter = self.safety_filter(name, system, u_max, margin, a_max)
         traj = simulate(
             system,
             plant.measurement,
@@ -221,6 +213,52 @@ class VehicleScenario:
         history = plant.history()
         record.update(reason=None, **self.vehicle_metrics(traj, history))
         return record, traj, history
+
+    def safety_filter(
+        self,
+        name: str,
+        system: Any,
+        u_max: float,
+        margin: float = 0.0,
+        a_max: float | None = None,
+    ) -> Any:
+        """The filter ``name`` of a run (None for ``none``) on ``system`` (the identified linear
+        model, :attr:`VehiclePlant.system`) for the band ``y_max - margin`` (m) at ``u_max``
+        (rad); ``a_max`` (m/s^2) of ``standard``, None: :meth:`a_max`. The same filter whether
+        the run is :meth:`run` or an environment episode (:func:`experiments.run_videos.
+        experiment_panel`)."""
+        if name == "standard" and a_max is None:
+            a_max = self.a_max(u_max)
+        return make_filter(
+            name,
+            system,
+            self.y_max - margin,
+            u_max,
+            alpha=self.alpha,
+            period=self.dt,
+            a_max=a_max if name == "standard" else None,
+        )
+
+    @property
+    def legacy(self) -> LaneKeepingLQR:
+        """The legacy driver of a run: the LQR of :attr:`gain` (memoryless)."""
+        return LaneKeepingLQR(self.gain)
+
+    def margin(self, choice: str | float, u_max: float) -> float:
+        """The band margin (m) of a :func:`parse_model_margin` ``choice`` at ``u_max``:
+        0 for ``none``, :func:`calibrate_margin` for ``auto`` (calibrated once per ``u_max``
+        and kept), else the number."""
+        if choice == "none":
+            return 0.0
+        if choice == "auto":
+            if u_max not in self._auto_margins:
+                self._auto_margins[u_max] = calibrate_margin(self, u_max)
+            return self._auto_margins[u_max]
+        return float(choice)
+
+    @cached_property
+    def _auto_margins(self) -> dict[float, float]:
+        return {}
 
     def base_record(self, name: str, u_max: float) -> dict[str, Any]:
         """The parameters of one run (no metrics)."""
@@ -485,37 +523,38 @@ def run_vehicle_experiment(
     *,
     progress: Callable[[int, int], None] | None = None,
     on_record: Callable[[dict[str, Any]], None] | None = None,
+    pairs: Sequence[tuple[str, float]] | None = None,
+    scenario: VehicleScenario | None = None,
 ) -> tuple[list[dict[str, Any]], dict[tuple[str, float], Trajectory]]:
     """Every (u_max, filter) pair of ``experiment`` on ``vehicle``: the records and the
     measured trajectories by ``(filter, u_max)``, as :meth:`LaneKeepingExperiment.run` gives
     them (``progress(done, total)`` and ``on_record(record)`` called as each run finishes).
     ``model_margin``: :func:`parse_model_margin`; ``auto`` is calibrated on the experiment's
-    own road (:func:`calibrate_margin`), once per ``u_max``."""
-    scenario = vehicle_scenario(experiment, vehicle)
+    own road (:func:`calibrate_margin`), once per ``u_max``. ``pairs``: only these
+    ``(filter, u_max)`` runs, in this order (None: every pair, by ``u_max`` then filter);
+    ``scenario``: the :func:`vehicle_scenario` of ``experiment`` and ``vehicle`` to reuse (its
+    reference run and ``auto`` margins are kept), None: a new one."""
+    if scenario is None:
+        scenario = vehicle_scenario(experiment, vehicle)
     choice = parse_model_margin(model_margin)
+    if pairs is None:
+        pairs = [(n, u) for u in experiment.u_max_values for n in experiment.filters]
     records, trajectories = [], {}
-    total = len(experiment.u_max_values) * len(experiment.filters)
-    for u_max in experiment.u_max_values:
-        margin = (
-            0.0
-            if choice == "none"
-            else calibrate_margin(scenario, u_max)
-            if choice == "auto"
-            else choice
-        )
-        for name in experiment.filters:
-            record, traj, _ = scenario.run(name, u_max, 0.0 if name == "none" else margin)
-            record["model_margin_choice"] = choice
-            if "feasible" not in record:  # as the linear plant's records say it
-                steps = record.get("infeasible_steps")
-                record["feasible"] = None if name == "none" or steps is None else steps == 0
-            records.append(record)
-            if on_record is not None:
-                on_record(record)
-            if progress is not None:
-                progress(len(records), total)
-            if traj is not None:
-                trajectories[(name, u_max)] = traj
+    total = len(pairs)
+    for name, u_max in pairs:
+        margin = 0.0 if name == "none" else scenario.margin(choice, u_max)
+        record, traj, _ = scenario.run(name, u_max, margin)
+        record["model_margin_choice"] = choice
+        if "feasible" not in record:  # as the linear plant's records say it
+            steps = record.get("infeasible_steps")
+            record["feasible"] = None if name == "none" or steps is None else steps == 0
+        records.append(record)
+        if on_record is not None:
+            on_record(record)
+        if progress is not None:
+            progress(len(records), total)
+        if traj is not None:
+            trajectories[(name, u_max)] = traj
     return records, trajectories
 
 

@@ -22,6 +22,10 @@ A spec is a TOML file (read with :mod:`tomllib`)::
     alpha = [10.0]              # gain of alpha(h) = alpha h (1/s)
     dt = [0.01]                 # control period (s)
     preview_horizon = [3.0]     # s
+    plant = ["linear", "st"]    # lane keeping, the true plant: linear (default) or a CommonRoad
+    vehicle = [2]               # model st, std, mb with its parameter set 1, 2, 3 (default 2),
+    friction = [1.0, 0.6]       # tyre peak-friction scale (default 1) and band margin for model
+    model_margin = ["none", "auto"]   # error: none (default), auto or metres (vehicle_study)
 
     [options]                   # plant options ([[options]] to sweep several configurations)
     f0_bound = "state-bounds"   # lane keeping: f0_bound, lqr = {q = [...], r = ...}, nu_max,
@@ -34,7 +38,11 @@ A spec is a TOML file (read with :mod:`tomllib`)::
     preview_error_seed = 0      # 1/m per s) and its seed; input delay (s); each optional,
     input_delay = 0.1           # omitted: not given (null in the records)
 
-One *run* is one options table x road x v0 x dt x preview_horizon x alpha x u_max x filter. Its
+One *run* is one options table x road x v0 x dt x preview_horizon x alpha x plant x u_max x
+filter, where a CommonRoad plant is one (plant, vehicle, friction, model_margin) of the grid and
+the linear plant is one run whatever those three axes list. A CommonRoad run's parameters carry
+``plant_model``, ``vehicle``, ``friction`` and ``model_margin`` (defaults filled in); a linear
+run's carry none of them, so a spec without these axes keeps its run ids. Its
 :attr:`Run.params` (a JSON-able dict of every parameter, defaults filled in, so that writing a
 default explicitly gives the same run) identifies it: :attr:`Run.run_id` is the first 16 hex
 digits of the SHA-256 of its canonical JSON (sorted keys, no spaces). A road file enters the id by
@@ -93,8 +101,11 @@ PLANTS = ("lane-keeping", "exoskeleton")
 
 TOP_KEYS = ("name", "description", "plant", "duration", "preview_step", "road", "grid", "options")
 ROAD_KEYS = ("generator", "seeds", "params", "files")
+#: The lane-keeping grid keys of the true plant (a CommonRoad vehicle), run-id bearing only for
+#: a CommonRoad plant.
+VEHICLE_AXES = ("plant", "vehicle", "friction", "model_margin")
 GRID_KEYS = {
-    "lane-keeping": ("v0", "u_max", "filters", "alpha", "dt", "preview_horizon"),
+    "lane-keeping": ("v0", "u_max", "filters", "alpha", "dt", "preview_horizon", *VEHICLE_AXES),
     "exoskeleton": ("u_max", "filters", "alpha", "dt", "preview_horizon"),
 }
 #: The lane-keeping options of what the filter knows, in the run ids only when given.
@@ -301,12 +312,17 @@ class SweepSpec:
     options: tuple[dict[str, Any], ...]
     description: str = ""
     source: str = field(default="", compare=False, repr=False)
+    #: The true plants: ``{}`` the linear one, else ``{"plant_model", "vehicle", "friction",
+    #: "model_margin"}`` of a CommonRoad vehicle (:func:`_vehicle_axes`).
+    plants: tuple[dict[str, Any], ...] = ({},)
 
     @property
     def n_runs(self) -> int:
         roads = sum(r.n_roads for r in self.roads) if self.roads else 1
         axes = (self.v0, self.u_max, self.filters, self.alpha, self.dt, self.preview_horizon)
-        return roads * len(self.options) * math.prod(max(1, len(a)) for a in axes)
+        return (
+            roads * len(self.options) * len(self.plants) * math.prod(max(1, len(a)) for a in axes)
+        )
 
     def runs(self) -> list[Run]:
         """Every run, in a stable order (options, road, v0, dt, horizon, alpha, u_max, filter)."""
@@ -314,15 +330,15 @@ class SweepSpec:
 
     def groups(self) -> Iterator[tuple[int, int | None, list[Run]]]:
         """The runs of :meth:`runs` in groups sharing one :attr:`Run.group_key` (every
-        ``u_max`` x filter of one options table, road, v0, dt, horizon and alpha), each as
+        ``u_max`` x filter of one options table, road, v0, dt, horizon, alpha and plant), each as
         ``(index of its options table, index of its road source or None, runs)``."""
         roads = [
             (i, road, path) for i, source in enumerate(self.roads) for road, path in source.roads()
         ] or [(None, {}, None)]
         for k, options in enumerate(self.options):
             for i, road, path in roads:
-                for v0, dt, horizon, alpha in product(
-                    self.v0 or (None,), self.dt, self.preview_horizon, self.alpha
+                for v0, dt, horizon, alpha, vehicle in product(
+                    self.v0 or (None,), self.dt, self.preview_horizon, self.alpha, self.plants
                 ):
                     group = []
                     for u_max, name in product(self.u_max, self.filters):
@@ -338,6 +354,7 @@ class SweepSpec:
                             preview_horizon=horizon,
                             preview_step=self.preview_step,
                             options=dict(options),
+                            **vehicle,
                         )
                         group.append(Run(run_id_of(params), params, path, self.name))
                     yield k, i, group
@@ -392,7 +409,10 @@ def parse_spec(
     grid = _table("grid", data.get("grid", {}))
     _check_keys("grid", grid, GRID_KEYS[plant])
     axes: dict[str, tuple[Any, ...]] = {}
+    plants = _vehicle_axes(grid) if plant == "lane-keeping" else ({},)
     for key in GRID_KEYS[plant]:
+        if key in VEHICLE_AXES:
+            continue
         fallback = default[_GRID_FIELDS.get(key, key)]
         fallback = list(fallback) if isinstance(fallback, tuple) else [fallback]
         values = _values(f"grid.{key}", grid.get(key, fallback))
@@ -451,11 +471,74 @@ def parse_spec(
         options=options,
         description=description,
         source=source,
+        plants=plants,
     )
     if spec.n_runs > MAX_RUNS:
         raise SpecError(f"the spec expands to {spec.n_runs} runs (more than {MAX_RUNS})")
     _check_runs(spec)
     return spec
+
+
+def _vehicle_axes(grid: Mapping[str, Any]) -> tuple[dict[str, Any], ...]:
+    """The true plants of ``grid.plant`` x ``grid.vehicle`` x ``grid.friction`` x
+    ``grid.model_margin``: ``{}`` for ``linear`` (once, whatever the other three list), else the
+    id-bearing ``{"plant_model", "vehicle", "friction", "model_margin"}`` with the defaults of
+    :mod:`prevlane.plants.vehicle` filled in. A bad value raises :class:`SpecError` naming its
+    key; ``vehicle``, ``friction`` or ``model_margin`` without a CommonRoad plant too."""
+    from prevlane.experiments.vehicle_study import PLANTS as VEHICLE_PLANTS
+    from prevlane.experiments.vehicle_study import parse_model_margin
+
+    from prevlane.plants.vehicle import (
+        DEFAULT_FRICTION,
+        DEFAULT_VEHICLE,
+        MODELS,
+        check_friction,
+        check_vehicle,
+    )
+
+    def checked(key: str, check: Any, fallback: Any) -> list[Any]:
+        values = _values(f"grid.{key}", grid.get(key, [fallback]))
+        try:
+            return [check(v, f"grid.{key}") for v in values]
+        except ConfigurationError as exc:
+            raise SpecError(str(exc), field=f"grid.{key}") from None
+
+    def model(value: Any, where: str) -> str:
+        if isinstance(value, str) and value in VEHICLE_PLANTS:
+            return value
+        raise SpecError(
+            f"{where} must be one of {', '.join(VEHICLE_PLANTS)}, got {_show(value)}"
+            f"{did_you_mean(value, VEHICLE_PLANTS)}",
+            field=where,
+        )
+
+    models = checked("plant", model, "linear")
+    vehicles = checked("vehicle", check_vehicle, DEFAULT_VEHICLE)
+    frictions = checked("friction", check_friction, DEFAULT_FRICTION)
+    margins = checked("model_margin", parse_model_margin, "none")
+    if all(m == "linear" for m in models):
+        given = [key for key in ("vehicle", "friction", "model_margin") if key in grid]
+        if given:
+            raise SpecError(
+                f"grid.{given[0]} needs a CommonRoad grid.plant ({' or '.join(MODELS)}), got "
+                f"grid.plant = {_show(models if 'plant' in grid else 'linear')}",
+                field=f"grid.{given[0]}",
+            )
+    out: list[dict[str, Any]] = []
+    for name in models:
+        if name == "linear":
+            out.append({})
+            continue
+        for vehicle, friction, margin in product(vehicles, frictions, margins):
+            out.append(
+                {
+                    "plant_model": name,
+                    "vehicle": vehicle,
+                    "friction": friction,
+                    "model_margin": margin,
+                }
+            )
+    return tuple(out)
 
 
 def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTable:

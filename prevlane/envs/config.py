@@ -22,8 +22,22 @@ Scenario
                     to its left.
 ``v0``              speed (m/s), 20.        ``u_max``  steering bound (rad), 0.18.
 ``y_max``           half-width of the safe corridor ``|y| <= y_max`` (m), 0.6.
-``vehicle``         overrides of :class:`~prevlane.plants.bicycle.BicycleParams` (``M``, ``Iz``,
-                    ``a``, ``b``, ``Cf``, ``Cr``), or None.
+``plant``           the true plant: ``"linear"`` (default; the linear bicycle the filter uses)
+                    or a CommonRoad model ``"st"``, ``"std"``, ``"mb"``
+                    (:class:`prevlane.plants.vehicle.VehiclePlant`: the model integrated in
+                    the global frame, its steering servo and speed loop; the observation is
+                    the measured road-frame state, :attr:`LaneKeepingEnv.system` the linear
+                    bicycle identified from the parameter set at ``v0``).
+``vehicle``         with the linear plant: overrides of
+                    :class:`~prevlane.plants.bicycle.BicycleParams` (``M``, ``Iz``, ``a``,
+                    ``b``, ``Cf``, ``Cr``), or None; with a CommonRoad plant: the parameter
+                    set id of :data:`prevlane.plants.vehicle.VEHICLES` (1 Ford Escort, 2 BMW
+                    320i, 3 VW Vanagon; None: 2).
+``friction``        with a CommonRoad plant: the tyres' peak-friction scale ``mu`` in
+                    ``(0, 2]`` (None: 1, the parameter set's dry road); not with ``"linear"``.
+                    A CommonRoad plant does not take ``preview_error`` or ``input_delay``, and
+                    its ``initial_state`` is ``[y, 0, psi, 0]`` (the car placed at lateral
+                    offset ``y`` with relative heading ``psi``, driving straight at ``v0``).
 ``dt``              control period = simulation period (s), 0.01.
 ``duration``        episode length (s); None: ``min(road.length / v0, 120)``.
 ``preview_horizon`` / ``preview_step``: the preview grid (s), 3 and 0.01. The timing is checked
@@ -79,6 +93,7 @@ from types import MappingProxyType
 from typing import Any
 
 from prevlane._validation import (
+    did_you_mean,
     finite_float,
     integer,
     nonnegative_float,
@@ -89,14 +104,26 @@ from prevlane._validation import (
 from prevlane.controllers.knowledge import KNOWLEDGE_KEYS, LaneKnowledge
 from prevlane.errors import ConfigurationError
 from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0, DEFAULT_Y_MAX, BicycleParams
+from prevlane.plants.vehicle import (
+    DEFAULT_FRICTION,
+    DEFAULT_VEHICLE,
+    MODELS,
+    VEHICLES,
+    VehicleModel,
+    check_friction,
+    check_vehicle,
+)
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
 from prevlane.roads import Road, RoadSource
 from prevlane.roads.defaults import DEFAULT_ROAD, MAX_DURATION, ROAD_DEFAULTS
 from prevlane.sim import DEFAULT_DT, SimulationConfig
 
-__all__ = ["DEFAULT_ROAD", "MAX_DURATION", "ROAD_DEFAULTS", "LaneKeepingConfig"]
+__all__ = ["DEFAULT_ROAD", "ENV_PLANTS", "MAX_DURATION", "ROAD_DEFAULTS", "LaneKeepingConfig"]
 
 _VEHICLE_KEYS = ("M", "Iz", "a", "b", "Cf", "Cr")
+
+#: ``plant`` values: the linear bicycle or a CommonRoad model of :mod:`prevlane.plants.vehicle`.
+ENV_PLANTS = ("linear", *MODELS)
 
 
 def _key(name: str) -> str:
@@ -128,7 +155,9 @@ class LaneKeepingConfig:
     v0: float = DEFAULT_V0
     u_max: float = DEFAULT_U_MAX
     y_max: float = DEFAULT_Y_MAX
-    vehicle: Mapping[str, float] | None = None
+    plant: str = "linear"
+    vehicle: Mapping[str, float] | int | None = None
+    friction: float | None = None
     dt: float = DEFAULT_DT
     duration: float | None = None
     preview_horizon: float = DEFAULT_PREVIEW_HORIZON
@@ -164,19 +193,26 @@ class LaneKeepingConfig:
             set_(self, name, getattr(source, name))
         if self.lanes is not None:
             set_(self, "lanes", integer(_key("lanes"), self.lanes, minimum=1))
-        if self.vehicle is not None:
+        model = self._check_plant()
+        if model is None and self.vehicle is not None:
             if not isinstance(self.vehicle, Mapping):
                 raise ConfigurationError(
-                    f"{_key('vehicle')} must be a mapping of {list(_VEHICLE_KEYS)}, got "
-                    f"{self.vehicle!r}",
+                    f"{_key('vehicle')} must be a mapping of {list(_VEHICLE_KEYS)} with the "
+                    f"linear plant (a parameter-set id needs config['plant'] "
+                    f"{' or '.join(MODELS)}), got {self.vehicle!r}",
                     field=_key("vehicle"),
                 )
             reject_unknown_keys(_key("vehicle"), self.vehicle, _VEHICLE_KEYS)
-        params = BicycleParams(v0=self.v0, y_max=self.y_max, **(self.vehicle or {}))
-        set_(self, "_params", params)
+        overrides = self.vehicle if model is None and self.vehicle is not None else {}
+        params = BicycleParams(v0=self.v0, y_max=self.y_max, **overrides)
         set_(self, "v0", params.v0)
         set_(self, "y_max", params.y_max)
-        if self.vehicle is not None:
+        if model is not None:
+            # the filter's model: the linear bicycle identified from the parameter set
+            params = model.linear_params(params.v0, params.y_max)
+        set_(self, "_params", params)
+        set_(self, "_vehicle_model", model)
+        if model is None and self.vehicle is not None:
             set_(self, "vehicle", MappingProxyType({k: getattr(params, k) for k in self.vehicle}))
         set_(self, "u_max", positive_float(_key("u_max"), self.u_max))
         # the timing of a run; a duration left to the road (None) is its drive time
@@ -218,6 +254,8 @@ class LaneKeepingConfig:
                 "initial_state",
                 tuple(finite_float(_key(f"initial_state[{i}]"), v) for i, v in enumerate(values)),
             )
+        if model is not None:
+            self._check_vehicle_plant_keys()
         for name in ("initial_offset", "off_road_penalty", "trail"):
             set_(self, name, nonnegative_float(_key(name), getattr(self, name)))
         set_(self, "traffic", integer(_key("traffic"), self.traffic, minimum=0))
@@ -255,6 +293,60 @@ class LaneKeepingConfig:
                 f"config['traffic'] = {self.traffic} needs config['lanes'] >= 2 (traffic drives "
                 f"on the other lanes), got lanes = {self.lanes}",
                 field=_key("traffic"),
+            )
+
+    def _check_plant(self) -> VehicleModel | None:
+        """``plant``, ``vehicle`` (an id) and ``friction`` as the CommonRoad
+        :class:`~prevlane.plants.vehicle.VehicleModel`, or None for the linear plant."""
+        set_ = object.__setattr__
+        plant = self.plant
+        if not isinstance(plant, str) or plant not in ENV_PLANTS:
+            raise ConfigurationError(
+                f"{_key('plant')} must be one of {', '.join(ENV_PLANTS)}, got {plant!r}"
+                f"{did_you_mean(plant, ENV_PLANTS)}",
+                field=_key("plant"),
+            )
+        if plant == "linear":
+            if self.friction is not None:
+                raise ConfigurationError(
+                    f"{_key('friction')} needs a CommonRoad plant (config['plant'] "
+                    f"{' or '.join(MODELS)}), got plant 'linear' and friction "
+                    f"{self.friction!r}",
+                    field=_key("friction"),
+                )
+            return None
+        vehicle = self.vehicle
+        if vehicle is None:
+            vehicle = DEFAULT_VEHICLE
+        elif isinstance(vehicle, Mapping):
+            known = ", ".join(f"{k} ({v})" for k, v in VEHICLES.items())
+            raise ConfigurationError(
+                f"{_key('vehicle')} must be a CommonRoad parameter set ({known}) with plant "
+                f"{plant!r} (a mapping of bicycle overrides is for the linear plant), got "
+                f"{dict(vehicle)!r}",
+                field=_key("vehicle"),
+            )
+        vehicle = check_vehicle(vehicle, _key("vehicle"))
+        friction = DEFAULT_FRICTION if self.friction is None else self.friction
+        friction = check_friction(friction, _key("friction"))
+        set_(self, "vehicle", vehicle)
+        set_(self, "friction", friction)
+        return VehicleModel(model=plant, vehicle=vehicle, friction=friction)
+
+    def _check_vehicle_plant_keys(self) -> None:
+        """The keys a CommonRoad plant does not take, and its initial state ``[y, 0, psi, 0]``."""
+        for name in ("preview_error", "input_delay"):
+            if getattr(self, name) is not None:
+                raise ConfigurationError(
+                    f"{_key(name)} is not available with plant {self.plant!r} (only with the "
+                    f"linear plant), got {getattr(self, name)!r}",
+                    field=_key(name),
+                )
+        if self.initial_state is not None and (self.initial_state[1] or self.initial_state[3]):
+            raise ConfigurationError(
+                f"{_key('initial_state')} must be [y, 0, psi, 0] with plant {self.plant!r} "
+                f"(the car starts driving straight), got {list(self.initial_state)}",
+                field=_key("initial_state"),
             )
 
     # -- construction ----------------------------------------------------------------------------
@@ -304,8 +396,15 @@ class LaneKeepingConfig:
         return self._road_source  # type: ignore[attr-defined]
 
     def params(self) -> BicycleParams:
-        """The vehicle parameters (:class:`~prevlane.plants.bicycle.BicycleParams`)."""
+        """The model's parameters (:class:`~prevlane.plants.bicycle.BicycleParams`): the linear
+        plant's, or the bicycle identified from a CommonRoad plant's parameter set at ``v0``."""
         return self._params  # type: ignore[attr-defined]
+
+    @property
+    def vehicle_model(self) -> VehicleModel | None:
+        """The CommonRoad plant (:class:`~prevlane.plants.vehicle.VehicleModel`), None for the
+        linear one."""
+        return self._vehicle_model  # type: ignore[attr-defined]
 
     @property
     def knowledge(self) -> LaneKnowledge:

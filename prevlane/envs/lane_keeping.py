@@ -11,11 +11,23 @@ the disturbance ``d = r_d = v0 kappa`` goes linearly between the control instant
 experiment runner's trajectory to rounding (``tests/envs`` checks 1e-12). The arc length
 advances at ``v0``: ``s(t) = v0 t``, ``t = k dt``.
 
+With ``config["plant"]`` a CommonRoad model (``"st"``, ``"std"``, ``"mb"``) the loop's stepper is
+a :class:`prevlane.plants.vehicle.VehiclePlant` instead (a new one at each ``reset``): the car's
+global state is integrated by ``solve_ivp`` with the steering servo and speed loop, and the
+state ``x`` observed is the measured road-frame ``[y, nu, psi, r]`` (projection on the road).
+:attr:`LaneKeepingEnv.system` is then the linear bicycle identified from the parameter set at
+``v0`` (what a safety filter is built on), the disturbance schedule is unchanged (the
+station ``v0 t``), and :attr:`LaneKeepingEnv.s` is the car's true station. An episode driven by
+the same inputs reproduces :func:`prevlane.experiments.vehicle_study.run_vehicle_experiment`'s
+measured trajectory (``tests/test_vehicle_env.py``).
+
 highway-env is used for the scene: the road's lanes (:mod:`prevlane.envs.lanes`), a road network,
 vehicles and their drawing. The ego is a highway-env vehicle whose pose is *set* from our state at
-every step (position ``road.position(s, y)``, heading ``road.heading(s) + psi``), never integrated
-by highway-env. Optional traffic (``config["traffic"]``) are highway-env IDM vehicles on the other
-lanes, stepped by highway-env at the same period ``dt`` (policy frequency = simulation frequency).
+every step (position ``road.position(s, y)``, heading ``road.heading(s) + psi``; with a
+CommonRoad plant the vehicle's own global position ``(s_x, s_y)`` and yaw ``Psi``), never
+integrated by highway-env. Optional traffic (``config["traffic"]``) are highway-env IDM vehicles
+on the other lanes, stepped by highway-env at the same period ``dt`` (policy frequency =
+simulation frequency).
 
 Spaces
 ------
@@ -101,6 +113,7 @@ from prevlane.filter import SafetyFilter
 from prevlane.loop import ClosedLoop, check_filter_delay, check_filter_period, delay_steps
 from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants.bicycle import LateralState, lateral_system
+from prevlane.plants.vehicle import VehiclePlant
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.roads import Road, RoadCurvatureSignal, load_road, make_road
 from prevlane.schedule import PreviewSchedule
@@ -197,6 +210,8 @@ class LaneKeepingEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": max(1, round(1.0 / cfg.dt))}
         self.params = cfg.params()
         self.system = lateral_system(self.params)
+        self.vehicle_model = cfg.vehicle_model
+        self.plant: VehiclePlant | None = None
         self.stepper = ExactStepper(self.system, cfg.dt)
         self.grid = PreviewGrid.uniform(cfg.preview_horizon, cfg.preview_step)
         self.dt = cfg.dt
@@ -347,7 +362,10 @@ class LaneKeepingEnv(gym.Env):
 
     @property
     def s(self) -> float:
-        """Arc length of the ego (m): ``s0 + v0 t``."""
+        """Arc length of the ego (m): ``s0 + v0 t``; with a CommonRoad plant its true station
+        (the foot point of the projection, :attr:`VehiclePlant.station`)."""
+        if self.plant is not None:
+            return self.plant.station
         return self.s0 + self.v0 * self.t
 
     @property
@@ -404,6 +422,10 @@ class LaneKeepingEnv(gym.Env):
         # The runner's loop (prevlane.sim.simulate), with the action as its input; a
         # SafetyFilterWrapper filters the action before step, so the loop has no filter.
         delay = self.config.input_delay
+        if self.vehicle_model is not None:
+            self.plant = self._vehicle_plant(x0)
+            self.stepper = self.plant
+            x0 = self.plant.measurement
         self._loop = ClosedLoop(
             self.stepper,
             self._yaw_rates,
@@ -414,6 +436,24 @@ class LaneKeepingEnv(gym.Env):
             observed=self._observed_rates,
         )
         self._follow_loop()
+
+    def _vehicle_plant(self, x0: np.ndarray) -> VehiclePlant:
+        """A CommonRoad plant for one episode, placed at station ``s0`` with the offset
+        ``y = x0[0]`` and relative heading ``psi = x0[2]`` (``nu`` and ``r`` must be 0: the car
+        starts driving straight at ``v0``)."""
+        if x0[LateralState.NU] or x0[LateralState.R]:
+            raise ConfigurationError(
+                f"initial_state must be [y, 0, psi, 0] with plant {self.config.plant!r} (the car "
+                f"starts driving straight), got {x0.tolist()}",
+                field=_key("initial_state"),
+            )
+        road, vehicle = self.road_geometry, self.vehicle_model
+        state = None
+        if x0[LateralState.Y] or x0[LateralState.PSI]:
+            px, py = road.position(self.s0, float(x0[LateralState.Y]))
+            heading = float(road.heading(self.s0)) + float(x0[LateralState.PSI])
+            state = vehicle.initial_state(px, py, heading, self.v0)
+        return VehiclePlant(vehicle, road, self.v0, self.dt, self.y_max, s0=self.s0, state=state)
 
     def _follow_loop(self) -> None:
         """The loop's state, step and preview as the environment's, with the curvatures."""
@@ -426,10 +466,14 @@ class LaneKeepingEnv(gym.Env):
 
     def _place_ego(self) -> None:
         road = self.road_geometry
-        s = self.s
         y = float(self._x[LateralState.Y])
-        x_pos, y_pos = road.position(s, y)
-        heading = float(road.heading(s)) + float(self._x[LateralState.PSI])
+        if self.plant is not None:  # the vehicle's own global pose
+            pose = self.plant.state
+            x_pos, y_pos, heading = float(pose[0]), float(pose[1]), float(pose[4])
+        else:
+            s = self.s
+            x_pos, y_pos = road.position(s, y)
+            heading = float(road.heading(s)) + float(self._x[LateralState.PSI])
         lane = int(min(max(round(y / road.lane_width), 0), road.n_lanes - 1))
         self.vehicle.set_pose(x_pos, -y_pos, -heading, (START, END, highway_lane_id(road, lane)))
         if self._trail_len:
