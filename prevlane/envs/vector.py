@@ -16,8 +16,8 @@ returns the reset observation and info with reward 0 and both flags False. ``res
 seeds episode ``i`` with ``s + i`` (or takes a list of N seeds), as ``SyncVectorEnv`` does.
 
 Not supported here (each raises a :class:`~prevlane.errors.ConfigurationError` that points to
-``vectorization_mode="sync"``): rendering, ``traffic`` (highway-env vehicles) and
-``departure_warning``.
+``vectorization_mode="sync"``): rendering, ``traffic`` (highway-env vehicles),
+``departure_warning`` and a CommonRoad ``plant``.
 """
 
 from __future__ import annotations
@@ -153,6 +153,12 @@ class LaneKeepingVectorEnv(VectorEnv):
                 f"config['departure_warning'] is not available in the native vector "
                 f"environment; {_SYNC}",
                 field="departure_warning",
+            )
+        if cfg.plant != "linear":
+            raise ConfigurationError(
+                f"config['plant'] = {cfg.plant!r}: the native vector environment steps the "
+                f"linear bicycle only; {_SYNC}",
+                field="plant",
             )
         if filter_options and filter is None:
             raise ConfigurationError(

@@ -106,6 +106,7 @@ def test_make_vec_defaults_to_the_native_env_and_sync_stays_available():
         ({"num_envs": 2, "render_mode": "rgb_array"}, ("render_mode", "sync")),
         ({"num_envs": 2, "traffic": 2, "lanes": 3}, ("traffic", "sync")),
         ({"num_envs": 2, "departure_warning": True}, ("departure_warning", "sync")),
+        ({"num_envs": 2, "plant": "st"}, ("plant", "'st'", "linear bicycle only", "sync")),
         ({"num_envs": 2, "filter_options": {"u_max": 0.1}}, ("filter_options", "filter")),
     ],
 )
