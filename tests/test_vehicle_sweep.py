@@ -137,3 +137,31 @@ def test_a_small_sweep_runs_the_vehicle_in_process(tmp_path: Path) -> None:
     # friction changes no trajectory of the st model (its tyre has no peak): recorded as given
     st = frame[frame["plant_model"] == "st"]
     assert np.allclose(sorted(set(st["friction"])), [0.6, 1.0])
+
+
+def test_the_report_renders_a_vehicle_row_on_its_vehicle(tmp_path: Path) -> None:
+    """``render_run_videos`` of a CommonRoad row draws that run: its frames are those of
+    ``prevlane render``'s panel of the same vehicle, not of the linear plant's run."""
+    import imageio.v3 as iio
+    from prevlane.experiments.cmd_render import render_videos
+    from prevlane.experiments.sweep.report import _render_defaults, render_run_videos
+
+    grid = {"u_max": [0.5], "filters": ["prev"], "plant": ["st"]}
+    spec = parse_spec(_spec(grid, duration=2.0))
+    clear_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_sweep(spec, tmp_path / "out", progress=False)
+        (path,) = render_run_videos(tmp_path / "out", [spec.runs()[0].run_id], size=(320, 96))
+        run = spec.runs()[0]
+        args = _render_defaults()
+        args.__dict__.update(size=(320, 96), lanes=None, traffic=0, seed=run.params["road_seed"])
+        args.__dict__.update(side_by_side=False, fps=25.0, no_progress=True)
+        frames = {}
+        for name, vehicle in (("vehicle", vehicle_model(run)), ("linear", None)):
+            args.out = tmp_path / f"{name}.mp4"
+            render_videos(build_experiment(run), ["prev"], args, vehicle=vehicle)
+            frames[name] = iio.imread(args.out, index=40)
+    shown = iio.imread(path, index=40)
+    assert np.array_equal(shown, frames["vehicle"])
+    assert not np.array_equal(shown, frames["linear"])

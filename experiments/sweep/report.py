@@ -199,11 +199,12 @@ def render_run_videos(
     """Render ``DIR/videos/RUN_ID.mp4`` for each lane-keeping run (via ``prevlane render``).
 
     The run's experiment is rebuilt from its stored parameters (road, v0, u_max, filter, alpha,
-    dt, duration, preview, LQR weights, F0 bound) and passed to
+    dt, duration, preview, LQR weights, F0 bound, and the CommonRoad plant of a vehicle run)
+    and passed to
     :func:`experiments.cmd_render.render_videos`. Raises ``LookupError`` for an unknown run id
     and ``RuntimeError`` when rendering is not available.
     """
-    from prevlane.experiments.sweep.worker import build_experiment, run_from_row
+    from prevlane.experiments.sweep.worker import build_experiment, run_from_row, vehicle_model
 
     try:
         from prevlane.experiments.cmd_render import render_videos
@@ -235,7 +236,13 @@ def render_run_videos(
             fps=fps,
             no_progress=not progress,
         )
-        render_videos(experiment, [run.params["filter"]], args)
+        render_videos(
+            experiment,
+            [run.params["filter"]],
+            args,
+            vehicle=vehicle_model(run),  # None: the linear plant
+            model_margin=run.params.get("model_margin") or "none",
+        )
         paths.append(path)
     return paths
 
