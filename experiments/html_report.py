@@ -342,7 +342,7 @@ def sweep_videos(
     from prevlane.experiments.run_videos import PANEL_LABELS, render_comparison
     from prevlane.experiments.sweep import paired
     from prevlane.experiments.sweep.store import read_results
-    from prevlane.experiments.sweep.worker import build_experiment, run_from_row
+    from prevlane.experiments.sweep.worker import build_experiment, run_from_row, vehicle_model
 
     out = Path(out_dir)
     reason = _videos_unavailable()
@@ -391,13 +391,23 @@ def sweep_videos(
             continue
         row = by_id.loc[run_id].to_dict()
         row["run_id"] = run_id
-        experiment = build_experiment(run_from_row(row))
+        run = run_from_row(row)
+        experiment = build_experiment(run)
         u_max = float(row["u_max"])
         if "standard" in names and experiment.a_max(u_max) <= 0.0:
             notes.append(f"{stem}: the standard CBF has no authority (a_max <= 0); no video.")
             continue
         path = out / "videos" / f"{stem}.mp4"
-        result = render_comparison(experiment, names, u_max, path, fps=fps, progress=progress)
+        result = render_comparison(
+            experiment,
+            names,
+            u_max,
+            path,
+            fps=fps,
+            progress=progress,
+            vehicle=vehicle_model(run),  # None: the linear plant
+            model_margin=run.params.get("model_margin") or "none",
+        )
         video = HtmlVideo(
             path,
             Path(result["poster"]),

@@ -133,11 +133,14 @@ def render_comparison(
     progress: bool = False,
     poster_time: float | None = None,
     departure_warning: bool = False,
+    vehicle: Any = None,
+    model_margin: Any = "none",
 ) -> dict[str, Any]:
     """Render the compositions ``names`` side by side at ``u_max`` to ``path`` (.mp4) with the
     poster ``path.with_suffix(".png")`` at ``poster_time`` (s; None: the middle), with the
-    early departure warning in the HUD if ``departure_warning`` (:func:`experiment_panel`);
-    returns :func:`prevlane.envs.video.record`'s result plus ``"filters"``."""
+    early departure warning in the HUD if ``departure_warning``, on the CommonRoad ``vehicle``
+    with ``model_margin`` if given (:func:`experiment_panel`); returns
+    :func:`prevlane.envs.video.record`'s result plus ``"filters"``."""
     from prevlane.envs.video import check_mp4_path, record
 
     path = check_mp4_path(path)
@@ -145,7 +148,14 @@ def render_comparison(
     panel_width = (width // len(names)) // 2 * 2
     panels = [
         experiment_panel(
-            experiment, n, u_max, panel_width, height, departure_warning=departure_warning
+            experiment,
+            n,
+            u_max,
+            panel_width,
+            height,
+            departure_warning=departure_warning,
+            vehicle=vehicle,
+            model_margin=model_margin,
         )
         for n in names
     ]

@@ -165,3 +165,31 @@ def test_the_report_renders_a_vehicle_row_on_its_vehicle(tmp_path: Path) -> None
     shown = iio.imread(path, index=40)
     assert np.array_equal(shown, frames["vehicle"])
     assert not np.array_equal(shown, frames["linear"])
+
+
+@pytest.mark.slow
+def test_the_html_report_videos_of_a_vehicle_sweep_show_the_vehicle(tmp_path: Path) -> None:
+    """The HTML report's video of a CommonRoad sweep (the legacy alone's worst departure) is the
+    side-by-side of that vehicle's runs, frame for frame."""
+    import imageio.v3 as iio
+    from prevlane.experiments.html_report import sweep_videos
+    from prevlane.experiments.run_videos import render_comparison
+
+    grid = {"u_max": [0.5], "filters": ["none", "prev"], "plant": ["st"]}
+    spec = parse_spec(_spec(grid, duration=2.0))
+    clear_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_sweep(spec, tmp_path / "out", progress=False)
+        videos, _ = sweep_videos(tmp_path / "out")
+        assert videos, "no video chosen"
+        run = spec.runs()[0]
+        again = render_comparison(
+            build_experiment(run),
+            ["none", "prev"],
+            0.5,
+            tmp_path / "again.mp4",
+            vehicle=vehicle_model(run),
+        )
+    shown = iio.imread(videos[0].path, index=30)
+    assert np.array_equal(shown, iio.imread(again["path"], index=30))
