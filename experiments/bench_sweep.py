@@ -24,9 +24,15 @@
     (:class:`prevlane.envs.vector.LaneKeepingVectorEnv`) and of gymnasium's ``SyncVectorEnv``
     over as many ``SafetyFilterWrapper(gym.make(...), "prev")``; environment steps per second
     of each (construction and reset excluded).
+(e) Memory: a sweep of ``--memory-runs`` (default 10 000) lane-keeping runs of
+    :data:`MEMORY_EPISODE_S` s in process (random roads x 10 input bounds x the standard CBF and
+    the Prev-CBF, batches stepped together with streamed metrics, no rescue-time LPs, Parquet
+    writes included) in a fresh Python process; its peak resident set size (``ru_maxrss``)
+    is ``sweep_10k_rss_mb``, and the resident set after the imports ``sweep_10k_rss_start_mb``.
 
 Targets (printed with PASS/FAIL): ratio >= 1.7 on 2 workers, the Prev-CBF episode <= 0.15 s,
-batched >= 10 x one by one and the native vector env >= 10 x SyncVectorEnv (issue 16).
+batched >= 10 x one by one, the native vector env >= 10 x SyncVectorEnv and the memory
+sweep under :data:`TARGET_SWEEP_RSS_MB` (issue 16).
 """
 
 from __future__ import annotations
@@ -53,6 +59,12 @@ from prevlane.plants.bicycle import DEFAULT_U_MAX
 TARGET_RATIO = 1.7
 TARGET_EPISODE_S = 0.15
 TARGET_BATCH_SPEEDUP = 10.0
+#: Peak resident set (MB) allowed to the memory sweep of (e).
+TARGET_SWEEP_RSS_MB = 1024.0
+#: Simulated time (s) of each run of the memory sweep (e): short, so 10 000 runs take minutes.
+MEMORY_EPISODE_S = 0.2
+#: Input bounds (rad) of the memory sweep (e), each with both filters on every road.
+MEMORY_U_MAX = (0.1, 0.12, 0.14, 0.16, 0.18, 0.2, 0.25, 0.3, 0.4, 0.5)
 #: Steps of each vector environment in (d).
 VECTOR_STEPS = 100
 #: Trajectory columns compared between the batched and the one-by-one episodes of (c).
@@ -303,6 +315,88 @@ def vector_env_benchmark(num_envs: int = 64, steps: int = VECTOR_STEPS) -> dict[
     }
 
 
+def memory_spec(runs: int):
+    """The sweep of (e): ``ceil(runs / 20)`` random roads x :data:`MEMORY_U_MAX` x (standard,
+    prev), so at least ``runs`` runs."""
+    import math
+
+    from prevlane.experiments.sweep.spec import parse_spec
+
+    per_road = 2 * len(MEMORY_U_MAX)
+    return parse_spec(
+        {
+            "name": "memory",
+            "plant": "lane-keeping",
+            "duration": MEMORY_EPISODE_S,
+            "road": {
+                "generator": "random",
+                "seeds": {"start": 0, "count": math.ceil(runs / per_road)},
+                "params": {"length": 200.0, "design_speed": 12.0},
+            },
+            "grid": {"u_max": list(MEMORY_U_MAX), "filters": ["standard", "prev"]},
+            "options": {"rescue_time": False},
+        }
+    )
+
+
+def _rss_mb() -> float:
+    """Resident set of this process now (MB), from ``/proc`` where there is one."""
+    import resource
+
+    try:
+        with open("/proc/self/statm") as statm:
+            return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):  # no /proc: the peak so far instead
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def memory_sweep(runs: int) -> dict[str, Any]:
+    """(e) in this process (:func:`memory_benchmark` runs it in a fresh one): the sweep of
+    :func:`memory_spec` into a temporary directory; its peak resident set (MB)."""
+    import resource
+    import sys
+
+    from prevlane.experiments.sweep import run_sweep
+
+    spec = memory_spec(runs)
+    start_mb = _rss_mb()
+    with tempfile.TemporaryDirectory(prefix="prevlane-bench-memory-") as tmp:
+        t0 = time.perf_counter()
+        result = run_sweep(spec, tmp, progress=False)
+        elapsed = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak_mb = peak / 2**20 if sys.platform == "darwin" else peak / 1024  # bytes / kB
+    return {
+        "sweep_memory_runs": result.executed,
+        "sweep_memory_failed_runs": result.failed + result.lost,
+        "sweep_memory_episode_s": MEMORY_EPISODE_S,
+        "sweep_memory_s": elapsed,
+        "sweep_10k_rss_start_mb": start_mb,
+        "sweep_10k_rss_mb": peak_mb,
+    }
+
+
+def memory_benchmark(runs: int = 10_000) -> dict[str, Any]:
+    """(e): :func:`memory_sweep` in a fresh Python process (so that its peak resident set is
+    the sweep's, not the other benchmarks')."""
+    import json
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys; from prevlane.experiments.bench_sweep import memory_sweep; "
+        f"print(json.dumps(memory_sweep({int(runs)})))"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        from prevlane.errors import PrevlaneRuntimeError
+
+        raise PrevlaneRuntimeError(
+            f"the memory sweep failed (exit {done.returncode}): {done.stderr.strip()[-2000:]}"
+        )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 def run_benchmark(
     roads: int = 16,
     duration: float = 10.0,
@@ -311,8 +405,9 @@ def run_benchmark(
     rounds: int = 2,
     batch: int = 32,
     vector_envs: int = 64,
+    memory_runs: int = 10_000,
 ) -> dict[str, Any]:
-    """(a) and (b) of the module docstring; returns a JSON-ready dict."""
+    """(a) to (e) of the module docstring; returns a JSON-ready dict."""
     import numpy
 
     from prevlane._validation import positive_float
@@ -325,6 +420,7 @@ def run_benchmark(
         rounds=rounds,
         batch=batch,
         vector_envs=vector_envs,
+        memory_runs=memory_runs,
     )
     positive_float("duration", duration)
     result: dict[str, Any] = {
@@ -336,6 +432,7 @@ def run_benchmark(
     result.update(episode_benchmark(repeats))
     result.update(batch_benchmark(batch, rounds))
     result.update(vector_env_benchmark(vector_envs))
+    result.update(memory_benchmark(memory_runs))
     before = cpu_capacity(dask_workers)
     result.update(throughput_benchmark(roads, duration, dask_workers, rounds))
     result["cpu_capacity"] = [before, cpu_capacity(dask_workers)]
@@ -374,6 +471,13 @@ def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
             "identical trajectories batched and one by one",
             result["batch_identical_results"],
             "yes" if result["batch_identical_results"] else "no",
+        ),
+        (
+            f"{result['sweep_memory_runs']}-run sweep, streamed metrics: peak RSS < "
+            f"{TARGET_SWEEP_RSS_MB:g} MB",
+            result["sweep_10k_rss_mb"] < TARGET_SWEEP_RSS_MB
+            and result["sweep_memory_failed_runs"] == 0,
+            f"{result['sweep_10k_rss_mb']:.0f} MB",
         ),
     ]
 
@@ -427,6 +531,11 @@ def format_report(result: dict[str, Any]) -> str:
         f"    native vector env:   {r['vector_env_steps_per_s']:9.0f} env steps/s "
         f"({r['vector_env_speedup']:.2f} x)",
         f"    SyncVectorEnv:       {r['sync_vector_env_steps_per_s']:9.0f} env steps/s",
+        "",
+        f"(e) {r['sweep_memory_runs']} lane-keeping runs of {r['sweep_memory_episode_s']:g} s in "
+        f"process ({r['sweep_memory_s']:.0f} s, {r['sweep_memory_failed_runs']} failed):",
+        f"    peak RSS {r['sweep_10k_rss_mb']:.0f} MB ({r['sweep_10k_rss_start_mb']:.0f} MB "
+        f"after the imports)",
     ]
     return report(lines, target_checks(r))
 
@@ -440,6 +549,7 @@ def _run(args: argparse.Namespace) -> int:
         rounds=args.rounds,
         batch=args.batch,
         vector_envs=args.vector_envs,
+        memory_runs=args.memory_runs,
     )
     return emit(result, args, format_report, target_checks)
 
@@ -466,6 +576,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--vector-envs", type=int, default=64, help="environments of the vector-env comparison"
+    )
+    parser.add_argument(
+        "--memory-runs",
+        type=int,
+        default=10_000,
+        help="runs of the memory sweep (peak RSS, key sweep_10k_rss_mb)",
     )
     parser.add_argument(
         "--rounds",

@@ -110,7 +110,7 @@ from prevlane.factory import make_filter
 from prevlane.plants import bicycle
 from prevlane.plants.bicycle import DEFAULT_V0, BicycleParams, LateralState
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
-from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
+from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate, simulate_batch
 from prevlane.system import LinearSystem
 
 __all__ = [
@@ -659,6 +659,15 @@ class LaneKeepingExperiment:
         return rescue.first_warning_time(*self._lp_args(traj, u_max))
 
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
+        record, t_star, simulated = self._start_record(name, u_max)
+        if not simulated:
+            return record, None
+        traj = self.run_trajectory(name, u_max)
+        return self._finish_record(record, name, u_max, t_star, traj), traj
+
+    def _start_record(self, name: str, u_max: float) -> tuple[dict[str, Any], float | None, bool]:
+        """The parameters of a run, its latest rescue time and whether it is simulated; a run
+        that is not has its whole record."""
         record = self.base_record(name, u_max)
         t_star = self._rescue_time(u_max) if self.rescue_time else None
         if name == "standard" and record["a_max"] <= 0.0:
@@ -666,8 +675,57 @@ class LaneKeepingExperiment:
                 feasible=False, reason="a_max <= 0", **empty_metrics(), departure_time=None
             )
             record.update(latest_rescue_time=t_star, rescue_margin=None, warning_lead_time=None)
-            return record, None
-        traj = self.run_trajectory(name, u_max)
+            return record, t_star, False
+        return record, t_star, True
+
+    def run_records(self, pairs: list[tuple[str, float]]) -> list[dict[str, Any]]:
+        """The records of :meth:`run_one` for the runs ``pairs`` (``(filter, u_max)``), without
+        their trajectories: the filtered runs are stepped together
+        (:func:`prevlane.sim.simulate_batch`, each recording only its metric columns,
+        ``record="metrics"``), the others one by one. Every record is the one :meth:`run_one`
+        gives (the timing metrics aside). A legacy driver with memory of its past calls (a
+        ``reset`` method) is not shared by episodes stepped together: then every run goes one
+        by one. Raises what a run raises (the caller may run them one by one to find it).
+        Warns once (:class:`BeyondInputBoundWarning`) as :meth:`run`.
+        """
+        pairs = [(check_composition_name(f), positive_float("u_max", u)) for f, u in pairs]
+        self._warn_beyond_input_bound(tuple(dict.fromkeys(u for _, u in pairs)))
+        records: list[dict[str, Any] | None] = [None] * len(pairs)
+        batch: list[tuple[int, str, float, dict[str, Any], float | None, Composition]] = []
+        shareable = not hasattr(self.legacy, "reset")
+        for i, (name, u_max) in enumerate(pairs):
+            record, t_star, simulated = self._start_record(name, u_max)
+            if not simulated:
+                records[i] = record
+            elif name == "none" or not shareable:
+                traj = self.run_trajectory(name, u_max)
+                records[i] = self._finish_record(record, name, u_max, t_star, traj)
+            else:
+                batch.append((i, name, u_max, record, t_star, self._composition(name, u_max)))
+        if batch:
+            trajectories = simulate_batch(
+                self.system,
+                np.array([self.x0] * len(batch)),
+                [self.disturbance] * len(batch),
+                self.legacy,
+                self.config(),
+                [entry[5].safety_filter for entry in batch],
+                **self.knowledge.loop_options(self.v0),
+                record="metrics",
+            )
+            for (i, name, u_max, record, t_star, _), traj in zip(batch, trajectories, strict=True):
+                records[i] = self._finish_record(record, name, u_max, t_star, traj)
+        return records  # type: ignore[return-value]
+
+    def _finish_record(
+        self,
+        record: dict[str, Any],
+        name: str,
+        u_max: float,
+        t_star: float | None,
+        traj: Trajectory,
+    ) -> dict[str, Any]:
+        """``record`` (from :meth:`_start_record`) completed with the metrics of ``traj``."""
         y_max = self.params.y_max
         metrics = trajectory_metrics(traj, y_max)
         feasible = None if name == "none" else metrics["infeasible_steps"] == 0
@@ -681,7 +739,7 @@ class LaneKeepingExperiment:
         if self.rescue_time and departure is not None:
             warned = self.first_warning_time(name, u_max, traj)
         record["warning_lead_time"] = None if warned is None else departure - warned
-        return record, traj
+        return record
 
     def pairs(self) -> list[tuple[float, str]]:
         return [(u, f) for u in self.u_max_values for f in self.filters]

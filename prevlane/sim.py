@@ -157,6 +157,8 @@ class Trajectory:
     ``intervened``, ``feasible`` (K,) bool; ``status`` (K,) str; ``filter_time`` (K,) s
     (NaN without filter); ``d`` (K, l) disturbance at ``t``; ``u_applied`` (K, m) the input
     held over ``[t, t + dt)`` (``u`` itself without an input delay, None when not recorded).
+    A run recorded with ``record="metrics"`` (:func:`simulate`) has ``intervened``, ``status``
+    and ``u_applied`` None (:data:`METRIC_COLUMNS`).
     """
 
     t: np.ndarray
@@ -195,6 +197,7 @@ def simulate(
     inputs_in_flight0: Any = None,
     observed: Callable[[PreviewSchedule], Any] | None = None,
     stepper: Any = None,
+    record: str = "full",
 ) -> Trajectory:
     """Run the sampled-data closed loop for ``config.n_steps`` control periods.
 
@@ -213,13 +216,15 @@ def simulate(
     measured state), whose ``system`` is ``system`` (the filter's and the legacy controller's
     model) and whose ``dt`` is ``config.dt``; for example a vehicle plant whose own state is
     not the model's (:class:`prevlane.plants.vehicle.VehiclePlant`). None: the exact
-    discretisation of ``system``.
+    discretisation of ``system``. ``record``: ``"full"`` (every column) or ``"metrics"`` (the
+    columns of :data:`METRIC_COLUMNS` only, see :class:`_MetricRecorder`).
 
     Bad inputs raise :class:`~prevlane.errors.ConfigurationError` before the run; a legacy
     controller returning NaN or infinity raises :class:`~prevlane.errors.NonFiniteError` naming
     the step.
     """
     t0 = finite_float("t0", t0)
+    recorder_type = _recorder_type(record)
     signal = as_signal(disturbance)
     if stepper is None:
         stepper = ExactStepper(system, config.dt)
@@ -241,7 +246,7 @@ def simulate(
         inputs_in_flight0=inputs_in_flight0,
         observed=None if observed is None else observed(schedule),
     )
-    recorder = _Recorder(loop, K)
+    recorder = recorder_type(loop, K)
     add = recorder.add
     step = loop.step
     for k in range(K):
@@ -262,6 +267,7 @@ def simulate_batch(
     input_delay: Any = 0.0,
     inputs_in_flight0: Any = None,
     observed: Any = None,
+    record: str = "full",
 ) -> list[Trajectory]:
     """:func:`simulate` of ``B`` episodes of one plant and one timing, stepped together
     (:class:`prevlane.loop.BatchClosedLoop`: one numpy call advances every plant).
@@ -275,12 +281,14 @@ def simulate_batch(
     ``observed(schedule)`` for all, or a list of ``B`` (each a callable or None). Returns the
     ``B`` :class:`Trajectory`, each what :func:`simulate` gives for its episode: the same
     arithmetic row by row (bit for bit where numpy evaluates the batched plant product as one
-    matrix-vector product per row, as it does with a BLAS; always for ``B = 1``).
+    matrix-vector product per row, as it does with a BLAS; always for ``B = 1``). ``record``:
+    as in :func:`simulate`, for every episode.
 
     Bad inputs raise :class:`~prevlane.errors.ConfigurationError` naming the parameter (and the
     episode), before the run.
     """
     t0 = finite_float("t0", t0)
+    recorder_type = _recorder_type(record)
     if not isinstance(disturbances, list | tuple):
         raise ConfigurationError(
             f"disturbances must be a list of signals, one per episode, got "
@@ -309,7 +317,7 @@ def simulate_batch(
         observed=views,
     )
     episodes = loop.episodes
-    recorders = [_Recorder(episode, K) for episode in episodes]
+    recorders = [recorder_type(episode, K) for episode in episodes]
     adds = [recorder.add for recorder in recorders]
     step = loop.step
     for k in range(K):
@@ -326,6 +334,16 @@ def simulate_batch(
 _RESULT_FIELDS = attrgetter(
     "h_up", "h_lo", "stopping_time", "intervened", "feasible", "status", "solve_time"
 )
+
+
+def _recorder_type(record: Any) -> type[_Recorder]:
+    """The recorder of ``record`` (``"full"`` or ``"metrics"``), else ConfigurationError."""
+    if not isinstance(record, str) or record not in _RECORDERS:
+        raise ConfigurationError(
+            f"record must be one of {', '.join(map(repr, _RECORDERS))}, got {record!r}",
+            field="record",
+        )
+    return _RECORDERS[record]
 
 
 class _Recorder:
@@ -355,27 +373,36 @@ class _Recorder:
         if result is not None:
             self.results.append(_RESULT_FIELDS(result))
 
-    def trajectory(
-        self, system: LinearSystem, loop: ClosedLoop, schedule: PreviewSchedule, dt: float
-    ) -> Trajectory:
-        """The :class:`Trajectory` of the ``K`` recorded steps of ``loop`` (on ``system``,
-        period ``dt`` s) on ``schedule``."""
-        xs, legacy_u, results = self.xs, self.legacy_u, self.results
-        K = legacy_u.shape[0]
+    def filter_columns(self, K: int) -> tuple:
+        """``(h_up, h_lo, stopping_time, intervened, feasible, status, filter_time)`` of the
+        ``K`` steps (:class:`Trajectory`)."""
+        results = self.results
         if results:
             columns = list(zip(*results, strict=True))
             h_up, h_lo, stop = (np.array(c, dtype=float) for c in columns[:3])
             intervened, feasible = (np.array(c, dtype=bool) for c in columns[3:5])
             status = np.array([value.value for value in columns[5]], dtype=str)
             ftime = np.array(columns[6], dtype=float)
-        else:
-            h_up = np.full(K, math.nan)
-            h_lo = np.full(K, math.nan)
-            stop = np.full(K, math.nan)
-            intervened = np.zeros(K, dtype=bool)
-            feasible = np.ones(K, dtype=bool)
-            status = np.full(K, "none")
-            ftime = np.full(K, math.nan)
+            return h_up, h_lo, stop, intervened, feasible, status, ftime
+        nan = np.full(K, math.nan)
+        return (
+            nan,
+            nan.copy(),
+            nan.copy(),
+            np.zeros(K, bool),
+            np.ones(K, bool),
+            np.full(K, "none"),
+            nan.copy(),
+        )
+
+    def trajectory(
+        self, system: LinearSystem, loop: ClosedLoop, schedule: PreviewSchedule, dt: float
+    ) -> Trajectory:
+        """The :class:`Trajectory` of the ``K`` recorded steps of ``loop`` (on ``system``,
+        period ``dt`` s) on ``schedule``."""
+        xs, legacy_u = self.xs, self.legacy_u
+        K = legacy_u.shape[0]
+        h_up, h_lo, stop, intervened, feasible, status, ftime = self.filter_columns(K)
         y = xs[:-1] @ system.C[0]
         bound = loop.bound
         return Trajectory(
@@ -396,3 +423,73 @@ class _Recorder:
             dt=dt,
             u_applied=self.applied,
         )
+
+
+#: The :class:`Trajectory` columns a ``record="metrics"`` run keeps (the others are None): what
+#: :func:`experiments.metrics.trajectory_metrics` and the lane-keeping record read.
+METRIC_COLUMNS = (
+    "t",
+    "x",
+    "y",
+    "u",
+    "u_legacy",
+    "u_nominal",
+    "h_up",
+    "h_lo",
+    "stopping_time",
+    "feasible",
+    "filter_time",
+    "d",
+)
+
+
+class _MetricRecorder(_Recorder):
+    """A :class:`_Recorder` that keeps only :data:`METRIC_COLUMNS`, each written in place into
+    a preallocated array as the run steps: no Python object outlives its step (the full
+    recorder keeps a tuple of seven filter fields per step until the end) and no status
+    strings (16 characters, 64 bytes a step) are made.
+
+    Per step it holds ``8 (n + 2 m + 4) + 1`` bytes (states, input, legacy input, ``h_up``,
+    ``h_lo``, stopping time, filter time, feasibility), then ``8 (2 + m)`` more for ``t``,
+    ``y`` and ``u_nominal`` when the trajectory is assembled. The states stay: the output
+    ``y = C x`` is taken from them by the same matrix product as the full record (so every
+    metric is the same to the last bit), and the departure warning of a run that leaves the
+    band solves its LPs from them. The sums, medians and percentiles of the metrics are taken
+    over the kept columns by the same numpy calls as for a full record, not accumulated: a
+    running sum would round differently from numpy's pairwise summation.
+    """
+
+    __slots__ = ("ftime", "h_lo", "h_up", "ok", "stop")
+
+    def __init__(self, loop: ClosedLoop, K: int) -> None:
+        super().__init__(loop, K)
+        self.applied = None  # not a metric column
+        self.h_up = np.full(K, math.nan)
+        self.h_lo = np.full(K, math.nan)
+        self.stop = np.full(K, math.nan)
+        self.ftime = np.full(K, math.nan)
+        self.ok = np.ones(K, dtype=bool)
+
+    def add(self, k: int, record: StepRecord) -> None:
+        """Store the metric columns of step ``k``."""
+        self.legacy_u[k] = record.u_legacy
+        self.us[k] = record.u
+        self.xs[k + 1] = record.x_next
+        result = record.result
+        if result is not None:
+            self.h_up[k] = _as_column_float(result.h_up)
+            self.h_lo[k] = _as_column_float(result.h_lo)
+            self.stop[k] = _as_column_float(result.stopping_time)
+            self.ftime[k] = _as_column_float(result.solve_time)
+            self.ok[k] = bool(result.feasible)
+
+    def filter_columns(self, K: int) -> tuple:
+        return self.h_up, self.h_lo, self.stop, None, self.ok, None, self.ftime
+
+
+def _as_column_float(value: Any) -> float:
+    """``value`` as ``np.array([value], dtype=float)`` stores it (None: NaN)."""
+    return math.nan if value is None else value
+
+
+_RECORDERS: dict[str, type[_Recorder]] = {"full": _Recorder, "metrics": _MetricRecorder}

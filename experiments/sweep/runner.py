@@ -5,11 +5,17 @@
 the rest as batches to an executor and stores every batch's rows as soon as it comes back
 (:class:`~.store.ResultStore`, kill-safe). A batch is at most ``batch_size`` runs that share an
 experiment (same road, speed, control period, preview horizon, alpha and plant options), so
-the worker builds the road and the LQR-alone reference run once for them.
+the worker builds the road and the LQR-alone reference run once for them, and steps its
+filtered lane-keeping runs together (:func:`prevlane.sim.simulate_batch`), each keeping only
+the columns its metrics need (``record="metrics"``); a batch in which a run fails runs again one
+by one, so that run is stored as failed and the others complete (``together=False``: always one
+by one; the rows are the same either way, timing columns aside).
 
 Executors:
 
-- in process (default): runs one by one; each run is stored as it finishes;
+- in process (default): each batch is stored when it finishes (a kill loses the runs of the
+  batch in flight, which the next :func:`run_sweep` runs again); ``together=False``: each run
+  is stored as it finishes;
 - ``workers=N``: a :class:`concurrent.futures.ProcessPoolExecutor` of N processes (see
   :class:`_Pool`: they never hold the lock of the output directory and end with their driver
   however it ends, so a killed sweep can be resumed at once);
@@ -165,8 +171,14 @@ def _lost_rows(batch: Sequence[Run], exc: BaseException) -> list[dict[str, Any]]
 
 
 class _Inline(AbstractContextManager):
+    """In process: each batch stepped together (:func:`~.worker.execute_batch`) and stored when
+    it finishes, or (``together`` False) each run stored as it finishes."""
+
     mode = "in process"
     n_workers = 1
+
+    def __init__(self, together: bool = True) -> None:
+        self.together = together
 
     def start(self) -> None:
         return None
@@ -174,8 +186,11 @@ class _Inline(AbstractContextManager):
     def results(self, batches: list[list[Run]]) -> Iterator[list[dict[str, Any]]]:
         with one_blas_thread():
             for batch in batches:
-                for run in batch:
-                    yield [execute_run(run)]
+                if self.together:
+                    yield execute_batch(batch)
+                else:
+                    for run in batch:
+                        yield [execute_run(run)]
 
     def __exit__(self, *exc: object) -> None:
         return None
@@ -193,6 +208,8 @@ class _Pool(AbstractContextManager):
     with every start method but *fork*, a script that runs a pool needs the
     ``if __name__ == "__main__":`` guard (the workers import the main module).
     """
+
+    together = True
 
     def __init__(self, workers: int) -> None:
         from concurrent.futures import ProcessPoolExecutor
@@ -217,7 +234,9 @@ class _Pool(AbstractContextManager):
     def results(self, batches: list[list[Run]]) -> Iterator[list[dict[str, Any]]]:
         from concurrent.futures import as_completed
 
-        futures = {self.pool.submit(execute_batch, batch): batch for batch in batches}
+        futures = {
+            self.pool.submit(execute_batch, batch, self.together): batch for batch in batches
+        }
         for future in as_completed(futures):
             batch = futures.pop(future)
             try:
@@ -230,6 +249,8 @@ class _Pool(AbstractContextManager):
 
 
 class _Dask(AbstractContextManager):
+    together = True
+
     def __init__(
         self, client: Any = None, scheduler: str | None = None, dask_local: int | None = None
     ) -> None:
@@ -272,7 +293,7 @@ class _Dask(AbstractContextManager):
 
         futures = {}
         for batch in batches:
-            future = self.client.submit(execute_batch, batch, pure=False)
+            future = self.client.submit(execute_batch, batch, self.together, pure=False)
             futures[future.key] = (future, batch)
         self.futures = [f for f, _ in futures.values()]
         for future in as_completed(self.futures):
@@ -349,12 +370,17 @@ def run_sweep(
     retry_failed: bool = False,
     progress: bool = True,
     compact: bool = True,
+    together: bool = True,
 ) -> SweepResult:
     """Run the runs of ``spec`` not yet stored in ``out_dir`` (see the module docstring).
 
     A ``KeyboardInterrupt`` stops the sweep after storing what came back; the result then has
     ``interrupted = True``. ``progress``: a tqdm bar on stderr (runs done, rate, time left).
+    ``together``: the runs of a batch are stepped together with streamed metrics
+    (:func:`~.worker.execute_batch`), False: one by one; the rows are the same.
     """
+    if not isinstance(together, bool):
+        raise ConfigurationError(f"together must be true or false, got {together!r}")
     out = Path(out_dir)
     store = ResultStore(out)
     with store:
@@ -371,6 +397,7 @@ def run_sweep(
             },
         )
         executor = _executor(workers, scheduler, dask_local, client) if todo else _Inline()
+        executor.together = together  # type: ignore[attr-defined]
         result = SweepResult(out, executor.mode, len(runs), len(runs) - len(todo))
         from tqdm import tqdm
 

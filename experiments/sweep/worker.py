@@ -35,6 +35,7 @@ __all__ = [
     "build_experiment",
     "execute_batch",
     "execute_run",
+    "execute_together",
     "exit_with_parent",
     "flat_value",
 ]
@@ -57,6 +58,8 @@ TIMING_COLUMNS = ("filter_us_median", "filter_us_p99", "wall_time_s", "finished_
 CACHE_SIZE = 4
 
 _CACHE: OrderedDict[str, Any] = OrderedDict()
+#: The vehicle scenarios of the CommonRoad runs, by group key (as :data:`_CACHE`).
+_SCENARIOS: OrderedDict[str, Any] = OrderedDict()
 
 
 def flat_value(value: Any) -> Any:
@@ -144,6 +147,16 @@ def run_from_row(row: Mapping[str, Any]) -> Run:
     for key in ("u_max", "alpha", "dt", "duration", "preview_horizon", "preview_step"):
         params[key] = None if value(key) is None else float(row[key])
     params.update(filter=row["filter"], options=options)
+    if plant == "lane-keeping" and value("plant_model") is not None:
+        # a CommonRoad run: the record's model_margin is the margin used, its choice the axis
+        from prevlane.experiments.vehicle_study import parse_model_margin
+
+        params.update(
+            plant_model=row["plant_model"],
+            vehicle=int(row["vehicle"]),
+            friction=float(row["friction"]),
+            model_margin=parse_model_margin(value("model_margin_choice")),
+        )
     return Run(str(row.get("run_id", "")), params, value("road_path"), str(row.get("sweep", "")))
 
 
@@ -197,7 +210,14 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
             data["road_file"] = run.road_path or p["road_file"]
         else:
             data.update(road=p["road"], road_seed=p["road_seed"], road_params=p["road_params"])
-        return LaneKeepingExperiment.from_dict(data)
+        experiment = LaneKeepingExperiment.from_dict(data)
+        vehicle = vehicle_model(run)
+        if vehicle is not None:  # the options a CommonRoad plant does not take are refused
+            from prevlane.experiments.vehicle_study import parse_model_margin, vehicle_scenario
+
+            vehicle_scenario(experiment, vehicle)
+            parse_model_margin(p["model_margin"])
+        return experiment
     if p["plant"] == "exoskeleton":
         from prevlane.experiments.exoskeleton import ExoskeletonExperiment
 
@@ -217,6 +237,50 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
     raise ValueError(f"unknown plant {p['plant']!r}")
 
 
+def vehicle_model(run: Run) -> Any:
+    """The CommonRoad :class:`~prevlane.plants.vehicle.VehicleModel` of a lane-keeping run with
+    the sweep axes ``plant``, ``vehicle``, ``friction`` (its params ``plant_model``, ...), or
+    None for the linear plant."""
+    p = run.params
+    if p.get("plant_model") is None:
+        return None
+    from prevlane.plants.vehicle import VehicleModel
+
+    return VehicleModel(model=p["plant_model"], vehicle=p["vehicle"], friction=p["friction"])
+
+
+def _run_record(run: Run) -> dict[str, Any]:
+    """The record of one run: the experiment's own (:meth:`run_one`), or on a CommonRoad plant
+    :func:`experiments.vehicle_study.run_vehicle_experiment`'s, with the group's scenario kept
+    (its LQR-alone reference run and ``auto`` margins)."""
+    experiment = _experiment(run)
+    name, u_max = run.params["filter"], run.params["u_max"]
+    vehicle = vehicle_model(run)
+    if vehicle is None:
+        record, _ = experiment.run_one(name, u_max)
+        return record
+    from prevlane.experiments.vehicle_study import run_vehicle_experiment, vehicle_scenario
+
+    key = run.group_key
+    if key not in _SCENARIOS:
+        _SCENARIOS[key] = vehicle_scenario(experiment, vehicle)
+        while len(_SCENARIOS) > CACHE_SIZE:
+            _SCENARIOS.popitem(last=False)
+    records, _ = run_vehicle_experiment(
+        experiment,
+        vehicle,
+        run.params["model_margin"],
+        pairs=[(name, u_max)],
+        scenario=_SCENARIOS[key],
+    )
+    record = records[0]
+    # one column type for none, auto and a number of metres (model_margin holds the metres)
+    record["model_margin_choice"] = str(record["model_margin_choice"])
+    # the road's label, as the linear records name it; the road column stays the run's own
+    record["road_name"] = record.pop("road")
+    return record
+
+
 def _experiment(run: Run) -> Any:
     key = run.group_key
     if key in _CACHE:
@@ -232,6 +296,7 @@ def _experiment(run: Run) -> Any:
 def clear_cache() -> None:
     """Forget the cached experiments of this process."""
     _CACHE.clear()
+    _SCENARIOS.clear()
 
 
 def _worker_name() -> str:
@@ -243,8 +308,7 @@ def execute_run(run: Run) -> dict[str, Any]:
     start = time.perf_counter()
     row = parameter_columns(run)
     try:
-        experiment = _experiment(run)
-        record, _ = experiment.run_one(run.params["filter"], run.params["u_max"])
+        record = _run_record(run)
         for key, value in record.items():
             row[key] = flat_value(value)
         row.update(status="ok", error_type=None, error=None)
@@ -271,10 +335,65 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def execute_batch(runs: Iterable[Run]) -> list[dict[str, Any]]:
-    """Rows of ``runs``, executed in order in this process (the task of a worker)."""
+def execute_batch(runs: Iterable[Run], together: bool = True) -> list[dict[str, Any]]:
+    """Rows of ``runs``, in order, executed in this process (the task of a worker).
+
+    ``together``: the lane-keeping runs of one :attr:`Run.group_key` are stepped together
+    (:func:`execute_together`); False: one by one (:func:`execute_run`). The rows are the
+    same either way (the timing columns aside).
+    """
+    runs = list(runs)
     with one_blas_thread():
+        if not together:
+            return [execute_run(run) for run in runs]
+        groups: dict[str, list[int]] = {}
+        for i, run in enumerate(runs):
+            groups.setdefault(run.group_key, []).append(i)
+        rows: list[dict[str, Any]] = [{}] * len(runs)
+        for indices in groups.values():
+            for i, row in zip(indices, execute_together([runs[i] for i in indices]), strict=True):
+                rows[i] = row
+        return rows
+
+
+def execute_together(runs: Sequence[Run]) -> list[dict[str, Any]]:
+    """Rows of ``runs`` (one :attr:`Run.group_key`), the lane-keeping runs stepped together
+    with streamed metrics (:meth:`LaneKeepingExperiment.run_records
+    <experiments.lane_keeping.LaneKeepingExperiment.run_records>`); other plants, and a group
+    of one run, go one by one. When any run of the batch fails, every run of it goes again
+    one by one (:func:`execute_run`), so the failing run is stored as failed and the others
+    complete with the rows they would have had alone. ``wall_time_s`` of a run stepped
+    together is its share of the batch's time (the batch's time / its number of runs).
+    """
+    if (
+        len(runs) < 2
+        or runs[0].params["plant"] != "lane-keeping"
+        or vehicle_model(runs[0]) is not None
+    ):
         return [execute_run(run) for run in runs]
+    start = time.perf_counter()
+    try:
+        experiment = _experiment(runs[0])
+        records = experiment.run_records([(r.params["filter"], r.params["u_max"]) for r in runs])
+    except Exception:  # noqa: BLE001 - found again, and recorded, run by run
+        return [execute_run(run) for run in runs]
+    share = (time.perf_counter() - start) / len(runs)
+    finished, worker = time.time(), _worker_name()
+    rows = []
+    for run, record in zip(runs, records, strict=True):
+        row = parameter_columns(run)
+        for key, value in record.items():
+            row[key] = flat_value(value)
+        row.update(status="ok", error_type=None, error=None)
+        row.update(
+            run_id=run.run_id,
+            sweep=run.sweep,
+            wall_time_s=share,
+            finished_at=finished,
+            worker=worker,
+        )
+        rows.append(row)
+    return rows
 
 
 def exit_with_parent() -> None:

@@ -219,7 +219,7 @@ def test_bench_sweep_json(capsys) -> None:
     assert (
         cli.main(
             ["bench", "sweep", "--json", "--roads", "2", "--duration", "1", "--repeats", "1"]
-            + ["--batch", "2", "--vector-envs", "2"]
+            + ["--batch", "2", "--vector-envs", "2", "--memory-runs", "40"]
         )
         == 0
     )
@@ -235,6 +235,7 @@ def test_bench_sweep_json(capsys) -> None:
         "episodes_per_s_one_by_one",
         "vector_env_steps_per_s",
         "sync_vector_env_steps_per_s",
+        "sweep_10k_rss_mb",
     ):
         assert key in result
     assert result["identical_results"] and result["failed_runs"] == 0
