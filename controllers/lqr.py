@@ -99,6 +99,12 @@ def lane_keeping_lqr(
     try:
         K, _, _ = control.lqr(statespace(p), w.Q, w.R)
     except Exception as exc:  # python-control raises ValueError / ControlArgument / slycot errors
+        if w.q[LateralState.Y] == 0.0:  # the Riccati solver may stop at the marginal mode of y
+            raise ConfigurationError(
+                f"the LQR closed loop for LqrWeights(q={list(w.q)}, r={w.r}) is not "
+                f"asymptotically stable (control.lqr: {exc}); LqrWeights.q[0] (the weight on y) "
+                f"must be > 0"
+            ) from exc
         raise ConfigurationError(
             f"control.lqr found no stabilising gain for LqrWeights(q={list(w.q)}, r={w.r}): {exc}"
         ) from exc
@@ -154,6 +160,13 @@ class LaneKeepingLQR:
         x_ff = np.zeros(len(LateralState))
         x_ff[LateralState.R] = r_d
         return x_ff
+
+    def linear_feedback(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(K, k_d)``, (4,) and (1,): this controller is ``u = k_d[0] d(t)[0] - K . x``,
+        evaluated as :meth:`__call__` does (the product, then ``np.dot``), so that
+        :class:`prevlane.loop.BatchClosedLoop` can evaluate many of them in one call with the
+        same rounding (the legacy protocol of :mod:`prevlane.batch_path`)."""
+        return self._k.copy(), np.array((self._k_r,))
 
     def __call__(self, t: float, x: np.ndarray, preview: Preview) -> np.ndarray:
         r_d = float(preview.values[0, 0])

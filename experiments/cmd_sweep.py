@@ -61,7 +61,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         type=int,
         default=None,
         metavar="N",
-        help="runs per task sent to a worker (default 8)",
+        help="runs per batch: stepped together, and one task of a worker (default: chosen, "
+        "up to 64 and at least 4 tasks per worker)",
     )
     parser.add_argument(
         "--retry-failed", action="store_true", help="run again the runs stored with status 'error'"
@@ -87,7 +88,7 @@ def _error(exc: Exception) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from prevlane.experiments.sweep.runner import DEFAULT_BATCH_SIZE, plan, run_sweep
+    from prevlane.experiments.sweep.runner import plan, run_sweep
     from prevlane.experiments.sweep.spec import load_spec
     from prevlane.experiments.sweep.store import SweepLockedError
 
@@ -118,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
             workers=args.workers,
             scheduler=args.scheduler,
             dask_local=args.dask_local,
-            batch_size=args.batch_size if args.batch_size is not None else DEFAULT_BATCH_SIZE,
+            batch_size=args.batch_size,
             retry_failed=args.retry_failed,
             progress=not args.no_progress,
             compact=not args.no_compact,

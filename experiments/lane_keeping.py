@@ -72,7 +72,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any
@@ -688,10 +688,17 @@ class LaneKeepingExperiment:
         by one. Raises what a run raises (the caller may run them one by one to find it).
         Warns once (:class:`BeyondInputBoundWarning`) as :meth:`run`.
         """
+        return run_records_together([(self, pairs)])[0]
+
+    def _pending_records(
+        self, pairs: list[tuple[str, float]]
+    ) -> tuple[list[dict[str, Any] | None], list[tuple]]:
+        """The records of ``pairs`` that need no batch (done), None for the others, and the
+        others as ``(index, filter, u_max, record, t_star, composition)``."""
         pairs = [(check_composition_name(f), positive_float("u_max", u)) for f, u in pairs]
         self._warn_beyond_input_bound(tuple(dict.fromkeys(u for _, u in pairs)))
         records: list[dict[str, Any] | None] = [None] * len(pairs)
-        batch: list[tuple[int, str, float, dict[str, Any], float | None, Composition]] = []
+        pending: list[tuple] = []
         shareable = not hasattr(self.legacy, "reset")
         for i, (name, u_max) in enumerate(pairs):
             record, t_star, simulated = self._start_record(name, u_max)
@@ -701,21 +708,22 @@ class LaneKeepingExperiment:
                 traj = self.run_trajectory(name, u_max)
                 records[i] = self._finish_record(record, name, u_max, t_star, traj)
             else:
-                batch.append((i, name, u_max, record, t_star, self._composition(name, u_max)))
-        if batch:
-            trajectories = simulate_batch(
-                self.system,
-                np.array([self.x0] * len(batch)),
-                [self.disturbance] * len(batch),
-                self.legacy,
-                self.config(),
-                [entry[5].safety_filter for entry in batch],
-                **self.knowledge.loop_options(self.v0),
-                record="metrics",
-            )
-            for (i, name, u_max, record, t_star, _), traj in zip(batch, trajectories, strict=True):
-                records[i] = self._finish_record(record, name, u_max, t_star, traj)
-        return records  # type: ignore[return-value]
+                pending.append((i, name, u_max, record, t_star, self._composition(name, u_max)))
+        return records, pending
+
+    def _batch_key(self) -> tuple:
+        """Experiments with equal keys can step their filtered runs in one batch: the same
+        plant model and timing, the same loop options."""
+        return (
+            self.system.A.tobytes(),
+            self.system.B.tobytes(),
+            self.system.Bd.tobytes(),
+            self.system.C.tobytes(),
+            self.config(),
+            self.knowledge.input_delay,
+            self.knowledge.preview_error,
+            self.knowledge.preview_error_seed,
+        )
 
     def _finish_record(
         self,
@@ -754,3 +762,40 @@ class LaneKeepingExperiment:
         ``u_max`` concerned) if the road needs more steering than some ``u_max``."""
         self._warn_beyond_input_bound(self.u_max_values)
         return run_pairs(self.pairs(), self._run_one, progress, on_record)
+
+
+def run_records_together(
+    jobs: Sequence[tuple[LaneKeepingExperiment, list[tuple[str, float]]]],
+) -> list[list[dict[str, Any]]]:
+    """:meth:`LaneKeepingExperiment.run_records` of several experiments (each with its
+    ``(filter, u_max)`` pairs): the filtered runs of experiments with the same plant model,
+    timing and loop options (different roads, legacy controllers and bounds) are stepped in
+    one batch (:func:`prevlane.sim.simulate_batch`, ``record="metrics"``), where the runs of
+    the ``prev`` filter take the vectorised path (:mod:`prevlane.batch_path`). Returns the
+    records of each job, in order; each is what :meth:`LaneKeepingExperiment.run_one` gives
+    (the timing metrics aside). Raises what a run raises."""
+    results = []
+    groups: dict[tuple, list[tuple[int, list[tuple]]]] = {}
+    for j, (experiment, pairs) in enumerate(jobs):
+        records, pending = experiment._pending_records(pairs)
+        results.append(records)
+        if pending:
+            groups.setdefault(experiment._batch_key(), []).append((j, pending))
+    for members in groups.values():
+        entries = [(j, entry) for j, pending in members for entry in pending]
+        experiments = [jobs[j][0] for j, _ in entries]
+        first = experiments[0]
+        trajectories = simulate_batch(
+            first.system,
+            np.array([e.x0 for e in experiments]),
+            [e.disturbance for e in experiments],
+            [e.legacy for e in experiments],
+            first.config(),
+            [entry[5].safety_filter for _, entry in entries],
+            **first.knowledge.loop_options(first.v0),
+            record="metrics",
+        )
+        for (j, entry), experiment, traj in zip(entries, experiments, trajectories, strict=True):
+            i, name, u_max, record, t_star, _ = entry
+            results[j][i] = experiment._finish_record(record, name, u_max, t_star, traj)
+    return results  # type: ignore[return-value]

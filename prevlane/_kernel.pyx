@@ -644,3 +644,139 @@ def sampled_step(
         projection.dH_lo = result[4]
     step.projection = projection
     return step
+
+
+cdef inline double _py_max(double a, double b) noexcept:
+    """Python's ``max(a, b)`` for floats: ``a`` unless ``b > a``."""
+    return b if b > a else a
+
+
+def sampled_filter_batch(
+    tuple now_kernels, tuple next_kernels, const double[:, ::1] X, const double[:, :, :] tables,
+    Py_ssize_t k, Py_ssize_t ratio, Py_ssize_t span, Py_ssize_t index,
+    const double[:, ::1] free_map, const double[::1] direction, const double[::1] u_legacy,
+    const double[::1] y_max, const double[::1] gamma, const double[::1] u_max,
+    const double[::1] bracket_width, double period, double c_direction, double tol,
+    int max_newton, double feasibility_tol, double intervention_tol,
+    double[::1] u_out, double[::1] h_up_out, double[::1] h_lo_out, double[::1] t_stop_out,
+    unsigned char[::1] done_out, unsigned char[::1] intervened_out,
+):
+    """The one-input exact :class:`prevlane.filter.SafetyFilter` over a
+    :class:`prevlane.sampled.SampledPreviewCBF` (``alpha(h) = gamma h``) for ``B`` states at
+    once: per row, what ``SafetyFilter.step`` computes on the path where the barrier is
+    certified, its projection FEASIBLE and the interval clip non-empty (status OK), with the
+    same operations in the same order (:func:`sampled_step`, ``SampledPreviewCBF._certified``,
+    :func:`prevlane.qp.solve_interval`), so each row equals the one-by-one filter bit for bit.
+
+    Row ``i``: state ``X[i]`` (n,); preview ``tables[i, k : k + span : ratio]`` (N+1, l) (the
+    strided view of :meth:`prevlane.schedule.PreviewSchedule.values`); the preview one period
+    later is its rows from ``index`` on and ``d(t + period)`` its row ``index`` (the period
+    lies on a knot of the grid); plans ``now_kernels[i]`` and ``next_kernels[i]``; raw legacy
+    input ``u_legacy[i]``; ``y_max[i]`` (m), ``gamma[i]`` (1/s), ``u_max[i]``,
+    ``bracket_width[i]`` (``BRACKET_TOL u_max``). Outputs (B,): the input ``u_out``, the
+    barriers ``h_up_out``, ``h_lo_out`` (m), the stopping time ``t_stop_out`` (s),
+    ``intervened_out`` (``|u - sat(k)| > intervention_tol``) and ``done_out``: 1 where the row
+    took that path; 0 where it did not (a non-finite legacy input or state, no stop in the
+    preview, an empty or non-finite projection, an empty interval), whose other outputs are
+    unset: the caller runs the filter itself for those rows.
+    """
+    cdef Py_ssize_t B = X.shape[0], n = X.shape[1], nd = tables.shape[2], i, j
+    cdef PredictionKernel now_plan, next_plan
+    cdef Outcome now
+    cdef const double[:, :] d
+    cdef const double[:, :] d_after
+    cdef double result[5]
+    cdef double base[64]
+    cdef double gradients[2]
+    cdef double slacks[2]
+    cdef double k0, um, saturated, h_up, h_lo, t_up, t_lo, acc, u_ref, moved, lo, hi, gi, bi
+    cdef double bound, u
+    cdef int code, active, row, empty
+    if n > 64:
+        raise ValueError(f"sampled_filter_batch handles up to 64 states, got {n}")
+    if (len(now_kernels) != B or len(next_kernels) != B or tables.shape[0] != B
+            or u_legacy.shape[0] != B or y_max.shape[0] != B or gamma.shape[0] != B
+            or u_max.shape[0] != B or bracket_width.shape[0] != B or u_out.shape[0] != B
+            or h_up_out.shape[0] != B or h_lo_out.shape[0] != B or t_stop_out.shape[0] != B
+            or done_out.shape[0] != B or intervened_out.shape[0] != B):
+        raise ValueError("every per-row argument must have B rows")
+    if (free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd or direction.shape[0] != n
+            or index < 0 or index >= span or k < 0 or k + span > tables.shape[1]):
+        raise ValueError("free_map, direction, index and k must match the states and tables")
+    for i in range(B):
+        done_out[i] = 0
+        k0 = u_legacy[i]
+        if not isfinite(k0):
+            continue
+        now_plan = <PredictionKernel>now_kernels[i]
+        next_plan = <PredictionKernel>next_kernels[i]
+        if now_plan._n != n or now_plan._nd != nd or next_plan._n != n or next_plan._nd != nd \
+                or next_plan._response == NULL:
+            raise ValueError(f"the plans of row {i} do not match the states and tables")
+        um = u_max[i]
+        saturated = -um if k0 < -um else (um if k0 > um else k0)
+        d = tables[i, k:k + span:ratio, :]
+        now_plan._run(&X[i, 0], sizeof(double), d, NULL, 0, 0.0, &now)
+        if now.code == NOT_IN_PREVIEW_C or now.code == NOT_FINITE_C:
+            continue
+        h_up = y_max[i] - (now.y_stop if now.s > 0 else now.y)
+        h_lo = y_max[i] + (now.y_stop if now.s < 0 else now.y)
+        t_up = _target(h_up, period, gamma[i])
+        t_lo = _target(h_lo, period, gamma[i])
+        for row in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc = acc + free_map[row, j] * X[i, j]
+            for j in range(nd):
+                acc = acc + free_map[row, n + j] * d[0, j] + free_map[row, n + nd + j] * d[index, j]
+            base[row] = acc
+        d_after = d[index:, :]
+        active = -1
+        code = _project(next_plan, base, &direction[0], sizeof(double), d_after, saturated,
+                        t_up, t_lo, um, y_max[i], c_direction, tol, bracket_width[i],
+                        max_newton, result, &active)
+        if code != FEASIBLE_C:
+            continue
+        # SampledPreviewCBF._certified: the tangent rows at u_ref (the verified input)
+        u_ref = result[0]
+        gradients[0] = result[2]
+        gradients[1] = result[4]
+        slacks[0] = _py_max(result[1] - t_up, 0.0)
+        slacks[1] = _py_max(result[3] - t_lo, 0.0)
+        if active >= 0:
+            slacks[active] = 0.0
+            moved = 1.0 if u_ref > saturated else -1.0
+            if not gradients[active] * moved > 0.0:
+                gradients[active] = moved
+        # prevlane.qp.solve_interval(saturated, rows, bounds, um), rows g_r = -gradients[r]
+        lo = -um
+        hi = um
+        empty = 0
+        for row in range(2):
+            gi = -gradients[row]
+            bi = slacks[row] - gradients[row] * u_ref
+            if gi > 0.0:
+                bound = bi / gi
+                if bound < hi:
+                    hi = bound
+            elif gi < 0.0:
+                bound = bi / gi
+                if bound > lo:
+                    lo = bound
+            elif bi < 0.0:
+                empty = 1
+                break
+        if empty:
+            continue
+        if lo > hi:
+            if lo - hi > feasibility_tol * um:
+                continue
+            u = hi
+        else:
+            u = lo if saturated < lo else (hi if saturated > hi else saturated)
+        u_out[i] = u
+        h_up_out[i] = h_up
+        h_lo_out[i] = h_lo
+        t_stop_out[i] = now.t_stop
+        intervened_out[i] = fabs(u - saturated) > intervention_tol
+        done_out[i] = 1

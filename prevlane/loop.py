@@ -44,6 +44,7 @@ from prevlane._validation import (
     positive_float,
     positive_vector,
 )
+from prevlane.batch_path import BatchStep, VectorPath
 from prevlane.errors import (
     ConfigurationError,
     NonFiniteError,
@@ -256,9 +257,12 @@ class ClosedLoop:
         "_k",
         "_legacy",
         "_n_steps",
+        "_observed",
         "_preview",
         "_preview_at",
+        "_safety_filter",
         "_scalar_bound",
+        "_schedule",
         "_set_flight",
         "_source",
         "_times",
@@ -315,6 +319,9 @@ class ClosedLoop:
         self._flight = _flight_queue(q, m, inputs_in_flight0) if q else None
         self._barrier = None if safety_filter is None else safety_filter.barrier
         self._set_flight = q > 0 and hasattr(self._barrier, "inputs_in_flight")
+        self._schedule = schedule
+        self._observed = observed
+        self._safety_filter = safety_filter
         if observed is None:
             observed = schedule
         else:
@@ -445,6 +452,15 @@ class ClosedLoop:
             k=k, t=t, x=x, u_legacy=raw, u=u, x_next=x_next, result=result, u_applied=applied
         )
 
+    def _jump(self, k: int, x: np.ndarray) -> None:
+        """Move to step ``k`` with state ``x`` (n,): the batch's vectorised path
+        (:meth:`BatchClosedLoop.step_arrays`) steps its episodes' states without them and sets
+        them here when they are read (an episode there has no input delay)."""
+        self._k = k
+        self._x = x
+        self._d_now = self._d[k]
+        self._preview = self._preview_at(k)
+
     @property
     def inputs_in_flight(self) -> np.ndarray:
         """The inputs sent and not yet applied, oldest first: (q,) for one input, else (q, m)
@@ -562,9 +578,14 @@ class BatchClosedLoop:
         "_episodes",
         "_inputs",
         "_n_steps",
+        "_n_steps_min",
         "_product",
         "_source",
         "_stepper",
+        "_synced",
+        "_vector",
+        "_vector_built",
+        "_vstate",
         "_x_next",
     )
 
@@ -658,12 +679,30 @@ class BatchClosedLoop:
                 raise _name_episode(exc, i) from exc
         self._episodes = episodes
         self._n_steps = episodes[0].n_steps
+        self._vector: VectorPath | None = None
+        self._vector_built = False  # built at the first step_arrays (and after a restart)
+        self._vstate: tuple[int, np.ndarray] | None = None  # (k, X) of the vectorised path
+        self._synced = True
 
     @property
     def episodes(self) -> tuple[ClosedLoop, ...]:
         """The ``B`` episodes, each a :class:`ClosedLoop` (read their ``x``, ``k``, ``preview``;
-        step them only through :meth:`step`)."""
+        step them only through :meth:`step` or :meth:`step_arrays`)."""
+        self._sync()
         return tuple(self._episodes)
+
+    def _sync(self) -> None:
+        """Give the episodes the state of the vectorised path, which steps without them."""
+        if not self._synced:
+            k, X = self._vstate  # type: ignore[misc]
+            for i, episode in enumerate(self._episodes):
+                episode._jump(k, X[i])
+            self._synced = True
+
+    def _episodes_lead(self) -> None:
+        """The episodes are about to step one by one (or be replaced): they hold the state."""
+        self._sync()
+        self._vstate = None
 
     def restart(self, i: int, schedule: PreviewSchedule, x0: Any, **options: Any) -> ClosedLoop:
         """Replace episode ``i`` by a new one from ``x0`` (n,) on ``schedule`` (any
@@ -684,7 +723,9 @@ class BatchClosedLoop:
         episode = ClosedLoop(
             own, schedule, x0, source=self._source, input_delay=self._delay, **options
         )
+        self._episodes_lead()
         self._episodes[i] = episode
+        self._vector_built = False
         return episode
 
     @property
@@ -696,6 +737,8 @@ class BatchClosedLoop:
     def k(self) -> int:
         """Index of the current instant, ``0 .. n_steps``, shared by the episodes (in lockstep;
         after :meth:`restart` or a step of some episodes, ask each episode)."""
+        if self._vstate is not None:
+            return self._vstate[0]
         steps = {episode.k for episode in self._episodes}
         if len(steps) > 1:
             raise PrevlaneRuntimeError(
@@ -711,12 +754,52 @@ class BatchClosedLoop:
     @property
     def done(self) -> bool:
         """True once every episode has taken all its steps."""
+        self._sync()
         return all(episode.done for episode in self._episodes)
 
     @property
     def x(self) -> np.ndarray:
         """The states of the episodes at their current instants (B, n), a new array."""
+        if self._vstate is not None:
+            return self._vstate[1].copy()
         return np.stack([episode.x for episode in self._episodes])
+
+    def step_arrays(self, u_legacy: Any = None) -> BatchStep:
+        """:meth:`step` of every episode, returned as arrays (a :class:`BatchStep`).
+
+        Where every episode qualifies (:mod:`prevlane.batch_path`: the exact plant without a
+        delay, its own previews on one grid, a linear legacy controller or given inputs, the
+        ``prev`` filter) the batch takes the vectorised path: the legacy inputs, the filter and
+        the plants of all episodes in one call each, the same numbers as :meth:`step` bit for
+        bit; otherwise it steps the episodes one by one and collects their records. The
+        episodes must be at one step. ``u_legacy`` and the errors are :meth:`step`'s.
+        """
+        if self._broken is not None:
+            raise PrevlaneRuntimeError(self._broken)
+        if not self._vector_built:
+            self._episodes_lead()
+            self._vector = VectorPath.build(self._stepper, self._episodes)
+            self._vector_built = True
+            self._n_steps_min = min(episode.n_steps for episode in self._episodes)
+        path = self._vector
+        if path is not None:
+            k, X = self._vstate if self._vstate is not None else (self.k, self.x)
+            if k >= self._n_steps_min:
+                path = None  # step() says which episode has taken all its steps
+            elif u_legacy is None:
+                inputs = path.legacy_inputs(k, X)
+                if not np.isfinite(inputs).all():
+                    path = None  # step() names the episode
+            else:
+                inputs = self._as_inputs(u_legacy, (True,) * len(self._episodes))
+        if path is None:
+            x = self.x
+            records = self.step(u_legacy)
+            return BatchStep.from_records(records, x, np.stack([r.x_next for r in records]))
+        result = path.step(k, X, inputs)
+        self._vstate = (k + 1, result.x_next)
+        self._synced = False
+        return result
 
     def step(self, u_legacy: Any = None, active: Any = None) -> list[StepRecord | None]:
         """Take one control period in every episode (or in the ``active`` ones); return their
@@ -733,6 +816,7 @@ class BatchClosedLoop:
         """
         if self._broken is not None:
             raise PrevlaneRuntimeError(self._broken)
+        self._episodes_lead()
         episodes = self._episodes
         B = len(episodes)
         if active is None:

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from prevlane._validation import finite_float, positive_float
+from prevlane.batch_path import STATUS_DTYPE, BatchStep
 from prevlane.errors import ConfigurationError, PreviewError
 from prevlane.filter import SafetyFilter
 from prevlane.loop import BatchClosedLoop, ClosedLoop, StepRecord
@@ -317,15 +318,14 @@ def simulate_batch(
         observed=views,
     )
     episodes = loop.episodes
-    recorders = [recorder_type(episode, K) for episode in episodes]
-    adds = [recorder.add for recorder in recorders]
-    step = loop.step
+    recorder = _BatchRecorder(episodes, K, full=recorder_type is _Recorder)
+    add = recorder.add
+    step = loop.step_arrays
     for k in range(K):
-        for add, record in zip(adds, step(), strict=True):
-            add(k, record)
+        add(k, step())
     return [
-        recorder.trajectory(system, episode, schedule, config.dt)
-        for recorder, episode, schedule in zip(recorders, episodes, schedules, strict=True)
+        recorder.trajectory(i, system, episode, schedule, config.dt)
+        for i, (episode, schedule) in enumerate(zip(episodes, schedules, strict=True))
     ]
 
 
@@ -400,28 +400,136 @@ class _Recorder:
     ) -> Trajectory:
         """The :class:`Trajectory` of the ``K`` recorded steps of ``loop`` (on ``system``,
         period ``dt`` s) on ``schedule``."""
-        xs, legacy_u = self.xs, self.legacy_u
-        K = legacy_u.shape[0]
-        h_up, h_lo, stop, intervened, feasible, status, ftime = self.filter_columns(K)
-        y = xs[:-1] @ system.C[0]
-        bound = loop.bound
-        return Trajectory(
-            t=schedule.step_times[:K].copy(),
-            x=xs,
-            y=y,
-            u=self.us,
-            u_legacy=legacy_u,
-            u_nominal=np.clip(legacy_u, -bound, bound),
-            h_up=h_up,
-            h_lo=h_lo,
-            stopping_time=stop,
-            intervened=intervened,
-            feasible=feasible,
-            status=status,
-            filter_time=ftime,
-            d=schedule.at_steps[:K],
-            dt=dt,
-            u_applied=self.applied,
+        K = self.legacy_u.shape[0]
+        columns = self.filter_columns(K)
+        return _assemble(
+            system, loop.bound, schedule, dt, self.xs, self.us, self.legacy_u, self.applied, columns
+        )
+
+
+def _assemble(
+    system: LinearSystem,
+    bound: np.ndarray,
+    schedule: PreviewSchedule,
+    dt: float,
+    xs: np.ndarray,
+    us: np.ndarray,
+    legacy_u: np.ndarray,
+    applied: np.ndarray | None,
+    columns: tuple,
+) -> Trajectory:
+    """The :class:`Trajectory` of recorded columns: states ``xs`` (K+1, n), inputs ``us``,
+    legacy inputs ``legacy_u`` and applied inputs ``applied`` (K, m), the filter ``columns``
+    ``(h_up, h_lo, stopping_time, intervened, feasible, status, filter_time)`` (K,), for a
+    loop with input bound ``bound`` (m,) on ``schedule``, period ``dt`` s."""
+    K = legacy_u.shape[0]
+    h_up, h_lo, stop, intervened, feasible, status, ftime = columns
+    return Trajectory(
+        t=schedule.step_times[:K].copy(),
+        x=xs,
+        y=xs[:-1] @ system.C[0],
+        u=us,
+        u_legacy=legacy_u,
+        u_nominal=np.clip(legacy_u, -bound, bound),
+        h_up=h_up,
+        h_lo=h_lo,
+        stopping_time=stop,
+        intervened=intervened,
+        feasible=feasible,
+        status=status,
+        filter_time=ftime,
+        d=schedule.at_steps[:K],
+        dt=dt,
+        u_applied=applied,
+    )
+
+
+class _BatchRecorder:
+    """The columns of ``B`` episodes stepped together, filled one
+    :class:`~prevlane.batch_path.BatchStep` at a time (:meth:`add`), then assembled per
+    episode (:meth:`trajectory`): (B, K) arrays written in place, no Python object per episode
+    and step. ``full``: every column (as :class:`_Recorder`), else :data:`METRIC_COLUMNS`
+    only (as :class:`_MetricRecorder`: the intervention flags, status strings and applied
+    inputs are not kept). A row holds the same values as the one-episode recorders, so each
+    trajectory equals its episode's :func:`simulate`."""
+
+    __slots__ = (
+        "applied",
+        "delayed",
+        "feasible",
+        "ftime",
+        "full",
+        "h_lo",
+        "h_up",
+        "intervened",
+        "legacy_u",
+        "status",
+        "stop",
+        "us",
+        "xs",
+    )
+
+    def __init__(self, episodes: Sequence[ClosedLoop], K: int, full: bool) -> None:
+        B = len(episodes)
+        n, m = episodes[0].x.size, episodes[0].bound.size
+        self.full = full
+        self.delayed = full and episodes[0].inputs_in_flight.size > 0
+        self.xs = np.empty((B, K + 1, n))
+        self.xs[:, 0] = [episode.x for episode in episodes]
+        self.us = np.empty((B, K, m))
+        self.applied = np.empty((B, K, m)) if self.delayed else None
+        self.legacy_u = np.empty((B, K, m))
+        self.h_up = np.empty((B, K))
+        self.h_lo = np.empty((B, K))
+        self.stop = np.empty((B, K))
+        self.ftime = np.empty((B, K))
+        self.feasible = np.empty((B, K), dtype=bool)
+        self.intervened = np.empty((B, K), dtype=bool) if full else None
+        self.status = np.empty((B, K), dtype=STATUS_DTYPE) if full else None
+
+    def add(self, k: int, step: BatchStep) -> None:
+        """Store step ``k`` of every episode."""
+        self.legacy_u[:, k] = step.u_legacy
+        self.us[:, k] = step.u
+        if self.delayed:
+            self.applied[:, k] = step.u_applied
+        self.xs[:, k + 1] = step.x_next
+        self.h_up[:, k] = step.h_up
+        self.h_lo[:, k] = step.h_lo
+        self.stop[:, k] = step.stopping_time
+        self.ftime[:, k] = step.filter_time
+        self.feasible[:, k] = step.feasible
+        if self.full:
+            self.intervened[:, k] = step.intervened
+            self.status[:, k] = step.status
+
+    def trajectory(
+        self,
+        i: int,
+        system: LinearSystem,
+        loop: ClosedLoop,
+        schedule: PreviewSchedule,
+        dt: float,
+    ) -> Trajectory:
+        """The :class:`Trajectory` of episode ``i`` (``loop``, on ``schedule``)."""
+        us = self.us[i]
+        if self.full:
+            applied = self.applied[i] if self.delayed else us
+            columns = (
+                self.h_up[i],
+                self.h_lo[i],
+                self.stop[i],
+                self.intervened[i],
+                self.feasible[i],
+                self.status[i],
+                self.ftime[i],
+            )
+        else:
+            applied = None
+            columns = (self.h_up[i], self.h_lo[i], self.stop[i], None, self.feasible[i], None)
+            columns += (self.ftime[i],)
+        return _assemble(
+            system, loop.bound, schedule, dt, self.xs[i], us, self.legacy_u[i], applied, columns
         )
 
 

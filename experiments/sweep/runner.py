@@ -3,13 +3,18 @@
 :func:`run_sweep` expands the spec, skips the runs already stored in the output directory
 (status ``ok`` or ``error``; ``lost`` runs always, ``error`` runs with ``retry_failed``), sends
 the rest as batches to an executor and stores every batch's rows as soon as it comes back
-(:class:`~.store.ResultStore`, kill-safe). A batch is at most ``batch_size`` runs that share an
-experiment (same road, speed, control period, preview horizon, alpha and plant options), so
-the worker builds the road and the LQR-alone reference run once for them, and steps its
-filtered lane-keeping runs together (:func:`prevlane.sim.simulate_batch`), each keeping only
-the columns its metrics need (``record="metrics"``); a batch in which a run fails runs again one
-by one, so that run is stored as failed and the others complete (``together=False``: always one
-by one; the rows are the same either way, timing columns aside).
+(:class:`~.store.ResultStore`, kill-safe). A batch is at most ``batch_size`` runs that share
+everything but their road, filter and input bound (:attr:`~.spec.Run.batch_key`: speed,
+control period, preview horizon, alpha and plant options), the runs of one road next to each
+other; the worker builds each road and its LQR-alone reference run once, and steps the filtered
+lane-keeping runs of all the batch's roads together
+(:func:`~experiments.lane_keeping.run_records_together`; the ``prev`` runs on the vectorised
+path of :mod:`prevlane.batch_path`), each keeping only the columns its metrics need
+(``record="metrics"``: ``8 (n + 2 m + 4) + 1`` bytes per step and run, 121 bytes for the
+lane-keeping model, so a batch of 64 runs of 30 s at 100 Hz holds 23 MB); a batch in which a
+run fails runs again one by one, so that run is stored as failed and the others complete
+(``together=False``: always one by one; the rows are the same either way, timing columns
+aside). ``batch_size`` None (the default) chooses it: :func:`auto_batch_size`.
 
 Executors:
 
@@ -65,12 +70,23 @@ from prevlane.experiments.sweep.worker import (
 
 from prevlane.errors import ConfigurationError
 
-__all__ = ["DEFAULT_BATCH_SIZE", "SweepResult", "make_batches", "run_sweep"]
+__all__ = [
+    "DEFAULT_BATCH_SIZE",
+    "MAX_AUTO_BATCH_SIZE",
+    "SweepResult",
+    "auto_batch_size",
+    "make_batches",
+    "run_sweep",
+]
 
 log = logging.getLogger(__name__)
 
-#: Largest number of runs sent to a worker as one task.
-DEFAULT_BATCH_SIZE = 8
+#: Largest number of runs in one batch when :func:`run_sweep` chooses (``batch_size=None``): the
+#: vectorised step's gain per run levels off beyond a few dozen episodes, and a kill of an
+#: in-process sweep loses the batch in flight.
+MAX_AUTO_BATCH_SIZE = 64
+#: The batch size of :func:`make_batches` when none is given.
+DEFAULT_BATCH_SIZE = MAX_AUTO_BATCH_SIZE
 #: Dask settings of the clusters started here (``dask_local``; an existing cluster keeps its
 #: own). The worker's statistical profiler (a sample every 10 ms) and the event-loop wake-ups
 #: (tick 20 ms, system and memory monitors 0.5 s and 0.1 s) take the GIL from the simulation
@@ -120,14 +136,18 @@ class SweepResult:
 def make_batches(
     runs: Sequence[Run], batch_size: int = DEFAULT_BATCH_SIZE, min_batches: int = 1
 ) -> list[list[Run]]:
-    """Runs sharing :attr:`Run.group_key` in batches of at most ``batch_size`` (as even as
-    possible), split further until there are ``min_batches`` (to keep every worker busy)."""
+    """Runs sharing :attr:`Run.batch_key` in batches of at most ``batch_size`` (as even as
+    possible; the runs of a road, :attr:`Run.group_key`, next to each other), split further
+    until there are ``min_batches`` (to keep every worker busy)."""
     for name, value in (("batch_size", batch_size), ("min_batches", min_batches)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ConfigurationError(f"{name} must be an int >= 1, got {value!r}")
-    groups: dict[str, list[Run]] = {}
+    by_road: dict[str, list[Run]] = {}
     for run in runs:
-        groups.setdefault(run.group_key, []).append(run)
+        by_road.setdefault(run.group_key, []).append(run)
+    groups: dict[str, list[Run]] = {}
+    for road_runs in by_road.values():
+        groups.setdefault(road_runs[0].batch_key, []).extend(road_runs)
     batches = []
     for group in groups.values():
         batches.extend(_split(group, math.ceil(len(group) / batch_size)))
@@ -137,6 +157,14 @@ def make_batches(
             break
         batches[largest : largest + 1] = _split(batches[largest], 2)
     return batches
+
+
+def auto_batch_size(n_runs: int, n_workers: int) -> int:
+    """The batch size :func:`run_sweep` uses when given none: as large as
+    :data:`MAX_AUTO_BATCH_SIZE`, and small enough that ``n_runs`` make at least 4 batches per
+    worker of a pool or cluster (in process: one batch may hold them all)."""
+    per_task = n_runs if n_workers <= 1 else math.ceil(n_runs / (4 * n_workers))
+    return max(1, min(MAX_AUTO_BATCH_SIZE, per_task))
 
 
 def _split(runs: list[Run], parts: int) -> list[list[Run]]:
@@ -366,7 +394,7 @@ def run_sweep(
     scheduler: str | None = None,
     dask_local: int | None = None,
     client: Any = None,
-    batch_size: int = DEFAULT_BATCH_SIZE,
+    batch_size: int | None = None,
     retry_failed: bool = False,
     progress: bool = True,
     compact: bool = True,
@@ -378,7 +406,15 @@ def run_sweep(
     ``interrupted = True``. ``progress``: a tqdm bar on stderr (runs done, rate, time left).
     ``together``: the runs of a batch are stepped together with streamed metrics
     (:func:`~.worker.execute_batch`), False: one by one; the rows are the same.
+    ``batch_size``: runs per batch (an int >= 1), None: :func:`auto_batch_size`.
     """
+    if batch_size is not None and (
+        isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1
+    ):
+        raise ConfigurationError(
+            f"batch_size must be an int >= 1 or None (chosen), got {batch_size!r}",
+            field="batch_size",
+        )
     if not isinstance(together, bool):
         raise ConfigurationError(f"together must be true or false, got {together!r}")
     out = Path(out_dir)
@@ -419,7 +455,12 @@ def run_sweep(
                 result.startup_s = time.perf_counter() - start
                 # in process: any batching; else at least 4 tasks per worker (load balance)
                 min_batches = 1 if executor.n_workers == 1 else 4 * executor.n_workers
-                batches = make_batches(todo, batch_size, min_batches)
+                size = (
+                    auto_batch_size(len(todo), executor.n_workers)
+                    if batch_size is None
+                    else batch_size
+                )
+                batches = make_batches(todo, size, min_batches)
                 start = time.perf_counter()
                 for rows in executor.results(batches):
                     store.write(rows)

@@ -262,6 +262,10 @@ class RoadTable:
         return len(self.files) if self.files else len(self.seeds)
 
 
+#: The parameters of a run that say which road it drives.
+RUN_ROAD_PARAMS = ("road", "road_seed", "road_params", "road_file", "road_file_sha256")
+
+
 @dataclass(frozen=True, eq=False)
 class Run:
     """One run of a sweep: its parameters (JSON-able, id-bearing) and where its road file is.
@@ -287,6 +291,15 @@ class Run:
     def group_key(self) -> str:
         """Runs with the same key share one experiment object (road, reference run, LQR)."""
         rest = {k: v for k, v in self.params.items() if k not in ("u_max", "filter")}
+        return canonical_json(rest)
+
+    @cached_property
+    def batch_key(self) -> str:
+        """Runs with the same key can be stepped in one batch: every parameter but the road,
+        the filter and ``u_max`` is the same (plant, speed, timing, alpha, options)."""
+        rest = {
+            k: v for k, v in self.params.items() if k not in ("u_max", "filter", *RUN_ROAD_PARAMS)
+        }
         return canonical_json(rest)
 
 

@@ -338,43 +338,51 @@ def one_blas_thread() -> contextlib.AbstractContextManager[Any]:
 def execute_batch(runs: Iterable[Run], together: bool = True) -> list[dict[str, Any]]:
     """Rows of ``runs``, in order, executed in this process (the task of a worker).
 
-    ``together``: the lane-keeping runs of one :attr:`Run.group_key` are stepped together
-    (:func:`execute_together`); False: one by one (:func:`execute_run`). The rows are the
-    same either way (the timing columns aside).
+    ``together``: the lane-keeping runs are stepped together (:func:`execute_together`);
+    False: one by one (:func:`execute_run`). The rows are the same either way (the timing
+    columns aside).
     """
     runs = list(runs)
     with one_blas_thread():
         if not together:
             return [execute_run(run) for run in runs]
-        groups: dict[str, list[int]] = {}
-        for i, run in enumerate(runs):
-            groups.setdefault(run.group_key, []).append(i)
-        rows: list[dict[str, Any]] = [{}] * len(runs)
-        for indices in groups.values():
-            for i, row in zip(indices, execute_together([runs[i] for i in indices]), strict=True):
-                rows[i] = row
-        return rows
+        return execute_together(runs)
 
 
 def execute_together(runs: Sequence[Run]) -> list[dict[str, Any]]:
-    """Rows of ``runs`` (one :attr:`Run.group_key`), the lane-keeping runs stepped together
-    with streamed metrics (:meth:`LaneKeepingExperiment.run_records
-    <experiments.lane_keeping.LaneKeepingExperiment.run_records>`); other plants, and a group
-    of one run, go one by one. When any run of the batch fails, every run of it goes again
-    one by one (:func:`execute_run`), so the failing run is stored as failed and the others
-    complete with the rows they would have had alone. ``wall_time_s`` of a run stepped
-    together is its share of the batch's time (the batch's time / its number of runs).
+    """Rows of ``runs``, the lane-keeping runs on the linear plant stepped together with
+    streamed metrics (:func:`~experiments.lane_keeping.run_records_together`: the filtered
+    runs of every road with the same plant model, timing and loop options in one batch);
+    other plants, and a batch of one run, go one by one. When any run of the batch fails,
+    every run of it goes again one by one (:func:`execute_run`), so the failing run is stored
+    as failed and the others complete with the rows they would have had alone.
+    ``wall_time_s`` of a run stepped together is its share of the batch's time (the batch's
+    time / its number of runs).
     """
     if (
         len(runs) < 2
-        or runs[0].params["plant"] != "lane-keeping"
-        or vehicle_model(runs[0]) is not None
+        or any(run.params["plant"] != "lane-keeping" for run in runs)
+        or any(vehicle_model(run) is not None for run in runs)
     ):
         return [execute_run(run) for run in runs]
+    from prevlane.experiments.lane_keeping import run_records_together
+
     start = time.perf_counter()
     try:
-        experiment = _experiment(runs[0])
-        records = experiment.run_records([(r.params["filter"], r.params["u_max"]) for r in runs])
+        groups: dict[str, list[int]] = {}
+        for i, run in enumerate(runs):
+            groups.setdefault(run.group_key, []).append(i)
+        jobs = [
+            (
+                _experiment(runs[indices[0]]),
+                [(runs[i].params["filter"], runs[i].params["u_max"]) for i in indices],
+            )
+            for indices in groups.values()
+        ]
+        records: list[dict[str, Any]] = [{}] * len(runs)
+        for indices, job_records in zip(groups.values(), run_records_together(jobs), strict=True):
+            for i, record in zip(indices, job_records, strict=True):
+                records[i] = record
     except Exception:  # noqa: BLE001 - found again, and recorded, run by run
         return [execute_run(run) for run in runs]
     share = (time.perf_counter() - start) / len(runs)

@@ -93,9 +93,15 @@ def small_runs(tmp_path: Path) -> list[Run]:
 
 
 def test_batch_rows_equal_one_by_one(small_runs):
-    for batch in make_batches(small_runs, batch_size=8):
-        assert len(batch) == 4  # one road: two bounds x two filters
-        _assert_same_records(execute_batch(batch), execute_batch(batch, together=False))
+    batches = make_batches(small_runs, batch_size=8)
+    assert len(batches) == 1  # both roads in one batch, each road's runs next to each other
+    (batch,) = batches
+    assert [r.group_key for r in batch] == sorted(
+        (r.group_key for r in batch), key=[r.group_key for r in batch].index
+    )
+    assert len({r.group_key for r in batch}) == 2 and len(batch) == 8
+    _assert_same_records(execute_batch(batch), execute_batch(batch, together=False))
+    assert len(make_batches(small_runs, batch_size=4)) == 2
 
 
 def test_a_failing_run_inside_a_batch_is_recorded_and_the_others_complete(small_runs):

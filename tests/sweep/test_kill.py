@@ -198,7 +198,7 @@ def uninterrupted(kill_spec: Path) -> pd.DataFrame:
 
 def test_killed_sweep_resumes_with_every_run_once(kill_spec, uninterrupted, tmp_path) -> None:
     out = tmp_path / "out"
-    command = sweep_command(kill_spec, out, "--no-compact")
+    command = sweep_command(kill_spec, out, "--no-compact", "--batch-size", "4")
     kill_driver(command, lambda proc: len(part_files(out)) >= 2)
     stored = read_results(out, dedupe=False)
     n_runs = load_spec(kill_spec).n_runs

@@ -11,6 +11,8 @@ from prevlane.experiments import cli
 from prevlane.experiments.sweep import load_spec, make_batches, read_results, run_sweep
 from prevlane.experiments.sweep.worker import clear_cache
 
+from prevlane.errors import ConfigurationError
+
 from .conftest import SMALL_SPEC, comparable, load_with_missing_road, write_spec
 
 
@@ -156,10 +158,12 @@ def test_dry_run(small_spec: Path, tmp_path: Path, capsys) -> None:
 
 def test_batches_share_an_experiment_and_balance(small_spec: Path) -> None:
     runs = load_spec(small_spec).runs()
-    batches = make_batches(runs, batch_size=8)
+    # the two roads share a batch key (speed, timing, options): one batch of 8, or one per road
+    assert [len({r.group_key for r in b}) for b in make_batches(runs, batch_size=8)] == [2]
+    batches = make_batches(runs, batch_size=4)
     assert [len(b) for b in batches] == [4, 4]
     assert all(len({r.group_key for r in b}) == 1 for b in batches)
-    assert [len(b) for b in make_batches(runs, batch_size=3)] == [2, 2, 2, 2]
+    assert [len(b) for b in make_batches(runs, batch_size=3)] == [3, 3, 2]
     assert sorted(len(b) for b in make_batches(runs, 8, min_batches=8)) == [1] * 8
     assert sum(len(b) for b in make_batches(runs, 8, min_batches=5)) == 8
 
@@ -240,3 +244,14 @@ def test_bench_sweep_json(capsys) -> None:
         assert key in result
     assert result["identical_results"] and result["failed_runs"] == 0
     assert result["batch_identical_results"]
+
+
+def test_the_batch_size_is_chosen_unless_given(small_spec: Path, tmp_path: Path) -> None:
+    from prevlane.experiments.sweep.runner import MAX_AUTO_BATCH_SIZE, auto_batch_size
+
+    assert auto_batch_size(10_000, 1) == MAX_AUTO_BATCH_SIZE == 64
+    assert auto_batch_size(10, 1) == 10  # in process: one batch may hold them all
+    assert auto_batch_size(100, 2) == 13  # at least 4 tasks per worker
+    assert auto_batch_size(3, 4) == 1
+    with pytest.raises(ConfigurationError, match=r"batch_size must be an int >= 1 or None.*0"):
+        run_sweep(load_spec(small_spec), tmp_path / "out", batch_size=0, progress=False)
