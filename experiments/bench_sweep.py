@@ -16,9 +16,10 @@
     standard CBF for comparison.
 (c) Batch: ``--batch`` 10 s Prev-CBF episodes on as many random roads (lane keeping at 20 m/s,
     100 Hz), in process, one by one (each ``run_trajectory``, today's path of a run) and stepped
-    together by :func:`prevlane.sim.simulate_batch` (one plant step for all, the filter row by
-    row); episodes per second of each (best of ``--rounds``) and whether every trajectory is the
-    same bit for bit.
+    together by :func:`prevlane.sim.simulate_batch` (the vectorised step of
+    :mod:`prevlane.batch_path`: one call each for the legacy inputs, the filters and the plants);
+    episodes per second of each (best of ``--rounds``) and whether every trajectory is the same
+    bit for bit.
 (d) Vector environment: ``--vector-envs`` lane-keeping episodes with the Prev-CBF filtering
     small random actions, :data:`VECTOR_STEPS` steps of the native vector environment
     (:class:`prevlane.envs.vector.LaneKeepingVectorEnv`) and of gymnasium's ``SyncVectorEnv``

@@ -10,8 +10,9 @@ other; the worker builds each road and its LQR-alone reference run once, and ste
 lane-keeping runs of all the batch's roads together
 (:func:`~experiments.lane_keeping.run_records_together`; the ``prev`` runs on the vectorised
 path of :mod:`prevlane.batch_path`), each keeping only the columns its metrics need
-(``record="metrics"``: ``8 (n + 2 m + 4) + 1`` bytes per step and run, 121 bytes for the
-lane-keeping model, so a batch of 64 runs of 30 s at 100 Hz holds 23 MB); a batch in which a
+(``record="metrics"``: ``8 (n + 2 m + 4) + 1`` bytes per step and run while it steps and
+``8 (2 + m)`` more once assembled, 105 bytes for the lane-keeping model, so a batch of 64 runs of
+30 s at 100 Hz holds about 20 MB); a batch in which a
 run fails runs again one by one, so that run is stored as failed and the others complete
 (``together=False``: always one by one; the rows are the same either way, timing columns
 aside). ``batch_size`` None (the default) chooses it: :func:`auto_batch_size`.
