@@ -653,7 +653,7 @@ cdef inline double _py_max(double a, double b) noexcept:
 
 def sampled_filter_batch(
     tuple now_kernels, tuple next_kernels, const double[:, ::1] X, const double[:, :, :] tables,
-    Py_ssize_t k, Py_ssize_t ratio, Py_ssize_t span, Py_ssize_t index,
+    const Py_ssize_t[::1] steps, Py_ssize_t ratio, Py_ssize_t span, Py_ssize_t index,
     const double[:, ::1] free_map, const double[::1] direction, const double[::1] u_legacy,
     const double[::1] y_max, const double[::1] gamma, const double[::1] u_max,
     const double[::1] bracket_width, double period, double c_direction, double tol,
@@ -668,7 +668,8 @@ def sampled_filter_batch(
     same operations in the same order (:func:`sampled_step`, ``SampledPreviewCBF._certified``,
     :func:`prevlane.qp.solve_interval`), so each row equals the one-by-one filter bit for bit.
 
-    Row ``i``: state ``X[i]`` (n,); preview ``tables[i, k : k + span : ratio]`` (N+1, l) (the
+    Row ``i``: state ``X[i]`` (n,) at step ``k = steps[i]`` (a row with ``steps[i] < 0`` is
+    not evaluated: ``done_out[i] = 0``); preview ``tables[i, k : k + span : ratio]`` (N+1, l) (the
     strided view of :meth:`prevlane.schedule.PreviewSchedule.values`); the preview one period
     later is its rows from ``index`` on and ``d(t + period)`` its row ``index`` (the period
     lies on a knot of the grid); plans ``now_kernels[i]`` and ``next_kernels[i]``; raw legacy
@@ -680,7 +681,7 @@ def sampled_filter_batch(
     preview, an empty or non-finite projection, an empty interval), whose other outputs are
     unset: the caller runs the filter itself for those rows.
     """
-    cdef Py_ssize_t B = X.shape[0], n = X.shape[1], nd = tables.shape[2], i, j
+    cdef Py_ssize_t B = X.shape[0], n = X.shape[1], nd = tables.shape[2], i, j, k
     cdef PredictionKernel now_plan, next_plan
     cdef Outcome now
     cdef const double[:, :] d
@@ -698,13 +699,19 @@ def sampled_filter_batch(
             or u_legacy.shape[0] != B or y_max.shape[0] != B or gamma.shape[0] != B
             or u_max.shape[0] != B or bracket_width.shape[0] != B or u_out.shape[0] != B
             or h_up_out.shape[0] != B or h_lo_out.shape[0] != B or t_stop_out.shape[0] != B
-            or done_out.shape[0] != B or intervened_out.shape[0] != B):
+            or done_out.shape[0] != B or intervened_out.shape[0] != B or steps.shape[0] != B):
         raise ValueError("every per-row argument must have B rows")
     if (free_map.shape[0] != n or free_map.shape[1] != n + 2 * nd or direction.shape[0] != n
-            or index < 0 or index >= span or k < 0 or k + span > tables.shape[1]):
-        raise ValueError("free_map, direction, index and k must match the states and tables")
+            or index < 0 or index >= span):
+        raise ValueError("free_map, direction and index must match the states and tables")
+    for i in range(B):
+        if steps[i] + span > tables.shape[1]:
+            raise ValueError(f"row {i}: step {steps[i]} lies beyond its table of previews")
     for i in range(B):
         done_out[i] = 0
+        k = steps[i]
+        if k < 0:
+            continue
         k0 = u_legacy[i]
         if not isfinite(k0):
             continue

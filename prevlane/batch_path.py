@@ -12,7 +12,8 @@ numbers, bit for bit (``tests/core/test_batch_path.py``):
 * **previews**: each episode's own :class:`~prevlane.schedule.PreviewSchedule` (no observed
   preview error) on one uniform grid whose step is a whole number of periods and on which one
   period is a knot; the ``B`` sample tables are stacked once;
-* **legacy controller**: one whose ``linear_feedback()`` gives ``(K (n,), k_d (l,))`` with
+* **legacy controller**: none (the inputs are given to each step, as by a policy), or one
+  whose ``linear_feedback()`` gives ``(K (n,), k_d (l,))`` with
   ``legacy(t, x, preview) = k_d . d(t) - K . x`` for one input, evaluated in that order (the
   lane-keeping LQR, :class:`prevlane.controllers.lqr.LaneKeepingLQR`). The products ``K . x``
   of all rows are one ``matmul(X[:, None, :], K[:, :, None])``, which numpy evaluates as one
@@ -62,7 +63,8 @@ class BatchStep(NamedTuple):
     """What one :meth:`prevlane.loop.BatchClosedLoop.step_arrays` did for its ``B`` episodes
     (``n`` states, ``m`` inputs); row ``i`` is episode ``i``.
 
-    ``k``: index of the step (the episodes step in lockstep); ``x`` (B, n): the states at
+    ``k`` (B,) int: the index of each row's step, -1 for a row not stepped (outside ``active``;
+    its state stays, its other values are NaN, ``"none"``); ``x`` (B, n): the states at
     ``t_k``; ``u_legacy`` (B, m): the legacy inputs; ``u`` (B, m): the inputs chosen;
     ``u_applied`` (B, m): the inputs held over ``[t_k, t_k + dt)`` (``u`` without a delay);
     ``x_next`` (B, n): the states at ``t_{k+1}``; ``h_up``, ``h_lo`` (B,) m, ``stopping_time``
@@ -72,7 +74,7 @@ class BatchStep(NamedTuple):
     without a filter.
     """
 
-    k: int
+    k: np.ndarray
     x: np.ndarray
     u_legacy: np.ndarray
     u: np.ndarray
@@ -87,15 +89,23 @@ class BatchStep(NamedTuple):
     status: np.ndarray
 
     @classmethod
-    def from_records(cls, records: list[Any], x: np.ndarray, x_next: np.ndarray) -> BatchStep:
-        """The arrays of ``B`` :class:`~prevlane.loop.StepRecord` of one step (every episode
-        stepped), with the states ``x`` and ``x_next`` (B, n)."""
-        B = len(records)
+    def from_records(cls, records: list[Any], x: np.ndarray) -> BatchStep:
+        """The arrays of the ``B`` :class:`~prevlane.loop.StepRecord` (None for a row not
+        stepped) of one step from the states ``x`` (B, n)."""
+        B, m = len(records), next(r for r in records if r is not None).u.shape[0]
+        k = np.full(B, -1, dtype=np.intp)
+        u_legacy, u, u_applied = (np.full((B, m), np.nan) for _ in range(3))
+        x_next = x.copy()
         h_up, h_lo, stop, ftime = (np.full(B, np.nan) for _ in range(4))
         feasible = np.ones(B, dtype=bool)
         intervened = np.zeros(B, dtype=bool)
         status = np.full(B, "none", dtype=STATUS_DTYPE)
         for i, record in enumerate(records):
+            if record is None:
+                continue
+            k[i] = record.k
+            u_legacy[i], u[i], u_applied[i] = record.u_legacy, record.u, record.u_applied
+            x_next[i] = record.x_next
             result = record.result
             if result is not None:
                 h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
@@ -103,11 +113,11 @@ class BatchStep(NamedTuple):
                 feasible[i], intervened[i] = result.feasible, result.intervened
                 status[i] = result.status.value
         return cls(
-            records[0].k,
+            k,
             x,
-            np.stack([record.u_legacy for record in records]),
-            np.stack([record.u for record in records]),
-            np.stack([record.u_applied for record in records]),
+            u_legacy,
+            u,
+            u_applied,
             x_next,
             h_up,
             h_lo,
@@ -130,6 +140,7 @@ class VectorPath:
 
     __slots__ = (
         "_bracket",
+        "_bracket_tol",
         "_d_gain",
         "_direction",
         "_episodes",
@@ -137,6 +148,7 @@ class VectorPath:
         "_free",
         "_gain",
         "_gamma",
+        "_grid",
         "_index",
         "_max_newton",
         "_next_kernels",
@@ -154,7 +166,7 @@ class VectorPath:
 
     @classmethod
     def build(cls, stepper: ExactStepper, episodes: list[ClosedLoop]) -> VectorPath | None:
-        """The path for ``episodes`` (all at step 0 of schedules of one length), or None where
+        """The path for ``episodes`` (at any steps, of schedules of any lengths), or None where
         an episode has something it does not evaluate."""
         from prevlane import sampled  # sampled -> sim -> loop -> this module: import late
 
@@ -164,69 +176,102 @@ class VectorPath:
         if product is None or stepper.system.n_inputs != 1:
             return None
         first = episodes[0]._schedule
-        grid = first.grid
-        parts = []
-        for episode in episodes:
-            part = _row_parts(episode, grid, first.ratio, sampled)
-            if part is None:
-                return None
-            parts.append(part)
-        period = parts[0][1].period
-        if any(abs(p[1].period - period) > 0.0 or p[2] != parts[0][2] for p in parts):
+        parts = [_row_parts(episode, first.grid, first.ratio) for episode in episodes]
+        if any(part is None for part in parts):
             return None
+        barrier0 = parts[0][1]
         path = cls.__new__(cls)
-        path._episodes = episodes
+        path._episodes = list(episodes)
         path._product = product
+        path._grid = first.grid
         path._ratio = first.ratio
         path._span = first._span
         path._index = parts[0][2]
-        path._period = period
-        barrier0 = parts[0][1]
+        path._period = barrier0.period
         path._free = np.ascontiguousarray(barrier0._stepper._free)
         path._direction = np.ascontiguousarray(barrier0._gamma_u)
         path._c_direction = barrier0._c_gamma_u
-        if any(
-            not np.array_equal(p[1]._stepper._free, path._free)
-            or not np.array_equal(p[1]._gamma_u, path._direction)
-            for p in parts
-        ):
-            return None
-        path._filters = [episode._safety_filter for episode in episodes]
-        if len({episode._schedule.table.shape for episode in episodes}) > 1:
-            return None
-        path._tables = np.stack([episode._schedule.table for episode in episodes])
-        path._gain = np.stack([p[3][0] for p in parts])[:, :, None]
-        path._d_gain = np.stack([p[3][1] for p in parts])
-        path._now_kernels = tuple(p[1]._grid_state[1]._kernel for p in parts)
-        path._next_kernels = tuple(p[1]._grid_state[2]._kernel for p in parts)
-        path._y_max = np.array([p[1].y_max for p in parts])
-        path._gamma = np.array([p[1]._gamma for p in parts])
-        path._u_max = np.array([p[1]._u_max_scalar for p in parts])
-        path._bracket = sampled.BRACKET_TOL * path._u_max
+        path._bracket_tol = sampled.BRACKET_TOL
         path._tol = sampled.BOUNDARY_TOL
         path._max_newton = sampled.MAX_NEWTON
+        if not all(path._fits(part) for part in parts):
+            return None
+        B = len(episodes)
+        length = max(episode._schedule.table.shape[0] for episode in episodes)
+        path._tables = np.zeros((B, length, first.table.shape[1]))
+        path._filters = [None] * B
+        path._gain = np.empty((B, barrier0.system.n_states, 1))
+        path._d_gain = np.empty((B, barrier0.system.n_disturbances))
+        path._now_kernels = [None] * B
+        path._next_kernels = [None] * B
+        path._y_max, path._gamma, path._u_max = np.empty(B), np.empty(B), np.empty(B)
+        for i, part in enumerate(parts):
+            path._set_row(i, episodes[i], part)
         return path
 
-    def step(self, k: int, X: np.ndarray, u_legacy: np.ndarray) -> BatchStep:
-        """One control period of every row from the states ``X`` (B, n) at step ``k`` with
-        the legacy inputs ``u_legacy`` (B, 1) (:meth:`legacy_inputs`, or given); the caller
-        has checked that ``k`` is a step of every row and the inputs finite."""
+    def _fits(self, part: tuple) -> bool:
+        """Whether a row's barrier shares the path's period, shift and free response."""
+        barrier = part[1]
+        return (
+            barrier.period == self._period
+            and part[2] == self._index
+            and np.array_equal(barrier._stepper._free, self._free)
+            and np.array_equal(barrier._gamma_u, self._direction)
+        )
+
+    def _set_row(self, i: int, episode: ClosedLoop, part: tuple) -> None:
+        schedule, barrier, _, (gain, d_gain) = part
+        table = schedule.table
+        if table.shape[0] > self._tables.shape[1]:  # a longer episode: room for its samples
+            grown = np.zeros((self._tables.shape[0], table.shape[0], table.shape[1]))
+            grown[:, : self._tables.shape[1]] = self._tables
+            self._tables = grown
+        self._tables[i, : table.shape[0]] = table
+        self._episodes[i] = episode
+        self._filters[i] = episode._safety_filter
+        self._gain[i, :, 0] = gain
+        self._d_gain[i] = d_gain
+        self._now_kernels[i] = barrier._grid_state[1]._kernel
+        self._next_kernels[i] = barrier._grid_state[2]._kernel
+        self._y_max[i] = barrier.y_max
+        self._gamma[i] = barrier._gamma
+        self._u_max[i] = barrier._u_max_scalar
+        self._bracket = self._bracket_tol * self._u_max
+
+    def replace(self, i: int, episode: ClosedLoop) -> bool:
+        """Take ``episode`` as row ``i`` (a restarted episode); False, and the path unchanged,
+        where it does not qualify (the batch then steps its episodes one by one)."""
+        part = _row_parts(episode, self._grid, self._ratio)
+        if part is None or not self._fits(part):
+            return False
+        self._set_row(i, episode, part)
+        return True
+
+    def step(self, steps: np.ndarray, X: np.ndarray, u_legacy: np.ndarray) -> BatchStep:
+        """One control period of the rows with ``steps[i] >= 0`` from the states ``X`` (B, n)
+        at their steps ``steps`` (B,) with the legacy inputs ``u_legacy`` (B, 1)
+        (:meth:`legacy_inputs`, or given); a row with ``steps[i] = -1`` keeps its state and
+        gets NaN values. The caller has checked that each step is one of its row's and the
+        inputs of the rows stepped finite."""
         B = X.shape[0]
+        rows = np.arange(B)
+        stepped = steps >= 0
+        at = np.where(stepped, steps, 0)
         tables = self._tables
-        d_now = tables[:, k, :]
-        u = np.empty(B)
-        h_up = np.empty(B)
-        h_lo = np.empty(B)
-        stop = np.empty(B)
+        d_now = tables[rows, at, :]
+        u = np.full(B, np.nan)
+        h_up = np.full(B, np.nan)
+        h_lo = np.full(B, np.nan)
+        stop = np.full(B, np.nan)
         done = np.empty(B, dtype=np.uint8)
-        intervened = np.empty(B, dtype=np.uint8)
+        intervened = np.zeros(B, dtype=np.uint8)
         start = time.perf_counter()
         sampled_filter_batch(
-            self._now_kernels,
-            self._next_kernels,
+            tuple(self._now_kernels),
+            tuple(self._next_kernels),
             X,
             tables,
-            k,
+            steps,
             self._ratio,
             self._span,
             self._index,
@@ -250,13 +295,16 @@ class VectorPath:
             done,
             intervened,
         )
-        ftime = np.full(B, (time.perf_counter() - start) / B)
+        n_stepped = int(np.count_nonzero(stepped))
+        ftime = np.where(stepped, (time.perf_counter() - start) / max(n_stepped, 1), np.nan)
         feasible = np.ones(B, dtype=bool)
         intervened = intervened.view(bool)
-        status = np.full(B, _OK, dtype=STATUS_DTYPE)
-        if not done.all():
-            for i in np.flatnonzero(done == 0).tolist():
+        status = np.where(stepped, _OK, "none").astype(STATUS_DTYPE)
+        left = stepped & (done == 0)
+        if left.any():
+            for i in np.flatnonzero(left).tolist():
                 episode = self._episodes[i]
+                k = int(steps[i])
                 result = self._filters[i].step(X[i], episode._preview_at(k), float(u_legacy[i, 0]))
                 u[i] = result.u[0]
                 h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
@@ -265,11 +313,13 @@ class VectorPath:
                 feasible[i], intervened[i] = result.feasible, result.intervened
                 status[i] = result.status.value
         u = u[:, None]
-        d_next = tables[:, k + 1, :]
-        Z = np.concatenate((X, u, d_now, d_next), axis=1)
+        d_next = tables[rows, at + 1, :]
+        Z = np.concatenate((X, np.where(stepped[:, None], u, 0.0), d_now, d_next), axis=1)
         x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
+        if n_stepped < B:
+            x_next[~stepped] = X[~stepped]
         return BatchStep(
-            k,
+            steps,
             X,
             u_legacy,
             u,
@@ -284,14 +334,20 @@ class VectorPath:
             status,
         )
 
-    def legacy_inputs(self, k: int, X: np.ndarray) -> np.ndarray:
-        """The legacy inputs (B, 1) at step ``k`` from the states ``X`` (B, n)."""
+    @property
+    def has_legacy(self) -> bool:
+        """True if every row has a legacy controller (:meth:`legacy_inputs` can be asked)."""
+        return bool(np.isfinite(self._gain).all())
+
+    def legacy_inputs(self, steps: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """The legacy inputs (B, 1) at the steps ``steps`` (B,) (>= 0) from the states ``X``
+        (B, n); NaN for a row without a legacy controller."""
         products = np.matmul(X[:, None, :], self._gain)[:, 0, :]
-        feedforward = self._d_gain * self._tables[:, k, :]
+        feedforward = self._d_gain * self._tables[np.arange(X.shape[0]), steps, :]
         return feedforward.sum(axis=1, keepdims=True) - products
 
 
-def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any, sampled: Any) -> tuple | None:
+def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:
     """``(schedule, barrier, shift index, (K, k_d))`` of an episode the path evaluates, else
     None."""
     schedule = episode._schedule
@@ -305,11 +361,13 @@ def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any, sampled: Any) -> tupl
         or schedule.grid.key != grid.key
         or type(safety_filter) is not SafetyFilter
         or safety_filter.solver != "exact"
-        or not callable(getattr(legacy, "linear_feedback", None))
+        or not (legacy is None or callable(getattr(legacy, "linear_feedback", None)))
     ):
         return None
+    from prevlane.sampled import SampledPreviewCBF  # sampled -> sim -> loop -> here: late
+
     barrier = safety_filter.barrier
-    if type(barrier) is not sampled.SampledPreviewCBF or barrier._gamma is None:
+    if type(barrier) is not SampledPreviewCBF or barrier._gamma is None:
         return None
     barrier._prepare(schedule.preview(0))
     if not barrier._compiled:
@@ -317,8 +375,10 @@ def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any, sampled: Any) -> tupl
     _, _, _, index, _ = barrier._grid_state
     if index < 0:
         return None
-    gain, d_gain = legacy.linear_feedback()
     n, nd = barrier.system.n_states, barrier.system.n_disturbances
+    if legacy is None:  # inputs given at each step: legacy_inputs is not asked
+        return schedule, barrier, index, (np.full(n, np.nan), np.full(nd, np.nan))
+    gain, d_gain = legacy.linear_feedback()
     gain = np.asarray(gain, dtype=float)
     d_gain = np.asarray(d_gain, dtype=float)
     if gain.shape != (n,) or d_gain.shape != (nd,):

@@ -578,8 +578,8 @@ class BatchClosedLoop:
         "_episodes",
         "_inputs",
         "_n_steps",
-        "_n_steps_min",
         "_product",
+        "_row_n_steps",
         "_source",
         "_stepper",
         "_synced",
@@ -694,9 +694,10 @@ class BatchClosedLoop:
     def _sync(self) -> None:
         """Give the episodes the state of the vectorised path, which steps without them."""
         if not self._synced:
-            k, X = self._vstate  # type: ignore[misc]
-            for i, episode in enumerate(self._episodes):
-                episode._jump(k, X[i])
+            steps, X = self._vstate  # type: ignore[misc]
+            for i, (episode, k) in enumerate(zip(self._episodes, steps.tolist(), strict=True)):
+                if episode.k != k:
+                    episode._jump(k, X[i])
             self._synced = True
 
     def _episodes_lead(self) -> None:
@@ -710,7 +711,7 @@ class BatchClosedLoop:
         ``safety_filter``, ``u_max``, ``inputs_in_flight0``, ``observed``; the batch's
         ``source`` and ``input_delay``); returns it. The other episodes go on where they are
         (a vector environment resets one episode when it ends): afterwards the episodes may be
-        at different steps."""
+        at different steps, which :meth:`step` with ``active`` and :meth:`step_arrays` take."""
         if (
             isinstance(i, bool)
             or not isinstance(i, int | np.integer)
@@ -719,10 +720,20 @@ class BatchClosedLoop:
             raise ConfigurationError(
                 f"i must be an episode index 0 .. {len(self._episodes) - 1}, got {i!r}", field="i"
             )
-        own = self._stepper if self._product is None else _RowStepper(self, int(i), self._stepper)
+        i = int(i)
+        own = self._stepper if self._product is None else _RowStepper(self, i, self._stepper)
         episode = ClosedLoop(
             own, schedule, x0, source=self._source, input_delay=self._delay, **options
         )
+        path = self._vector if self._vector_built else None
+        if path is not None and self._vstate is not None and path.replace(i, episode):
+            steps, X = self._vstate  # new arrays: the steps returned keep theirs
+            steps, X = steps.copy(), X.copy()
+            steps[i], X[i] = 0, episode.x
+            self._vstate = (steps, X)
+            self._row_n_steps[i] = episode.n_steps
+            self._episodes[i] = episode
+            return episode
         self._episodes_lead()
         self._episodes[i] = episode
         self._vector_built = False
@@ -737,9 +748,11 @@ class BatchClosedLoop:
     def k(self) -> int:
         """Index of the current instant, ``0 .. n_steps``, shared by the episodes (in lockstep;
         after :meth:`restart` or a step of some episodes, ask each episode)."""
-        if self._vstate is not None:
-            return self._vstate[0]
-        steps = {episode.k for episode in self._episodes}
+        steps = (
+            set(self._vstate[0].tolist())
+            if self._vstate is not None
+            else {episode.k for episode in self._episodes}
+        )
         if len(steps) > 1:
             raise PrevlaneRuntimeError(
                 f"the episodes are at different steps {sorted(steps)}: read episodes[i].k"
@@ -764,42 +777,75 @@ class BatchClosedLoop:
             return self._vstate[1].copy()
         return np.stack([episode.x for episode in self._episodes])
 
-    def step_arrays(self, u_legacy: Any = None) -> BatchStep:
-        """:meth:`step` of every episode, returned as arrays (a :class:`BatchStep`).
+    @property
+    def vectorised(self) -> bool:
+        """True if :meth:`step_arrays` takes the vectorised path (:mod:`prevlane.batch_path`):
+        every episode qualifies."""
+        self._build_vector()
+        return self._vector is not None
+
+    def _build_vector(self) -> None:
+        if not self._vector_built:
+            self._episodes_lead()
+            self._vector = VectorPath.build(self._stepper, self._episodes)
+            self._vector_built = True
+            self._row_n_steps = np.array([episode.n_steps for episode in self._episodes])
+
+    def step_arrays(self, u_legacy: Any = None, active: Any = None) -> BatchStep:
+        """:meth:`step` of every episode (or of the ``active`` ones), returned as arrays (a
+        :class:`BatchStep`).
 
         Where every episode qualifies (:mod:`prevlane.batch_path`: the exact plant without a
         delay, its own previews on one grid, a linear legacy controller or given inputs, the
         ``prev`` filter) the batch takes the vectorised path: the legacy inputs, the filter and
         the plants of all episodes in one call each, the same numbers as :meth:`step` bit for
         bit; otherwise it steps the episodes one by one and collects their records. The
-        episodes must be at one step. ``u_legacy`` and the errors are :meth:`step`'s.
+        episodes may be at different steps. ``u_legacy``, ``active`` and the errors are
+        :meth:`step`'s.
         """
         if self._broken is not None:
             raise PrevlaneRuntimeError(self._broken)
-        if not self._vector_built:
-            self._episodes_lead()
-            self._vector = VectorPath.build(self._stepper, self._episodes)
-            self._vector_built = True
-            self._n_steps_min = min(episode.n_steps for episode in self._episodes)
+        self._build_vector()
         path = self._vector
         if path is not None:
-            k, X = self._vstate if self._vstate is not None else (self.k, self.x)
-            if k >= self._n_steps_min:
+            if self._vstate is None:
+                self._vstate = (
+                    np.array([episode.k for episode in self._episodes], dtype=np.intp),
+                    np.stack([episode.x for episode in self._episodes]),
+                )
+            steps, X = self._vstate
+            mask = self._as_mask(active)
+            stepping = steps if mask is None else np.where(mask, steps, -1)
+            if np.any(stepping >= self._row_n_steps):
                 path = None  # step() says which episode has taken all its steps
             elif u_legacy is None:
-                inputs = path.legacy_inputs(k, X)
-                if not np.isfinite(inputs).all():
+                inputs = path.legacy_inputs(np.maximum(stepping, 0), X)  # NaN: no controller
+                if not np.isfinite(inputs[stepping >= 0]).all():
                     path = None  # step() names the episode
             else:
-                inputs = self._as_inputs(u_legacy, (True,) * len(self._episodes))
+                inputs = self._as_inputs(u_legacy, (True,) * len(steps) if mask is None else mask)
         if path is None:
             x = self.x
-            records = self.step(u_legacy)
-            return BatchStep.from_records(records, x, np.stack([r.x_next for r in records]))
-        result = path.step(k, X, inputs)
-        self._vstate = (k + 1, result.x_next)
+            return BatchStep.from_records(self.step(u_legacy, active), x)
+        result = path.step(stepping, X, inputs)
+        self._vstate = (np.where(stepping >= 0, stepping + 1, steps), result.x_next)
         self._synced = False
         return result
+
+    def _as_mask(self, active: Any) -> np.ndarray | None:
+        """``active`` as a bool mask (B,), None for all, or :class:`~prevlane.errors.
+        ShapeError`."""
+        if active is None:
+            return None
+        B = len(self._episodes)
+        mask = np.asarray(active)
+        if mask.dtype != np.bool_ or mask.shape != (B,):
+            raise ShapeError(
+                f"active must be a bool mask of shape ({B},), got {mask.dtype} of shape "
+                f"{mask.shape}",
+                field="active",
+            )
+        return mask
 
     def step(self, u_legacy: Any = None, active: Any = None) -> list[StepRecord | None]:
         """Take one control period in every episode (or in the ``active`` ones); return their
@@ -819,17 +865,8 @@ class BatchClosedLoop:
         self._episodes_lead()
         episodes = self._episodes
         B = len(episodes)
-        if active is None:
-            mask: Any = (True,) * B
-        else:
-            mask = np.asarray(active)
-            if mask.dtype != np.bool_ or mask.shape != (B,):
-                raise ShapeError(
-                    f"active must be a bool mask of shape ({B},), got {mask.dtype} of shape "
-                    f"{mask.shape}",
-                    field="active",
-                )
-            mask = mask.tolist()
+        given = self._as_mask(active)
+        mask: Any = (True,) * B if given is None else given.tolist()
         if u_legacy is None:
             rows: Any = (None,) * B
         else:

@@ -4,11 +4,18 @@ N lane-keeping episodes on one :class:`prevlane.loop.BatchClosedLoop`, without h
 Episode ``i`` is a :class:`~prevlane.envs.LaneKeepingEnv` of the same configuration whose scene
 is left out (no highway-env road, vehicles or drawing) and whose closed loop is row ``i`` of the
 batch: its road, previews, observation, reward, termination, truncation and info are those of
-the single environment, code for code, and the plants of all rows advance in one call per step.
-With ``filter`` every action goes through that row's
-:class:`~prevlane.envs.SafetyFilterWrapper` (one filter per row, as N wrapped environments;
-its info fields are added). So the vector environment equals gymnasium's ``SyncVectorEnv`` over
-N such environments step for step (``tests/envs/test_vector.py``).
+the single environment, and the plants of all rows advance in one call per step. With
+``filter`` every action goes through the filter of that row's
+:class:`~prevlane.envs.SafetyFilterWrapper` (one filter per row, as N wrapped environments,
+inside the batch's loop; its info fields are added). So the vector environment equals
+gymnasium's ``SyncVectorEnv`` over N such environments step for step
+(``tests/envs/test_vector.py``).
+
+With the ``prev`` filter and an exact preview (no ``preview_error``, no ``input_delay``) the
+batch takes its vectorised path (:mod:`prevlane.batch_path`): one compiled filter call and one
+plant product for all rows, and the observations, rewards, flags and info computed as arrays
+with the single environment's formulas; only the rows being reset run one by one. Otherwise
+each row's environment steps itself, as in ``SyncVectorEnv``.
 
 Autoreset: ``AutoresetMode.NEXT_STEP`` (gymnasium's default, ``metadata["autoreset_mode"]``):
 the step after an episode terminates or is truncated resets it (its action is ignored) and
@@ -34,6 +41,7 @@ from prevlane.envs.lane_keeping import LaneKeepingEnv
 from prevlane.envs.wrapper import SafetyFilterWrapper
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
 from prevlane.loop import BatchClosedLoop, ClosedLoop, StepRecord
+from prevlane.plants.bicycle import LateralState
 
 __all__ = ["LaneKeepingVectorEnv"]
 
@@ -89,6 +97,7 @@ class _RowEnv(LaneKeepingEnv):
     def __init__(self, config: LaneKeepingConfig) -> None:
         self.batch: BatchClosedLoop | None = None
         self.row = 0
+        self.row_filter: Any = None  # the wrapper's filter, inside the batch's loop
         super().__init__(config)
         self.vehicle = _NoVehicle()  # type: ignore[assignment]
 
@@ -103,10 +112,115 @@ class _RowEnv(LaneKeepingEnv):
             super()._start_loop(x0)
             return
         episode = self.batch.restart(
-            self.row, self._yaw_rates, x0, u_max=self.u_max, observed=self._observed_rates
+            self.row,
+            self._yaw_rates,
+            x0,
+            u_max=self.u_max,
+            observed=self._observed_rates,
+            safety_filter=self.row_filter,
         )
         self._loop = _RowLoop(episode)  # type: ignore[assignment]
         self._follow_loop()
+
+
+class _RowTables:
+    """What the vectorised step reads of each row environment, as arrays over the rows: the
+    curvature samples of its observation and its yaw-rate samples (``r_d``), padded to the
+    longest episode, its road edges and its number of steps; :meth:`refresh` after a row
+    resets. ``vectorised`` is False once a row has previews these arrays cannot hold (an
+    observed preview error, samples not tabulated)."""
+
+    def __init__(self, envs: list[_RowEnv]) -> None:
+        first = envs[0]
+        N = len(envs)
+        self.envs = envs
+        self.t0, self.dt, self.s0, self.v0 = first.t0, first.dt, first.s0, first.v0
+        self.right, self.left = np.empty(N), np.empty(N)
+        self.n_steps = np.empty(N, dtype=np.intp)
+        self._kappa = np.zeros((N, 0))
+        self._rates = np.zeros((N, 0))
+        self._offsets: np.ndarray | None = None
+        self._rows = np.arange(N)[:, None]
+        self.vectorised = True
+        for i in range(N):
+            self.refresh(i)
+
+    def refresh(self, i: int) -> None:
+        env = self.envs[i]
+        kappa, rates = env._observed_kappa, env._yaw_rates
+        if (
+            env._observed_rates is not None
+            or kappa.table is None
+            or rates.table is None
+            or kappa.table.shape[1] != 1
+        ):
+            self.vectorised = False
+            return
+        offsets = np.arange(0, kappa._span, kappa.ratio)
+        if self._offsets is None:
+            self._offsets = offsets
+        elif not np.array_equal(offsets, self._offsets):
+            self.vectorised = False
+            return
+        self._kappa = _put_row(self._kappa, i, kappa.table[:, 0])
+        self._rates = _put_row(self._rates, i, rates.table[:, 0])
+        self.right[i], self.left[i] = env.road_geometry.edge_offsets
+        self.n_steps[i] = env.n_steps
+
+    def curvatures(self, k: np.ndarray) -> np.ndarray:
+        """The observed curvature preview (N, N_preview + 1) of each row at its step ``k``,
+        ``LaneKeepingEnv._observation``'s, 1/m."""
+        return self._kappa[self._rows, k[:, None] + self._offsets]
+
+    def yaw_rates(self, k: np.ndarray) -> np.ndarray:
+        """``r_d = v0 kappa`` (N,) of each row at its step ``k`` (rad/s)."""
+        return self._rates[self._rows[:, 0], k]
+
+
+def _put_row(table: np.ndarray, i: int, values: np.ndarray) -> np.ndarray:
+    """``table`` (N, T) with row ``i`` set to ``values`` (grown, zero-padded, if longer)."""
+    if values.shape[0] > table.shape[1]:
+        grown = np.zeros((table.shape[0], values.shape[0]))
+        grown[:, : table.shape[1]] = table
+        table = grown
+    table[i, : values.shape[0]] = values
+    return table
+
+
+def _merge_infos(
+    env: VectorEnv,
+    fields: dict[str, Any],
+    running: np.ndarray,
+    resets: list[tuple[int, dict[str, Any]]],
+) -> dict[str, Any]:
+    """The vector ``info`` that ``VectorEnv._add_info`` makes of the rows' infos in row
+    order: ``fields`` (key -> an (N,) array, or one value for every row) for the rows
+    ``running``, the ``resets`` ``(row, info)`` for the others. As there, each key's array
+    takes the type of its first row's value (float or bool: that numpy dtype; any other
+    object: an object array)."""
+    N = running.shape[0]
+    stepped = np.flatnonzero(running)
+    infos: dict[str, Any] = {}
+    if stepped.size:
+        first = int(stepped[0])
+        for key, values in fields.items():
+            rows = values if isinstance(values, np.ndarray) else None
+            value = values if rows is None else rows[first].item()
+            earlier = next((info[key] for i, info in resets if key in info and i < first), value)
+            if type(earlier) in (int, float, bool) or issubclass(type(earlier), np.number):
+                array = np.zeros(N, dtype=type(earlier))
+                array[stepped] = values if rows is None else rows[stepped]
+            else:
+                array = np.full(N, None, dtype=object)
+                chosen = [values] * stepped.size if rows is None else rows[stepped].tolist()
+                for i, item in zip(stepped.tolist(), chosen, strict=True):
+                    array[i] = item
+            mask = np.zeros(N, dtype=np.bool_)
+            mask[stepped] = True
+            infos[key], infos[f"_{key}"] = array, mask
+    for i, info in resets:
+        infos = env._add_info(infos, info, i)
+    return infos
 
 
 class LaneKeepingVectorEnv(VectorEnv):
@@ -169,6 +283,16 @@ class LaneKeepingVectorEnv(VectorEnv):
         self.render_mode = None
         self.envs = [_RowEnv(cfg) for _ in range(num_envs)]
         first = self.envs[0]
+        for env in self.envs[1:]:  # one model: the batch's filters are built on it
+            env.system, env.stepper = first.system, first.stepper
+        self.wrappers = (
+            None
+            if filter is None
+            else [SafetyFilterWrapper(env, filter, **(filter_options or {})) for env in self.envs]
+        )
+        if self.wrappers is not None:
+            for env, wrapper in zip(self.envs, self.wrappers, strict=True):
+                env.row_filter = wrapper.safety_filter
         self.batch = BatchClosedLoop(
             first.stepper,
             [env._yaw_rates for env in self.envs],
@@ -177,20 +301,18 @@ class LaneKeepingVectorEnv(VectorEnv):
             source="the policy",
             input_delay=first.input_delay,
             observed=[env._observed_rates for env in self.envs],
+            safety_filters=[env.row_filter for env in self.envs],
         )
         for i, env in enumerate(self.envs):
             env.batch, env.row = self.batch, i
             env._loop = _RowLoop(self.batch.episodes[i])  # type: ignore[assignment]
-        self.wrappers = (
-            None
-            if filter is None
-            else [SafetyFilterWrapper(env, filter, **(filter_options or {})) for env in self.envs]
-        )
         self.single_observation_space = first.observation_space
         self.single_action_space = first.action_space
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._autoreset = np.zeros(num_envs, dtype=np.bool_)
+        self._rows = _RowTables(self.envs)
+        self._rows_behind = False  # the row environments lag the batch (vectorised steps)
 
     @property
     def _steppers(self) -> list[Any]:
@@ -215,9 +337,11 @@ class LaneKeepingVectorEnv(VectorEnv):
         observations = []
         for i, (row, single) in enumerate(zip(self._steppers, seeds, strict=True)):
             obs, info = row.reset(seed=single, options=options)
+            self._rows.refresh(i)
             observations.append(obs)
             infos = self._add_info(infos, info, i)
         self._autoreset[:] = False
+        self._rows_behind = False
         return np.stack(observations), infos
 
     def step(
@@ -240,14 +364,11 @@ class LaneKeepingVectorEnv(VectorEnv):
             )
         given = given.reshape(N, 1)
         running = ~self._autoreset
-        inputs = given.copy()
-        results: list[Any] = [None] * N
-        if self.wrappers is not None:
-            for i in np.flatnonzero(running):
-                result = self.wrappers[i].filter_action(given[i])
-                results[i] = result
-                inputs[i] = result.u
-        records = self.batch.step(inputs, active=running)
+        if self._rows.vectorised and self.batch.vectorised:
+            return self._step_vectorised(given, running)
+        if self._rows_behind:
+            self._rows_catch_up()
+        records = self.batch.step(given, active=running)
         observations = np.empty((N, *self.single_observation_space.shape))
         rewards = np.zeros(N)
         terminations = np.zeros(N, dtype=np.bool_)
@@ -255,21 +376,93 @@ class LaneKeepingVectorEnv(VectorEnv):
         infos: dict[str, Any] = {}
         for i, env in enumerate(self.envs):
             if running[i]:
-                env._loop.record = records[i]
-                obs, reward, terminated, truncated, info = env.step(inputs[i])
+                record = records[i]
+                env._loop.record = record
+                obs, reward, terminated, truncated, info = env.step(record.u)
                 if self.wrappers is not None:
                     wrapper = self.wrappers[i]
-                    wrapper.last_result = results[i]
-                    wrapper._fields = wrapper._filter_fields(results[i])
+                    wrapper.last_result = record.result
+                    wrapper._fields = wrapper._filter_fields(record.result)
                     info = {**info, **wrapper._fields}
                 rewards[i] = reward
                 terminations[i], truncations[i] = terminated, truncated
             else:
                 obs, info = self._steppers[i].reset()
+                self._rows.refresh(i)
             observations[i] = obs
             infos = self._add_info(infos, info, i)
         self._autoreset = terminations | truncations
         return observations, rewards, terminations, truncations, infos
+
+    def _step_vectorised(
+        self, given: np.ndarray, running: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """:meth:`step` on the batch's vectorised path (:meth:`BatchClosedLoop.step_arrays`):
+        the observations, rewards, flags and info of the rows stepped computed for all of them
+        at once, with the single environment's formulas (:meth:`LaneKeepingEnv.step`, the
+        wrapper's fields); the rows that ended at the previous step are reset one by one."""
+        step = self.batch.step_arrays(given, active=running)
+        self._rows_behind = True
+        rows = self._rows
+        k = np.where(running, step.k + 1, 0)
+        x = step.x_next
+        y = x[:, LateralState.Y]
+        observations = np.concatenate((x, rows.curvatures(k)), axis=1)
+        terminated = ((y < rows.right) | (y > rows.left)) & running
+        truncated = ~terminated & (k >= rows.n_steps) & running
+        y_max, penalty = self.envs[0].y_max, self.config.off_road_penalty
+        rewards = np.array(
+            [
+                (1.0 - (yi / y_max) ** 2 - (penalty if ended else 0.0)) if stepped else 0.0
+                for yi, ended, stepped in zip(
+                    y.tolist(), terminated.tolist(), running.tolist(), strict=True
+                )
+            ]
+        )
+        t = rows.t0 + rows.dt * k
+        u = step.u_applied[:, 0]
+        fields: dict[str, Any] = {
+            "t": t,
+            "s": rows.s0 + rows.v0 * t,
+            "y": y,
+            "u": u,
+            "r_d": rows.yaw_rates(k),
+            "off_road": terminated,
+            "crashed": False,
+            "departure_warning_time": None,
+        }
+        if self.wrappers is not None:
+            fields.update(
+                {
+                    "filter": self.wrappers[0].filter_name,
+                    "u_legacy": step.u_legacy[:, 0],
+                    "intervened": step.intervened,
+                    "feasible": step.feasible,
+                    "status": step.status,
+                    "h_up": step.h_up,
+                    "h_lo": step.h_lo,
+                    "h": np.fmin(step.h_up, step.h_lo),
+                    "stopping_time": step.stopping_time,
+                    "filter_time": step.filter_time,
+                }
+            )
+        resets = []
+        for i in np.flatnonzero(~running).tolist():
+            obs, info = self._steppers[i].reset()
+            rows.refresh(i)
+            observations[i] = obs
+            resets.append((i, info))
+        infos = _merge_infos(self, fields, running, resets)
+        self._autoreset = terminated | truncated
+        return observations, rewards, terminated, truncated, infos
+
+    def _rows_catch_up(self) -> None:
+        """Give each row environment its episode's state after vectorised steps."""
+        self.batch.episodes  # noqa: B018 - reading them gives them the batch's state
+        for i, env in enumerate(self.envs):
+            if not self._autoreset[i]:
+                env._follow_loop()
+        self._rows_behind = False
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in self.envs:

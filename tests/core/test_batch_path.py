@@ -155,14 +155,31 @@ def test_a_batch_that_does_not_qualify_steps_episode_by_episode(lane, lqr):
     assert np.array_equal(np.array([s.u[1, 0] for s in steps]), alone.u[:, 0])
 
 
-def test_restart_rebuilds_the_vectorised_path(lane, lqr):
+def test_a_restarted_episode_steps_at_its_own_step_on_the_vectorised_path(lane, lqr):
+    """After a restart the rows are at different steps (a vector environment's autoreset);
+    rows left out of ``active`` keep their state; every row still equals its episode alone."""
     batch = _batch(lane, lqr)
     for _ in range(10):
         batch.step_arrays()
-    schedule = PreviewSchedule(as_signal(ROADS[0]), CONFIG.grid, 0.0, DT, CONFIG.n_steps)
-    batch.restart(2, schedule, X0[0], legacy=lqr, safety_filter=_prev(lane, 0.18))
+    longer = CONFIG.n_steps + 150  # its samples need a longer table than the batch's
+    schedule = PreviewSchedule(as_signal(ROADS[0]), CONFIG.grid, 0.0, DT, longer)
+    batch.restart(2, schedule, X0[0], legacy=lqr, safety_filter=_prev(lane, U_MAX[0]))
+    active = np.array([True, True, True, False])
+    for _ in range(20):
+        step = batch.step_arrays(active=active)
+    assert isinstance(batch._vector, VectorPath)
+    assert step.k.tolist() == [29, 29, 19, -1]
+    assert np.isnan(step.u[3, 0]) and step.status[3] == "none"
     with pytest.raises(Exception, match="different steps"):
-        batch.step_arrays()
+        batch.k
+    first, second = _alone(lane, lqr, 0), _alone(lane, lqr, 3)
+    assert np.array_equal(step.x_next[0], first.x[30])
+    assert np.array_equal(step.x_next[2], first.x[20])  # road 0 from X0[0] again
+    assert np.array_equal(step.x_next[3], second.x[10])  # held at step 10
+    assert step.u[2, 0] == first.u[19, 0]
+    episodes = batch.episodes
+    assert [episode.k for episode in episodes] == [30, 30, 20, 10]
+    assert np.array_equal(episodes[2].x, first.x[20])
 
 
 @settings(max_examples=60, deadline=None)
@@ -197,7 +214,7 @@ def test_the_batch_filter_equals_the_filter_row_by_row(lane, y, nu, psi, r, kapp
     X = np.array([x, -x])
     k = 3
     legacy = np.array([[u_legacy], [-u_legacy]])
-    step = path.step(k, X, legacy)
+    step = path.step(np.full(2, k, dtype=np.intp), X, legacy)
     reference = [
         _prev(lane, u_max).step(X[i], Preview(CONFIG.grid, schedule.values(k)), legacy[i, 0])
         for i in range(2)

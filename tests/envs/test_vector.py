@@ -77,11 +77,24 @@ def test_equals_sync_vector_env_step_for_step():
 
 
 def test_equals_wrapped_envs_with_the_prev_filter():
+    """With ``prev`` the batch steps on its vectorised path (one filter call for all rows,
+    the observations, rewards and info as arrays) and still equals the wrapped envs."""
     vec = LaneKeepingVectorEnv(N, filter="prev", **KEYS)
+    assert vec.batch.vectorised
     _, truncated, intervened = _run_both(vec, _sync(KEYS, "prev"), steps=200)
     assert truncated > 0 and intervened > 0  # the filter held episode 0 on the road
+    assert vec.batch.vectorised
     info = vec.step(np.zeros((N, 1)))[4]
     assert set(info["filter"][info["_filter"]]) <= {"prev"}
+
+
+def test_equals_wrapped_envs_with_a_preview_error_stepped_row_by_row():
+    """An observed preview error is not on the vectorised path: the rows step one by one."""
+    keys = {**KEYS, "curvature_bound": 0.05, "preview_error": 0.002}
+    vec = LaneKeepingVectorEnv(N, filter="prev", **keys)
+    assert not vec.batch.vectorised
+    _, truncated, intervened = _run_both(vec, _sync(keys, "prev"), steps=200)
+    assert truncated > 0 and intervened > 0
 
 
 def test_equals_sync_with_an_input_delay():
