@@ -171,7 +171,7 @@ def test_a_restarted_episode_steps_at_its_own_step_on_the_vectorised_path(lane, 
     assert step.k.tolist() == [29, 29, 19, -1]
     assert np.isnan(step.u[3, 0]) and step.status[3] == "none"
     with pytest.raises(Exception, match="different steps"):
-        batch.k
+        _ = batch.k
     first, second = _alone(lane, lqr, 0), _alone(lane, lqr, 3)
     assert np.array_equal(step.x_next[0], first.x[30])
     assert np.array_equal(step.x_next[2], first.x[20])  # road 0 from X0[0] again
