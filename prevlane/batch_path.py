@@ -151,8 +151,15 @@ class VectorPath:
         "_grid",
         "_index",
         "_max_newton",
+        "_false",
         "_next_kernels",
+        "_next_tuple",
+        "_no_steps",
         "_now_kernels",
+        "_now_tuple",
+        "_ok",
+        "_rows",
+        "_true",
         "_period",
         "_product",
         "_ratio",
@@ -204,6 +211,11 @@ class VectorPath:
         path._d_gain = np.empty((B, barrier0.system.n_disturbances))
         path._now_kernels = [None] * B
         path._next_kernels = [None] * B
+        path._rows = np.arange(B)
+        path._no_steps = np.zeros(B, dtype=np.intp)
+        path._ok = np.full(B, _OK, dtype=STATUS_DTYPE)
+        path._true = np.ones(B, dtype=bool)
+        path._false = np.zeros(B, dtype=np.uint8)
         path._y_max, path._gamma, path._u_max = np.empty(B), np.empty(B), np.empty(B)
         for i, part in enumerate(parts):
             path._set_row(i, episodes[i], part)
@@ -233,6 +245,8 @@ class VectorPath:
         self._d_gain[i] = d_gain
         self._now_kernels[i] = barrier._grid_state[1]._kernel
         self._next_kernels[i] = barrier._grid_state[2]._kernel
+        self._now_tuple = tuple(self._now_kernels)
+        self._next_tuple = tuple(self._next_kernels)
         self._y_max[i] = barrier.y_max
         self._gamma[i] = barrier._gamma
         self._u_max[i] = barrier._u_max_scalar
@@ -247,28 +261,37 @@ class VectorPath:
         self._set_row(i, episode, part)
         return True
 
-    def step(self, steps: np.ndarray, X: np.ndarray, u_legacy: np.ndarray) -> BatchStep:
+    def step(self, steps: Any, X: np.ndarray, u_legacy: np.ndarray) -> BatchStep:
         """One control period of the rows with ``steps[i] >= 0`` from the states ``X`` (B, n)
-        at their steps ``steps`` (B,) with the legacy inputs ``u_legacy`` (B, 1)
-        (:meth:`legacy_inputs`, or given); a row with ``steps[i] = -1`` keeps its state and
-        gets NaN values. The caller has checked that each step is one of its row's and the
-        inputs of the rows stepped finite."""
+        at their steps ``steps`` (B,) (or one int: every row at that step) with the legacy
+        inputs ``u_legacy`` (B, 1) (:meth:`legacy_inputs`, or given); a row with
+        ``steps[i] = -1`` keeps its state and gets NaN values. The caller has checked that
+        each step is one of its row's and the inputs of the rows stepped finite."""
         B = X.shape[0]
-        rows = np.arange(B)
-        stepped = steps >= 0
-        at = np.where(stepped, steps, 0)
         tables = self._tables
-        d_now = tables[rows, at, :]
-        u = np.full(B, np.nan)
-        h_up = np.full(B, np.nan)
-        h_lo = np.full(B, np.nan)
-        stop = np.full(B, np.nan)
+        if isinstance(steps, int):  # lockstep: the rows' samples are a view
+            k = steps
+            steps = self._no_steps + k
+            stepped = None
+            d_now = tables[:, k, :]
+            d_next = tables[:, k + 1, :]
+        else:
+            stepped = steps >= 0
+            if stepped.all():
+                stepped = None
+                at = steps
+            else:
+                at = np.where(stepped, steps, 0)
+            rows = self._rows
+            d_now = tables[rows, at, :]
+            d_next = tables[rows, at + 1, :]
+        u, h_up, h_lo, stop, ftime = np.empty((5, B))
         done = np.empty(B, dtype=np.uint8)
-        intervened = np.zeros(B, dtype=np.uint8)
+        intervened = self._false.copy()
         start = time.perf_counter()
         sampled_filter_batch(
-            tuple(self._now_kernels),
-            tuple(self._next_kernels),
+            self._now_tuple,
+            self._next_tuple,
             X,
             tables,
             steps,
@@ -295,13 +318,21 @@ class VectorPath:
             done,
             intervened,
         )
-        n_stepped = int(np.count_nonzero(stepped))
-        ftime = np.where(stepped, (time.perf_counter() - start) / max(n_stepped, 1), np.nan)
-        feasible = np.ones(B, dtype=bool)
+        elapsed = time.perf_counter() - start
+        feasible = self._true.copy()
         intervened = intervened.view(bool)
-        status = np.where(stepped, _OK, "none").astype(STATUS_DTYPE)
-        left = stepped & (done == 0)
-        if left.any():
+        status = self._ok.copy()
+        if stepped is None:
+            ftime.fill(elapsed / B)
+            left = None if done.all() else done == 0
+        else:
+            idle = ~stepped
+            ftime.fill(elapsed / max(B - int(np.count_nonzero(idle)), 1))
+            for out in (u, h_up, h_lo, stop, ftime):
+                out[idle] = np.nan
+            status[idle] = "none"
+            left = stepped & (done == 0)
+        if left is not None and left.any():
             for i in np.flatnonzero(left).tolist():
                 episode = self._episodes[i]
                 k = int(steps[i])
@@ -313,11 +344,13 @@ class VectorPath:
                 feasible[i], intervened[i] = result.feasible, result.intervened
                 status[i] = result.status.value
         u = u[:, None]
-        d_next = tables[rows, at + 1, :]
-        Z = np.concatenate((X, np.where(stepped[:, None], u, 0.0), d_now, d_next), axis=1)
+        if stepped is None:
+            Z = np.concatenate((X, u, d_now, d_next), axis=1)
+        else:
+            Z = np.concatenate((X, np.where(stepped[:, None], u, 0.0), d_now, d_next), axis=1)
         x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
-        if n_stepped < B:
-            x_next[~stepped] = X[~stepped]
+        if stepped is not None:
+            x_next[idle] = X[idle]
         return BatchStep(
             steps,
             X,
@@ -340,11 +373,14 @@ class VectorPath:
         return bool(np.isfinite(self._gain).all())
 
     def legacy_inputs(self, steps: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """The legacy inputs (B, 1) at the steps ``steps`` (B,) (>= 0) from the states ``X``
-        (B, n); NaN for a row without a legacy controller."""
+        """The legacy inputs (B, 1) at the steps ``steps`` (B,) (>= 0; or one int for every
+        row) from the states ``X`` (B, n); NaN for a row without a legacy controller."""
         products = np.matmul(X[:, None, :], self._gain)[:, 0, :]
-        feedforward = self._d_gain * self._tables[np.arange(X.shape[0]), steps, :]
-        return feedforward.sum(axis=1, keepdims=True) - products
+        d = self._tables[:, steps, :] if isinstance(steps, int) else self._tables[self._rows, steps]
+        feedforward = self._d_gain * d
+        if feedforward.shape[1] > 1:  # the dot product k_d . d of the controller
+            feedforward = feedforward.sum(axis=1, keepdims=True)
+        return feedforward - products
 
 
 def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:

@@ -580,6 +580,7 @@ class BatchClosedLoop:
         "_n_steps",
         "_product",
         "_row_n_steps",
+        "_row_n_steps_min",
         "_source",
         "_stepper",
         "_synced",
@@ -681,7 +682,8 @@ class BatchClosedLoop:
         self._n_steps = episodes[0].n_steps
         self._vector: VectorPath | None = None
         self._vector_built = False  # built at the first step_arrays (and after a restart)
-        self._vstate: tuple[int, np.ndarray] | None = None  # (k, X) of the vectorised path
+        # (steps, X) of the vectorised path: steps one int (lockstep) or (B,) ints
+        self._vstate: tuple[Any, np.ndarray] | None = None
         self._synced = True
 
     @property
@@ -695,7 +697,8 @@ class BatchClosedLoop:
         """Give the episodes the state of the vectorised path, which steps without them."""
         if not self._synced:
             steps, X = self._vstate  # type: ignore[misc]
-            for i, (episode, k) in enumerate(zip(self._episodes, steps.tolist(), strict=True)):
+            at = [steps] * len(X) if isinstance(steps, int) else steps.tolist()
+            for i, (episode, k) in enumerate(zip(self._episodes, at, strict=True)):
                 if episode.k != k:
                     episode._jump(k, X[i])
             self._synced = True
@@ -728,10 +731,15 @@ class BatchClosedLoop:
         path = self._vector if self._vector_built else None
         if path is not None and self._vstate is not None and path.replace(i, episode):
             steps, X = self._vstate  # new arrays: the steps returned keep theirs
-            steps, X = steps.copy(), X.copy()
+            if isinstance(steps, int):
+                steps = np.full(len(X), steps, dtype=np.intp)
+            else:
+                steps = steps.copy()
+            X = X.copy()
             steps[i], X[i] = 0, episode.x
             self._vstate = (steps, X)
             self._row_n_steps[i] = episode.n_steps
+            self._row_n_steps_min = int(self._row_n_steps.min())
             self._episodes[i] = episode
             return episode
         self._episodes_lead()
@@ -748,6 +756,8 @@ class BatchClosedLoop:
     def k(self) -> int:
         """Index of the current instant, ``0 .. n_steps``, shared by the episodes (in lockstep;
         after :meth:`restart` or a step of some episodes, ask each episode)."""
+        if self._vstate is not None and isinstance(self._vstate[0], int):
+            return self._vstate[0]
         steps = (
             set(self._vstate[0].tolist())
             if self._vstate is not None
@@ -790,6 +800,7 @@ class BatchClosedLoop:
             self._vector = VectorPath.build(self._stepper, self._episodes)
             self._vector_built = True
             self._row_n_steps = np.array([episode.n_steps for episode in self._episodes])
+            self._row_n_steps_min = int(self._row_n_steps.min())
 
     def step_arrays(self, u_legacy: Any = None, active: Any = None) -> BatchStep:
         """:meth:`step` of every episode (or of the ``active`` ones), returned as arrays (a
@@ -805,30 +816,47 @@ class BatchClosedLoop:
         """
         if self._broken is not None:
             raise PrevlaneRuntimeError(self._broken)
-        self._build_vector()
+        if not self._vector_built:
+            self._build_vector()
         path = self._vector
         if path is not None:
             if self._vstate is None:
+                at = {episode.k for episode in self._episodes}
                 self._vstate = (
-                    np.array([episode.k for episode in self._episodes], dtype=np.intp),
+                    at.pop()
+                    if len(at) == 1
+                    else np.array([episode.k for episode in self._episodes], dtype=np.intp),
                     np.stack([episode.x for episode in self._episodes]),
                 )
             steps, X = self._vstate
             mask = self._as_mask(active)
-            stepping = steps if mask is None else np.where(mask, steps, -1)
-            if np.any(stepping >= self._row_n_steps):
+            if mask is None and isinstance(steps, int):  # lockstep, every episode
+                stepping: Any = steps
+                ended = steps >= self._row_n_steps_min
+            else:
+                if isinstance(steps, int):
+                    steps = np.full(len(X), steps, dtype=np.intp)
+                stepping = steps if mask is None else np.where(mask, steps, -1)
+                ended = bool(np.any(stepping >= self._row_n_steps))
+            if ended:
                 path = None  # step() says which episode has taken all its steps
             elif u_legacy is None:
-                inputs = path.legacy_inputs(np.maximum(stepping, 0), X)  # NaN: no controller
-                if not np.isfinite(inputs[stepping >= 0]).all():
+                lockstep = isinstance(stepping, int)
+                inputs = path.legacy_inputs(stepping if lockstep else np.maximum(stepping, 0), X)
+                finite = np.isfinite(inputs if lockstep else inputs[stepping >= 0])
+                if not finite.all():  # NaN also for an episode without a controller
                     path = None  # step() names the episode
             else:
-                inputs = self._as_inputs(u_legacy, (True,) * len(steps) if mask is None else mask)
+                inputs = self._as_inputs(u_legacy, (True,) * len(X) if mask is None else mask)
         if path is None:
             x = self.x
             return BatchStep.from_records(self.step(u_legacy, active), x)
         result = path.step(stepping, X, inputs)
-        self._vstate = (np.where(stepping >= 0, stepping + 1, steps), result.x_next)
+        if isinstance(stepping, int):
+            advanced: Any = stepping + 1
+        else:
+            advanced = np.where(stepping >= 0, stepping + 1, steps)
+        self._vstate = (advanced, result.x_next)
         self._synced = False
         return result
 
