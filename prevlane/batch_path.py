@@ -113,19 +113,19 @@ class BatchStep(NamedTuple):
                 feasible[i], intervened[i] = result.feasible, result.intervened
                 status[i] = result.status.value
         return cls(
-            k,
-            x,
-            u_legacy,
-            u,
-            u_applied,
-            x_next,
-            h_up,
-            h_lo,
-            stop,
-            ftime,
-            feasible,
-            intervened,
-            status,
+            k=k,
+            x=x,
+            u_legacy=u_legacy,
+            u=u,
+            u_applied=u_applied,
+            x_next=x_next,
+            h_up=h_up,
+            h_lo=h_lo,
+            stopping_time=stop,
+            filter_time=ftime,
+            feasible=feasible,
+            intervened=intervened,
+            status=status,
         )
 
 
@@ -352,19 +352,19 @@ class VectorPath:
         if stepped is not None:
             x_next[idle] = X[idle]
         return BatchStep(
-            steps,
-            X,
-            u_legacy,
-            u,
-            u,
-            x_next,
-            h_up,
-            h_lo,
-            stop,
-            ftime,
-            feasible,
-            intervened,
-            status,
+            k=steps,
+            x=X,
+            u_legacy=u_legacy,
+            u=u,
+            u_applied=u,  # no delay on this path
+            x_next=x_next,
+            h_up=h_up,
+            h_lo=h_lo,
+            stopping_time=stop,
+            filter_time=ftime,
+            feasible=feasible,
+            intervened=intervened,
+            status=status,
         )
 
     @property

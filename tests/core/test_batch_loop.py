@@ -22,6 +22,7 @@ from prevlane.sampled import SampledPreviewCBF
 from prevlane.schedule import PreviewSchedule
 from prevlane.signals import as_signal
 from prevlane.sim import ExactStepper, SimulationConfig, simulate, simulate_batch
+from tests.core.batch_cases import CONFIG, DT, ROADS, U_MAX, V0, X0
 from tests.core.core_oracles import (
     EXO_U_MAX,
     EXO_Y_MAX,
@@ -31,29 +32,8 @@ from tests.core.core_oracles import (
     lane_matrices,
 )
 
-DT = 0.01
-CONFIG = SimulationConfig(dt=DT, duration=4.0, preview_horizon=2.0, preview_step=0.01)
 #: Largest difference allowed between a batched episode and the same episode alone.
 ATOL = 1e-12
-V0 = LK["v0"]
-
-
-def _arc(t0, t1, kappa):
-    return lambda t: V0 * kappa * ((np.asarray(t) >= t0) & (np.asarray(t) < t1))
-
-
-#: Curvature profiles (d = v0 kappa, rad/s): a left arc, a slalom, a right bend, a sharp arc
-#: that the smallest steering bound cannot follow (the filter reports infeasible steps).
-ROADS = (
-    _arc(0.5, 3.0, 0.02),
-    lambda t: V0 * 0.02 * np.sin(0.9 * np.asarray(t)),
-    _arc(1.0, 10.0, -0.02),
-    _arc(0.3, 2.5, 0.04),
-)
-X0 = np.array(
-    [[0.0, 0.0, 0.0, 0.0], [0.1, 0.05, -0.01, 0.0], [-0.2, 0.0, 0.02, 0.01], [0.3, 0.0, 0.0, 0.0]]
-)
-U_MAX = (0.18, 0.12, 0.18, 0.03)
 
 
 @pytest.fixture(scope="module")

@@ -6,6 +6,8 @@ infeasible steps (recovery input) inside the batch; the compiled batch filter eq
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -19,46 +21,17 @@ from prevlane.loop import BatchClosedLoop
 from prevlane.preview import Preview
 from prevlane.schedule import PreviewSchedule
 from prevlane.signals import as_signal
-from prevlane.sim import ExactStepper, SimulationConfig, simulate, simulate_batch
+from prevlane.sim import ExactStepper, Trajectory, simulate, simulate_batch
+from tests.core.batch_cases import CONFIG, DT, ROADS, U_MAX, X0
+from tests.core.batch_cases import arc as _arc
 from tests.core.core_oracles import LK, LK_Y_MAX, lane_matrices
 
-DT = 0.01
-CONFIG = SimulationConfig(dt=DT, duration=4.0, preview_horizon=2.0, preview_step=0.01)
-V0 = LK["v0"]
-#: Every column of a trajectory but the filter's wall-clock time.
-COLUMNS = (
-    "t",
-    "x",
-    "y",
-    "u",
-    "u_legacy",
-    "u_nominal",
-    "h_up",
-    "h_lo",
-    "stopping_time",
-    "intervened",
-    "feasible",
-    "status",
-    "d",
-    "u_applied",
+#: Every column of a trajectory but the filter's wall-clock time (and the period ``dt``).
+COLUMNS = tuple(
+    field.name
+    for field in dataclasses.fields(Trajectory)
+    if field.name not in ("filter_time", "dt")
 )
-
-
-def _arc(t0, t1, kappa):
-    return lambda t: V0 * kappa * ((np.asarray(t) >= t0) & (np.asarray(t) < t1))
-
-
-#: d = v0 kappa (rad/s): a left arc, a slalom, a right bend, an arc too sharp for u_max 0.03.
-ROADS = (
-    _arc(0.5, 3.0, 0.02),
-    lambda t: V0 * 0.02 * np.sin(0.9 * np.asarray(t)),
-    _arc(1.0, 10.0, -0.02),
-    _arc(0.3, 2.5, 0.04),
-)
-X0 = np.array(
-    [[0.0, 0.0, 0.0, 0.0], [0.1, 0.05, -0.01, 0.0], [-0.2, 0.0, 0.02, 0.01], [0.3, 0.0, 0.0, 0.0]]
-)
-U_MAX = (0.18, 0.12, 0.18, 0.03)
 
 
 @pytest.fixture(scope="module")
