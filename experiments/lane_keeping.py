@@ -603,9 +603,11 @@ class LaneKeepingExperiment:
     def latest_rescue_time(self, u_max: float) -> float | None:
         """The latest rescue time ``t*`` (s) of the LQR alone saturated at ``u_max`` (rad): the
         latest instant of the ``none`` run from which some input ``|u| <= u_max`` still keeps
-        ``|y| <= y_max`` over the preview horizon (:func:`prevlane.rescue.latest_rescue_time`).
-        None when that run never leaves the band, or when not even its start can be rescued
-        (then its ``departure_time`` is not None). Computed once per ``u_max``."""
+        ``|y| <= y_max`` over the preview horizon (:func:`prevlane.rescue.latest_rescue_time`;
+        with ``input_delay``, the latest instant at which such a rescue can be decided, ``t*``
+        of the undelayed problem minus the delay). None when that run never leaves the band,
+        or when not even its start can be rescued (then its ``departure_time`` is not None).
+        Computed once per ``u_max``."""
         return self._rescue_time(positive_float("u_max", u_max))
 
     def _rescue_time(self, u_max: float) -> float | None:
@@ -618,7 +620,9 @@ class LaneKeepingExperiment:
         kept: not even its start can be rescued), computed once per bound."""
         if u_max not in self._rescue_times:
             traj = self.run_trajectory("none", u_max)
-            self._rescue_times[u_max] = rescue.latest_rescue_time(*self._lp_args(traj, u_max))
+            self._rescue_times[u_max] = rescue.latest_rescue_time(
+                *self._lp_args(traj, u_max), input_delay=self.knowledge.input_delay or 0.0
+            )
         return self._rescue_times[u_max]
 
     def _lp_args(self, traj: Trajectory, u_max: float) -> tuple:
@@ -656,7 +660,9 @@ class LaneKeepingExperiment:
             if math.isnan(t_star):
                 return float(traj.t[0])
             return float(traj.t[int(np.flatnonzero(traj.t == t_star)[0]) + 1])
-        return rescue.first_warning_time(*self._lp_args(traj, u_max))
+        return rescue.first_warning_time(
+            *self._lp_args(traj, u_max), input_delay=self.knowledge.input_delay or 0.0
+        )
 
     def _run_one(self, name: str, u_max: float) -> tuple[dict[str, Any], Trajectory | None]:
         record, t_star, simulated = self._start_record(name, u_max)

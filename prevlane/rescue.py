@@ -45,6 +45,13 @@ the starts are scanned in order up to the first that cannot be rescued.
 The first warning of a recorded run (:func:`first_warning_time`) is the first start that
 cannot be rescued over the preview horizon, ``k* + 1``: the same bisection.
 
+*Input delay.* In a run whose inputs act ``tau_d = q dt`` after they are decided, a rescue
+decided at ``t_k`` changes the inputs from ``t_{k+q}`` on; the inputs in flight until then are
+the recorded run's, so the rescue starts from the recorded state ``x_{k+q}``, and the outputs
+before it are the recorded ones, inside the band for ``k + q <= k*``. A decision at ``t_k``
+rescues exactly when the start ``k + q`` can be rescued: the latest decision is ``k* - q``
+(``t* - tau_d``), the first warning ``k* + 1 - q``. The same LPs, shifted.
+
 Early departure warning
 -----------------------
 :func:`departure_warning_time` asks the same question from the current state over the preview:
@@ -321,6 +328,8 @@ def latest_rescue_time(
     y_max: float,
     dt: float,
     horizon: float,
+    *,
+    input_delay: float = 0.0,
 ) -> float | None:
     """The latest rescue time ``t*`` (s) of a recorded run (see the module docstring).
 
@@ -337,16 +346,24 @@ def latest_rescue_time(
     dt : the control period (s), > 0.
     horizon : how long (s) a rescue must keep ``|y| <= y_max``; ``ceil(horizon / dt)``
         periods, at least one.
+    input_delay : ``tau_d`` (s, 0 or a whole multiple of ``dt``): the run's inputs act
+        ``tau_d`` after they are decided (:class:`prevlane.loop.ClosedLoop`'s
+        ``input_delay``). A rescue decided at ``t_k`` then acts from ``t_{k+q}``,
+        ``q = tau_d / dt``; until then the inputs in flight are the run's own, so the state
+        it starts from is the recorded ``x_{k+q}``. ``t*`` is therefore the latest decision
+        instant: the undelayed ``t*`` minus ``tau_d`` (section *Input delay* of the module
+        docstring).
 
     Returns None when the recorded output never leaves the band (``|y| <= y_max`` at every
     instant ``t``, to :data:`FEASIBILITY_TOL`), NaN when it leaves it and not even the first
-    state can be rescued, else ``t*``: the latest instant before the first start that cannot
-    be rescued.
+    state can be rescued (with a delay: not even by a decision at the first instant), else
+    ``t*``: the latest instant before the first start that cannot be rescued.
     """
+    q = _delay_periods(input_delay, dt)
     times, index = _rescue_index(system, x, t, disturbance, u_max, y_max, dt, horizon)
     if index is None:
         return None
-    return math.nan if index < 0 else float(times[index])
+    return math.nan if index - q < 0 else float(times[index - q])
 
 
 def first_warning_time(
@@ -358,6 +375,8 @@ def first_warning_time(
     y_max: float,
     dt: float,
     horizon: float,
+    *,
+    input_delay: float = 0.0,
 ) -> float | None:
     """The first instant (s) of a recorded run at which the early departure warning fires:
     the first start from which no admissible input keeps ``|y| <= y_max`` for the next
@@ -371,12 +390,22 @@ def first_warning_time(
     run up to its first exit from the band, so this is ``t* + dt`` (``t_0`` when ``t*`` is
     NaN), found by the same bisection. None when the recorded output never leaves the band
     (on a run of the model a warning can then fire only within ``horizon`` of its end, for a
-    departure past the recorded end; not computed).
+    departure past the recorded end; not computed). With ``input_delay`` (as in
+    :func:`latest_rescue_time`) the warning is the first instant at which no decision taken
+    then can rescue: ``t* + dt`` of the delayed ``t*``, ``t_0`` at the earliest.
     """
+    q = _delay_periods(input_delay, dt)
     times, index = _rescue_index(system, x, t, disturbance, u_max, y_max, dt, horizon)
     if index is None:
         return None
-    return float(times[index + 1])
+    return float(times[max(index + 1 - q, 0)])
+
+
+def _delay_periods(input_delay: Any, dt: Any) -> int:
+    """``q = input_delay / dt`` (periods), each value checked (a one-line error naming it)."""
+    from prevlane.loop import delay_steps  # loop -> sim -> ... : imported where it is used
+
+    return delay_steps(input_delay, positive_float("dt", dt))
 
 
 def departure_warning_time(

@@ -590,3 +590,51 @@ def test_the_witness_spares_the_lp_along_the_prev_cbf_run_on_the_default_road(mo
             is None
         )
     assert solved == []
+
+
+def _brute_force_delayed_rescue_time(exp, traj, u_max: float, horizon: float, q: int) -> float:
+    """Scan every decision instant of a run whose inputs act ``q`` periods late: the run's
+    own inputs in flight carry ``x_k`` to ``x_{k+q}`` (simulated here, the band checked at
+    each instant), then the best admissible sequence must keep the band for ``horizon``."""
+    steps = round(horizon / DT)
+    brute = BruteForce(exp.system, u_max, steps)
+    d = exp.disturbance.sample(traj.t[0] + DT * np.arange(traj.n_steps + steps + 1))
+    for k in range(traj.n_steps - q):
+        x = traj.x[k]
+        inside = abs(traj.y[k]) <= Y_MAX + FEASIBILITY_TOL
+        for i in range(k, k + q):
+            x = brute.stepper.step(x, traj.u_applied[i], d[i], d[i + 1])
+            inside = inside and abs(x[0]) <= Y_MAX + FEASIBILITY_TOL
+        if not inside or brute.excess(x, d[k + q : k + q + steps + 1]) > FEASIBILITY_TOL:
+            return math.nan if k == 0 else float(traj.t[k - 1])
+    raise AssertionError("the run never leaves the band")
+
+
+@pytest.mark.parametrize("delay", [0.05, 0.12])
+def test_latest_rescue_time_with_an_input_delay_against_a_brute_force_scan(delay):
+    """With the steering acting ``tau_d`` late, ``t*`` is the latest instant at which a rescue
+    can still be decided (the inputs in flight are the run's own): the brute force that
+    simulates them finds the same instant, ``tau_d`` before the undelayed ``t*`` of the same
+    run, and the first warning is the instant after it."""
+    exp = LaneKeepingExperiment(
+        road="arc", road_params=SHORT_ROAD, duration=4.0, input_delay=delay, filters=("standard",)
+    )
+    traj = _legacy_alone(exp, 0.1)
+    q = round(delay / DT)
+    args = (exp.system, traj.x, traj.t, exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    t_star = latest_rescue_time(*args, input_delay=delay)
+    assert t_star == _brute_force_delayed_rescue_time(exp, traj, 0.1, 1.0, q)
+    undelayed = latest_rescue_time(*args)
+    k = int(np.flatnonzero(traj.t == undelayed)[0])
+    assert t_star == traj.t[k - q]
+    assert first_warning_time(*args, input_delay=delay) == traj.t[k - q + 1]
+    assert exp.latest_rescue_time(0.1) == t_star  # the experiment's records use it
+
+
+def test_a_rescue_time_input_delay_that_is_not_whole_periods_is_named():
+    exp = _short_experiment()
+    traj = _legacy_alone(exp, 0.1)
+    args = (exp.system, traj.x, traj.t, exp.disturbance, 0.1, Y_MAX, DT, 1.0)
+    with pytest.raises(ConfigurationError, match="input_delay") as info:
+        latest_rescue_time(*args, input_delay=0.015)
+    assert "\n" not in str(info.value)
