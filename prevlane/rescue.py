@@ -409,13 +409,27 @@ def _delay_periods(input_delay: Any, dt: Any) -> int:
 
 
 def departure_warning_time(
-    system: LinearSystem, x: Any, preview: Preview, u_max: Any, y_max: float, dt: float
+    system: LinearSystem,
+    x: Any,
+    preview: Preview,
+    u_max: Any,
+    y_max: float,
+    dt: float,
+    inputs_in_flight: Any = None,
 ) -> float | None:
     """The earliest time (s from now, a multiple of ``dt``) by which the output leaves
     ``|y| <= y_max`` whatever admissible input is applied, from state ``x`` (n,) with the
     ``preview``; 0 if it is outside now (by more than :data:`FEASIBILITY_TOL`); None if some
     input sequence keeps it inside at every instant the preview reaches
-    (``floor(preview.horizon / dt)`` periods). See the module docstring."""
+    (``floor(preview.horizon / dt)`` periods). See the module docstring.
+
+    ``inputs_in_flight``: None, or the ``q`` inputs already sent to a plant whose inputs act
+    ``q`` periods late (``(q,)`` for one input, else ``(q, m)``, oldest first: what
+    :attr:`prevlane.loop.ClosedLoop.inputs_in_flight` gives). They are applied first, over the
+    previewed disturbance (the output leaving the band on the way gives that instant); the
+    inputs chosen act from ``q dt`` on. With ``q`` periods or more of the preview taken by
+    them, nothing can be chosen within it: None unless they leave the band.
+    """
     lp = _feasibility_lp(system, u_max, y_max, dt)
     if not isinstance(preview, Preview):
         raise ConfigurationError(
@@ -427,6 +441,7 @@ def departure_warning_time(
             f"got {preview.n_disturbances}"
         )
     state = finite_vector("x", x, system.n_states, "the current state")
+    flight = _flight(inputs_in_flight, system.n_inputs)
     steps = math.floor(preview.horizon / lp.dt * (1.0 + _TIME_RTOL))
     if steps < 1:
         raise ConfigurationError(
@@ -436,6 +451,16 @@ def departure_warning_time(
     if abs(system.output(state)) > lp.y_max + FEASIBILITY_TOL:
         return 0.0
     d = period_samples(preview, lp.dt, steps + 1)
+    q = flight.shape[0]
+    if q:
+        stepper = ExactStepper(system, lp.dt)
+        for i in range(min(q, steps)):
+            state = stepper.step(state, flight[i], d[i], d[i + 1])
+            if abs(system.output(state)) > lp.y_max + FEASIBILITY_TOL:
+                return (i + 1) * lp.dt
+        if q >= steps:
+            return None
+        d, steps = d[q:], steps - q
     if lp.feasible(state, d):
         return None
     good, bad = 0, steps  # kept inside for `good` periods, not for `bad`
@@ -445,4 +470,23 @@ def departure_warning_time(
             good = mid
         else:
             bad = mid
-    return bad * lp.dt
+    return (q + bad) * lp.dt
+
+
+def _flight(inputs_in_flight: Any, m: int) -> np.ndarray:
+    """``inputs_in_flight`` as (q, m) finite inputs (q = 0 for None), else a one-line error."""
+    if inputs_in_flight is None:
+        return np.zeros((0, m))
+    try:
+        flight = np.array(inputs_in_flight, dtype=float)
+    except (TypeError, ValueError):
+        flight = np.zeros((0, 0))
+    if m == 1 and flight.ndim == 1:
+        flight = flight[:, None]
+    if flight.ndim != 2 or flight.shape[1] != m or not np.all(np.isfinite(flight)):
+        raise ShapeError(
+            f"inputs_in_flight must be finite inputs, (q,) for one input or (q, {m}), got "
+            f"{_describe(inputs_in_flight)}",
+            field="inputs_in_flight",
+        )
+    return flight

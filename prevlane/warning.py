@@ -62,7 +62,9 @@ class DepartureWarning:
     refresh : solve the LP every ``refresh`` calls (an integer >= 1; see the module docstring).
 
     Call it as ``warning(x, preview) -> float | None`` at each control instant: s ahead of
-    that instant, None when no departure is foreseen, NaN when an LP failed. Call
+    that instant, None when no departure is foreseen, NaN when an LP failed; on a plant with
+    an input delay give the inputs in flight too, ``warning(x, preview, inputs_in_flight)``
+    (:func:`prevlane.rescue.departure_warning_time`). Call
     :meth:`reset` at the start of each episode (it matters only for ``refresh > 1``).
     """
 
@@ -85,15 +87,18 @@ class DepartureWarning:
         self._last: float | None = None
         self._since = 0
 
-    def __call__(self, x: np.ndarray, preview: Preview) -> float | None:
-        """The warning at the state ``x`` (n,) with ``preview`` (s ahead, None or NaN)."""
+    def __call__(
+        self, x: np.ndarray, preview: Preview, inputs_in_flight: Any = None
+    ) -> float | None:
+        """The warning at the state ``x`` (n,) with ``preview`` and the ``inputs_in_flight``
+        of a delayed plant (s ahead, None or NaN)."""
         call = self._calls
         self._calls = call + 1
         if call % self.refresh == 0:
             self._since = 0
             try:
                 self._last = departure_warning_time(
-                    self.system, x, preview, self.u_max, self.y_max, self.dt
+                    self.system, x, preview, self.u_max, self.y_max, self.dt, inputs_in_flight
                 )
             except PrevlaneRuntimeError:
                 self._last = math.nan
@@ -165,7 +170,8 @@ class DepartureWarningFilter:
         """The wrapped filter's :class:`~prevlane.filter.FilterResult` for ``u_legacy`` at
         ``x`` (n,) with ``preview``, with ``departure_warning_time`` (s ahead, or None)."""
         result = self.safety_filter.step(x, preview, u_legacy)
-        return result._replace(departure_warning_time=self.warning(x, preview))
+        flight = getattr(self.barrier, "inputs_in_flight", None)  # a delay-aware barrier's
+        return result._replace(departure_warning_time=self.warning(x, preview, flight))
 
     def __repr__(self) -> str:
         return f"DepartureWarningFilter({self.safety_filter!r}, refresh={self.warning.refresh})"

@@ -370,6 +370,40 @@ def test_the_env_reports_the_warning_when_asked_and_none_otherwise():
     assert info["departure_warning_time"] is None
 
 
+def test_the_env_warning_on_a_delayed_plant_applies_the_actions_in_flight():
+    """With ``input_delay`` the warning of the env is the one of the state, preview and
+    actions in flight; hard steering away from the curve, still in flight, moves it earlier
+    than the warning that ignores them."""
+    config = {
+        "road": "arc",
+        "road_params": SHARP_ROAD,
+        "v0": 25.0,
+        "u_max": 0.1,
+        "duration": 2.0,
+        "departure_warning": True,
+        "input_delay": 0.1,
+        "initial_state": [0.3, 0.0, 0.0, 0.0],
+        "preview_horizon": 1.0,
+    }
+    env = penvs.LaneKeepingEnv(config)
+    env.reset(seed=0)
+    earlier = 0
+    for _ in range(150):
+        _, _, terminated, _, info = env.step(np.array([-0.1]))
+        flight = env.inputs_in_flight
+        assert flight.shape == (10,)
+        args = (env.system, env.state, env.preview, 0.1, env.y_max, env.dt)
+        assert info["departure_warning_time"] == departure_warning_time(*args, flight)
+        ignored = departure_warning_time(*args)
+        if info["departure_warning_time"] is not None and (
+            ignored is None or info["departure_warning_time"] < ignored
+        ):
+            earlier += 1
+        if terminated or earlier >= 3:
+            break
+    assert earlier >= 3
+
+
 def test_the_wrapper_passes_the_warning_on():
     env = penvs.SafetyFilterWrapper(
         penvs.LaneKeepingEnv(duration=0.05, departure_warning=True, departure_warning_refresh=2),

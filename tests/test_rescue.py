@@ -638,3 +638,55 @@ def test_a_rescue_time_input_delay_that_is_not_whole_periods_is_named():
     with pytest.raises(ConfigurationError, match="input_delay") as info:
         latest_rescue_time(*args, input_delay=0.015)
     assert "\n" not in str(info.value)
+
+
+def _brute_force_warning_in_flight(exp, x, d, flight, steps: int) -> float | None:
+    """The warning with ``flight`` inputs applied first (simulated here): the instant the
+    output leaves the band on the way, else ``(q + j) dt`` with ``j`` the first horizon no
+    admissible sequence after them holds (a scan of every ``j``), else None."""
+    brute = BruteForce(exp.system, 0.1, steps)
+    q = len(flight)
+    for i, u in enumerate(flight):
+        x = brute.stepper.step(x, np.array([u]), d[i], d[i + 1])
+        if abs(x[0]) > Y_MAX + FEASIBILITY_TOL:
+            return (i + 1) * DT
+    for j in range(1, steps - q + 1):
+        if brute.excess(x, d[q : q + j + 1], j) > FEASIBILITY_TOL:
+            return (q + j) * DT
+    return None
+
+
+def test_warning_with_inputs_in_flight_against_a_brute_force_scan():
+    """On a delayed plant the inputs in flight act first: the warning is the instant the
+    output leaves on the way or the first horizon no sequence chosen after them can hold,
+    scanned horizon by horizon (inputs in flight that steer one way, the other and
+    alternately), at states of the legacy run before it leaves the band."""
+    exp = _sharp_experiment()
+    legacy = _legacy_alone(exp, 0.1)
+    departure = int(np.flatnonzero(np.abs(legacy.y) > Y_MAX)[0])
+    grid = PreviewGrid.uniform(0.5, DT)
+    steps = round(0.5 / DT)
+    seen = set()
+    for k in (departure - 90, departure - 45, departure - 15):
+        d = exp.disturbance.sample(DT * (k + np.arange(steps + 1)))
+        preview = Preview(grid, exp.disturbance.sample(DT * k + grid.times))
+        x = legacy.x[k]
+        for flight in (np.full(8, 0.1), np.full(8, -0.1), 0.1 * (-1.0) ** np.arange(15)):
+            got = departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT, flight)
+            want = _brute_force_warning_in_flight(exp, x, d, flight, steps)
+            assert (got is None and want is None) or got == pytest.approx(want, abs=1e-12)
+            seen.add("none" if got is None else "in flight" if got <= len(flight) * DT else "after")
+        no_flight = departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT)
+        assert no_flight == departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT, [])
+    assert {"none", "after"} <= seen, seen
+
+
+def test_inputs_in_flight_of_the_wrong_shape_are_named():
+    exp = _short_experiment()
+    grid = PreviewGrid.uniform(1.0, DT)
+    preview = Preview(grid, np.zeros(grid.n_samples))
+    x = np.zeros(4)
+    for bad in ([[0.1, 0.2]], [np.nan], "a"):
+        with pytest.raises(ShapeError, match="inputs_in_flight") as info:
+            departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT, bad)
+        assert "\n" not in str(info.value)

@@ -87,7 +87,8 @@ did at the step just taken) to the ``info`` it returns.
 (:class:`prevlane.warning.DepartureWarning` at the action bound ``u_max``, refreshed every
 ``config["departure_warning_refresh"]`` steps), the time by which the car leaves ``|y| <=
 y_max`` whatever steering is applied; None when none is foreseen, and always None without
-that key (NaN if its LP failed). It ignores an ``input_delay``'s actions in flight.
+that key (NaN if its LP failed). With an ``input_delay`` the actions in flight are applied
+first: the steering chosen now acts only after them.
 """
 
 from __future__ import annotations
@@ -631,7 +632,8 @@ class LaneKeepingEnv(gym.Env):
         if self._warning is not None:
             if self._k == 0:
                 self._warning.reset()
-            self._warning_time = self._warning(self._x, self._preview)
+            flight = self._loop.inputs_in_flight if self.input_delay > 0.0 else None
+            self._warning_time = self._warning(self._x, self._preview, flight)
 
     # -- rendering -------------------------------------------------------------------------------
 
