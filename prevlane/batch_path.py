@@ -18,7 +18,9 @@ numbers, bit for bit (``tests/core/test_batch_path.py``):
   lane-keeping LQR, :class:`prevlane.controllers.lqr.LaneKeepingLQR`). The products ``K . x``
   of all rows are one ``matmul(X[:, None, :], K[:, :, None])``, which numpy evaluates as one
   dot product per row, the ``np.dot`` of the controller;
-* **filter**: a :class:`~prevlane.filter.SafetyFilter` with the exact solver over a
+* **filter**: none in every row (the legacy input clipped to the loop's bound, as
+  :meth:`ClosedLoop.step <prevlane.loop.ClosedLoop.step>` clips it), or in every row a
+  :class:`~prevlane.filter.SafetyFilter` with the exact solver over a
   :class:`~prevlane.sampled.SampledPreviewCBF` with ``alpha(h) = gamma h`` and its compiled
   plans (the ``prev`` filter). The compiled ``sampled_filter_batch`` evaluates every row's
   status-OK path (certified, projection feasible, interval clip non-empty) with the same
@@ -52,8 +54,9 @@ if TYPE_CHECKING:
 
 __all__ = ["STATUS_DTYPE", "BatchStep", "VectorPath"]
 
-#: The status string of a row the filter left on its status-OK path.
+#: The status string of a row the filter left on its status-OK path, and of a row without one.
 _OK = FilterStatus.OK.value
+_NONE = "none"
 _STATUS_WIDTH = max(len(status.value) for status in FilterStatus)
 #: The dtype of :attr:`BatchStep.status`: a string as long as the longest status.
 STATUS_DTYPE = np.dtype(f"<U{_STATUS_WIDTH}")
@@ -152,6 +155,7 @@ class VectorPath:
         "_index",
         "_max_newton",
         "_false",
+        "_filtered",
         "_next_kernels",
         "_next_tuple",
         "_no_steps",
@@ -186,34 +190,40 @@ class VectorPath:
         parts = [_row_parts(episode, first.grid, first.ratio) for episode in episodes]
         if any(part is None for part in parts):
             return None
-        barrier0 = parts[0][1]
+        filtered = parts[0][1] is not None
+        if any((part[1] is not None) != filtered for part in parts):
+            return None  # rows with and rows without a filter: one by one
+        system = stepper.system
         path = cls.__new__(cls)
         path._episodes = list(episodes)
         path._product = product
         path._grid = first.grid
         path._ratio = first.ratio
         path._span = first._span
-        path._index = parts[0][2]
-        path._period = barrier0.period
-        path._free = np.ascontiguousarray(barrier0._stepper._free)
-        path._direction = np.ascontiguousarray(barrier0._gamma_u)
-        path._c_direction = barrier0._c_gamma_u
-        path._bracket_tol = sampled.BRACKET_TOL
-        path._tol = sampled.BOUNDARY_TOL
-        path._max_newton = sampled.MAX_NEWTON
-        if not all(path._fits(part) for part in parts):
-            return None
+        path._filtered = filtered
+        if filtered:
+            barrier0 = parts[0][1]
+            path._index = parts[0][2]
+            path._period = barrier0.period
+            path._free = np.ascontiguousarray(barrier0._stepper._free)
+            path._direction = np.ascontiguousarray(barrier0._gamma_u)
+            path._c_direction = barrier0._c_gamma_u
+            path._bracket_tol = sampled.BRACKET_TOL
+            path._tol = sampled.BOUNDARY_TOL
+            path._max_newton = sampled.MAX_NEWTON
+            if not all(path._fits(part) for part in parts):
+                return None
         B = len(episodes)
         length = max(episode._schedule.table.shape[0] for episode in episodes)
         path._tables = np.zeros((B, length, first.table.shape[1]))
         path._filters = [None] * B
-        path._gain = np.empty((B, barrier0.system.n_states, 1))
-        path._d_gain = np.empty((B, barrier0.system.n_disturbances))
+        path._gain = np.empty((B, system.n_states, 1))
+        path._d_gain = np.empty((B, system.n_disturbances))
         path._now_kernels = [None] * B
         path._next_kernels = [None] * B
         path._rows = np.arange(B)
         path._no_steps = np.zeros(B, dtype=np.intp)
-        path._ok = np.full(B, _OK, dtype=STATUS_DTYPE)
+        path._ok = np.full(B, _OK if filtered else _NONE, dtype=STATUS_DTYPE)
         path._true = np.ones(B, dtype=bool)
         path._false = np.zeros(B, dtype=np.uint8)
         path._y_max, path._gamma, path._u_max = np.empty(B), np.empty(B), np.empty(B)
@@ -222,8 +232,11 @@ class VectorPath:
         return path
 
     def _fits(self, part: tuple) -> bool:
-        """Whether a row's barrier shares the path's period, shift and free response."""
+        """Whether a row's barrier (or its lack of one) shares the path's period, shift and
+        free response."""
         barrier = part[1]
+        if barrier is None or not self._filtered:
+            return barrier is None and not self._filtered
         return (
             barrier.period == self._period
             and part[2] == self._index
@@ -243,6 +256,9 @@ class VectorPath:
         self._filters[i] = episode._safety_filter
         self._gain[i, :, 0] = gain
         self._d_gain[i] = d_gain
+        if barrier is None:  # the legacy input clipped to the loop's bound
+            self._u_max[i] = episode._scalar_bound
+            return
         self._now_kernels[i] = barrier._grid_state[1]._kernel
         self._next_kernels[i] = barrier._grid_state[2]._kernel
         self._now_tuple = tuple(self._now_kernels)
@@ -285,6 +301,8 @@ class VectorPath:
             rows = self._rows
             d_now = tables[rows, at, :]
             d_next = tables[rows, at + 1, :]
+        if not self._filtered:
+            return self._step_unfiltered(steps, stepped, X, u_legacy, d_now, d_next)
         u, h_up, h_lo, stop, ftime = np.empty((5, B))
         done = np.empty(B, dtype=np.uint8)
         intervened = self._false.copy()
@@ -367,6 +385,42 @@ class VectorPath:
             status=status,
         )
 
+    def _step_unfiltered(
+        self,
+        steps: np.ndarray,
+        stepped: np.ndarray | None,
+        X: np.ndarray,
+        u_legacy: np.ndarray,
+        d_now: np.ndarray,
+        d_next: np.ndarray,
+    ) -> BatchStep:
+        """:meth:`step` of rows without a filter: the legacy input clipped to the bound."""
+        bound = self._u_max[:, None]
+        u = np.minimum(np.maximum(u_legacy, -bound), bound)
+        if stepped is not None:
+            u[~stepped] = np.nan
+        Z = np.concatenate((X, np.nan_to_num(u, nan=0.0), d_now, d_next), axis=1)
+        x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
+        if stepped is not None:
+            x_next[~stepped] = X[~stepped]
+        B = X.shape[0]
+        nan = np.full(B, np.nan)
+        return BatchStep(
+            k=steps,
+            x=X,
+            u_legacy=u_legacy,
+            u=u,
+            u_applied=u,
+            x_next=x_next,
+            h_up=nan,
+            h_lo=nan.copy(),
+            stopping_time=nan.copy(),
+            filter_time=nan.copy(),
+            feasible=self._true.copy(),
+            intervened=self._false.view(bool).copy(),
+            status=self._ok.copy(),
+        )
+
     @property
     def has_legacy(self) -> bool:
         """True if every row has a legacy controller (:meth:`legacy_inputs` can be asked)."""
@@ -384,8 +438,8 @@ class VectorPath:
 
 
 def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:
-    """``(schedule, barrier, shift index, (K, k_d))`` of an episode the path evaluates, else
-    None."""
+    """``(schedule, barrier, shift index, (K, k_d))`` of an episode the path evaluates (barrier
+    and index None for an episode without a filter), else None."""
     schedule = episode._schedule
     safety_filter = episode._safety_filter
     legacy = episode._legacy
@@ -395,10 +449,15 @@ def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:
         or schedule.table is None
         or schedule.ratio != ratio
         or schedule.grid.key != grid.key
-        or type(safety_filter) is not SafetyFilter
-        or safety_filter.solver != "exact"
         or not (legacy is None or callable(getattr(legacy, "linear_feedback", None)))
     ):
+        return None
+    gains = _gains(legacy, episode._x.shape[0], schedule.table.shape[1])
+    if gains is None:
+        return None
+    if safety_filter is None:
+        return (schedule, None, None, gains) if episode._scalar_bound is not None else None
+    if type(safety_filter) is not SafetyFilter or safety_filter.solver != "exact":
         return None
     from prevlane.sampled import SampledPreviewCBF  # sampled -> sim -> loop -> here: late
 
@@ -411,12 +470,17 @@ def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:
     _, _, _, index, _ = barrier._grid_state
     if index < 0:
         return None
-    n, nd = barrier.system.n_states, barrier.system.n_disturbances
-    if legacy is None:  # inputs given at each step: legacy_inputs is not asked
-        return schedule, barrier, index, (np.full(n, np.nan), np.full(nd, np.nan))
+    return schedule, barrier, index, gains
+
+
+def _gains(legacy: Any, n: int, nd: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(K (n,), k_d (l,))`` of a linear legacy controller, NaN without one (inputs given at
+    each step: :meth:`VectorPath.legacy_inputs` is not asked), None if the shapes differ."""
+    if legacy is None:
+        return np.full(n, np.nan), np.full(nd, np.nan)
     gain, d_gain = legacy.linear_feedback()
     gain = np.asarray(gain, dtype=float)
     d_gain = np.asarray(d_gain, dtype=float)
     if gain.shape != (n,) or d_gain.shape != (nd,):
         return None
-    return schedule, barrier, index, (gain, d_gain)
+    return gain, d_gain

@@ -11,11 +11,12 @@ inside the batch's loop; its info fields are added). So the vector environment e
 gymnasium's ``SyncVectorEnv`` over N such environments step for step
 (``tests/envs/test_vector.py``).
 
-With the ``prev`` filter and an exact preview (no ``preview_error``, no ``input_delay``) the
-batch takes its vectorised path (:mod:`prevlane.batch_path`): one compiled filter call and one
-plant product for all rows, and the observations, rewards, flags and info computed as arrays
-with the single environment's formulas; only the rows being reset run one by one. Otherwise
-each row's environment steps itself, as in ``SyncVectorEnv``.
+Without a filter or with the ``prev`` filter, and an exact preview (no ``preview_error``, no
+``input_delay``), the batch takes its vectorised path (:mod:`prevlane.batch_path`): one
+compiled filter call (or one clip of the actions to ``u_max``) and one plant product for all
+rows, and the observations, rewards, flags and info computed as arrays with the single
+environment's formulas; only the rows being reset run one by one. Otherwise each row's
+environment steps itself, as in ``SyncVectorEnv``.
 
 Autoreset: ``AutoresetMode.NEXT_STEP`` (gymnasium's default, ``metadata["autoreset_mode"]``):
 the step after an episode terminates or is truncated resets it (its action is ignored) and

@@ -85,6 +85,26 @@ def test_vectorised_batch_is_one_by_one_bit_for_bit(lane, lqr, record):
     assert statuses - {"ok"}, statuses
 
 
+def test_a_batch_without_filters_is_vectorised_and_one_by_one_bit_for_bit(lane, lqr):
+    """No filter: each row's legacy input clipped to its bound (the loop's clip), the same
+    numbers as the episodes alone, including the rows whose input saturates."""
+    schedules = [
+        PreviewSchedule(as_signal(road), CONFIG.grid, 0.0, DT, CONFIG.n_steps) for road in ROADS
+    ]
+    batch = BatchClosedLoop(ExactStepper(lane, DT), schedules, X0, legacy=lqr, u_max=list(U_MAX))
+    steps = [batch.step_arrays() for _ in range(CONFIG.n_steps)]
+    assert isinstance(batch._vector, VectorPath)
+    saturated = 0
+    for i in range(len(ROADS)):
+        alone = simulate(lane, X0[i], ROADS[i], lqr, CONFIG, None, u_max=U_MAX[i])
+        u = np.array([step.u[i, 0] for step in steps])
+        assert np.array_equal(u, alone.u[:, 0]), i
+        assert np.array_equal(steps[-1].x_next[i], alone.x[-1]), i
+        saturated += int(np.sum(np.abs(u) == U_MAX[i]))
+        assert {step.status[i] for step in steps} == {"none"}
+    assert saturated > 0
+
+
 def test_the_vectorised_path_is_taken_and_its_rows_leave_it_when_infeasible(lane, lqr):
     batch = _batch(lane, lqr)
     steps = [batch.step_arrays() for _ in range(CONFIG.n_steps)]

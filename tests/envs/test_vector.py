@@ -72,6 +72,7 @@ def test_equals_sync_vector_env_step_for_step():
     vec = gym.make_vec(ENV_ID, num_envs=N, vectorization_mode="vector_entry_point", **KEYS)
     assert isinstance(vec.unwrapped, LaneKeepingVectorEnv)
     assert vec.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert vec.unwrapped.batch.vectorised  # no filter: the policy's action clipped, batched
     terminated, truncated, _ = _run_both(vec, _sync(KEYS), steps=400)
     assert terminated > 0 and truncated > 0  # both ends of an episode, then autoresets
 
