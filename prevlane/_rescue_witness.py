@@ -36,10 +36,12 @@ solution gets no witness.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["MAX_WITNESS_STEPS", "WITNESS_RHO", "LinearWitness"]
+__all__ = ["MAX_WITNESS_STEPS", "WITNESS_RHO", "LinearWitness", "open_loop_response"]
 
 #: Input weights ``rho`` of the laws tried, in order (see the module docstring).
 WITNESS_RHO = (10.0, 100.0)
@@ -84,14 +86,15 @@ class _Law:
         out = np.where(valid_e, by_e[np.clip(lag_e, 0, len(by_e) - 1)], 0.0)
         return out + np.where(valid_s, by_s[np.clip(lag_s, 0, len(by_s) - 1)], 0.0)
 
-    def keeps(self, x0: np.ndarray, d: np.ndarray, u_max: np.ndarray, y_limit: float) -> bool:
-        """Whether the law's inputs stay in ``|u| <= u_max`` and its outputs in ``|y| <=
-        y_limit`` for ``j = len(d) - 1`` periods from ``x0`` (n,) with the samples ``d``."""
+    def keeps(self, x0: np.ndarray, d: np.ndarray, u_max: np.ndarray, y_limit: Any) -> bool:
+        """Whether the law's inputs stay in ``|u| <= u_max`` and its outputs in ``|y_i| <=
+        y_limit`` (a number or (j,)) for ``j = len(d) - 1`` periods from ``x0`` (n,) with the
+        samples ``d``."""
         j = d.shape[0] - 1
         samples = d.reshape(-1)
         width = (j + 1) * self.nd
         y = self.Fy[:j] @ x0 + self.Dy[:j, :width] @ samples
-        if np.max(np.abs(y)) > y_limit:
+        if np.any(np.abs(y) > y_limit):
             return False
         u = (self.Fu[: j * self.m] @ x0 + self.Du[: j * self.m, :width] @ samples).reshape(
             j, self.m
@@ -132,13 +135,28 @@ class LinearWitness:
         self._laws: list[_Law] = []
         self._steps = 0
 
-    def keeps(self, x0: np.ndarray, d: np.ndarray, tol: float) -> bool:
+    def keeps(
+        self, x0: np.ndarray, d: np.ndarray, tol: float, margin: np.ndarray | None = None
+    ) -> bool:
         """True if one of the laws keeps ``|u| <= u_max`` and ``|y_i| <= y_max + tol``,
-        ``i = 1 .. j``, from ``x0`` (n,) with the samples ``d`` (j + 1, l)."""
+        ``i = 1 .. j``, from ``x0`` (n,) with the samples ``d`` (j + 1, l); with ``margin``
+        (j,), ``|y_i| <= y_max - margin_i + tol`` (the law's inputs, computed from ``d``, then
+        keep the band against every disturbance that moves ``y_i`` by at most ``margin_i``)."""
         steps = d.shape[0] - 1
         if not self._gains or steps > MAX_WITNESS_STEPS:
             return False
         if steps > self._steps:
             self._laws = [_Law(self.stepper, K, G, steps) for K, G in self._gains]
             self._steps = steps
-        return any(law.keeps(x0, d, self.u_max, self.y_max + tol) for law in self._laws)
+        limit = self.y_max + tol if margin is None else self.y_max + tol - margin
+        return any(law.keeps(x0, d, self.u_max, limit) for law in self._laws)
+
+
+def open_loop_response(stepper, steps: int) -> np.ndarray:
+    """The map (steps, (steps + 1) l) from the disturbance samples ``d_0 .. d_j`` (flattened,
+    sample by sample) to the outputs ``y_1 .. y_j`` with the inputs held fixed: the law (W1)
+    with no feedback (the exact discretisation's ``C Phi^q (Gd - Gs)`` and ``C Phi^q Gs``)."""
+    system = stepper.system
+    zero_k = np.zeros((system.n_inputs, system.n_states))
+    zero_g = np.zeros((system.n_inputs, system.n_disturbances))
+    return _Law(stepper, zero_k, zero_g, steps).Dy

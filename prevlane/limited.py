@@ -236,6 +236,28 @@ def _channels(name: str, value: object, size: int, nonnegative: bool) -> np.ndar
     return np.array([check(name, v) for v in entries])
 
 
+def parse_preview_error(value: object, nd: int) -> tuple[np.ndarray, np.ndarray]:
+    """``preview_error`` (``e0`` or ``(e0, e1)``, numbers >= 0 or (l,) each) as ``(e0, e1)``,
+    (l,) each, or a one-line :class:`~prevlane.errors.ConfigurationError` naming it."""
+    if is_real(value):
+        parts = [value, 0.0]
+    else:
+        try:
+            parts = list(value)  # type: ignore[call-overload]
+        except TypeError:
+            parts = []
+        if len(parts) == 1:
+            parts.append(0.0)
+    if len(parts) != 2 or isinstance(value, str | bytes):
+        raise ConfigurationError(
+            f"preview_error must be e0 or (e0, e1), numbers >= 0, got {_describe(value)}",
+            field="preview_error",
+        )
+    e0 = _channels("preview_error", parts[0], nd, True)
+    e1 = _channels("preview_error", parts[1], nd, True)
+    return e0, e1
+
+
 class LimitedPreviewCBF(BarrierBase):
     """Sampled-data Prev-CBF against every disturbance consistent with a limited, inexact
     preview and an input delay (one input; the module docstring has the formulation).
@@ -289,7 +311,7 @@ class LimitedPreviewCBF(BarrierBase):
         d_lo, d_hi = self.disturbance_bounds
         self._d_centre = 0.5 * (d_lo + d_hi)
         self._d_radius = 0.5 * (d_hi - d_lo)
-        self._e0, self._e1 = self._parse_error(preview_error, nd)
+        self._e0, self._e1 = parse_preview_error(preview_error, nd)
         if np.any(self._e0 > self._d_radius * (1.0 + 1e-12)):
             j = int(np.argmax(self._e0 - self._d_radius))
             raise ConfigurationError(
@@ -367,25 +389,11 @@ class LimitedPreviewCBF(BarrierBase):
             )
         return lo, hi
 
-    @staticmethod
-    def _parse_error(value: object, nd: int) -> tuple[np.ndarray, np.ndarray]:
-        if is_real(value):
-            parts = [value, 0.0]
-        else:
-            try:
-                parts = list(value)  # type: ignore[call-overload]
-            except TypeError:
-                parts = []
-            if len(parts) == 1:
-                parts.append(0.0)
-        if len(parts) != 2 or isinstance(value, str | bytes):
-            raise ConfigurationError(
-                f"preview_error must be e0 or (e0, e1), numbers >= 0, got {_describe(value)}",
-                field="preview_error",
-            )
-        e0 = _channels("preview_error", parts[0], nd, True)
-        e1 = _channels("preview_error", parts[1], nd, True)
-        return e0, e1
+    @property
+    def preview_error(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(e0, e1)``, each (l,): the bound ``e0 + e1 sigma`` on the preview's error at
+        look-ahead ``sigma`` (units of ``d`` and of ``d`` per s), new arrays."""
+        return self._e0.copy(), self._e1.copy()
 
     @property
     def inputs_in_flight(self) -> np.ndarray | None:

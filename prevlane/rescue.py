@@ -59,7 +59,10 @@ it is the smallest ``j dt`` (s from now) for which no admissible input keeps ``|
 for ``i = 1 .. j``, i.e. the time by which the output leaves the band whatever the input; None
 if some input keeps it in the band as far as the preview reaches. Feasibility is monotone in
 ``j`` (a sequence that works for ``j`` works for every shorter horizon), so bisection on ``j``
-finds it exactly.
+finds it exactly. Inputs in flight (a delayed plant) are applied first. With a bound on the
+preview's error the band is narrowed at each instant by the most the errors can move the output
+with the inputs fixed (:meth:`FeasibilityLP.margin`, exact per instant: a sign choice on the
+errors), so the answer holds against every error within the bound; monotone in ``j`` again.
 """
 
 from __future__ import annotations
@@ -72,9 +75,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
-from prevlane._rescue_witness import LinearWitness
+from prevlane._rescue_witness import LinearWitness, open_loop_response
 from prevlane._validation import _describe, finite_vector, positive_float, positive_vector
 from prevlane.errors import ConfigurationError, NonFiniteError, PrevlaneRuntimeError, ShapeError
+from prevlane.limited import parse_preview_error
 from prevlane.mpc import period_samples
 from prevlane.preview import Preview
 from prevlane.signals import as_signal
@@ -142,6 +146,7 @@ class FeasibilityLP:
         self._eq = self._ub = None
         self._width = system.n_inputs + system.n_states
         self._witness = LinearWitness(self.stepper, self.u_max, self.y_max)
+        self._response: np.ndarray | None = None  # open_loop_response, built as needed
 
     def _build(self, steps: int) -> None:
         """The matrices for ``steps`` periods: dynamics ``x_{i+1} - Phi x_i - Gu u_i = drive_i``
@@ -157,10 +162,11 @@ class FeasibilityLP:
         self._ub = sp.kron(sp.identity(steps), sp.vstack([row, -row])).tocsc()
         self._built = steps
 
-    def excess(self, x0: np.ndarray, d: np.ndarray) -> float:
+    def excess(self, x0: np.ndarray, d: np.ndarray, margin: np.ndarray | None = None) -> float:
         """The least ``e >= 0`` (units of y) such that some admissible input sequence keeps
         ``|y_i| <= y_max + e``, ``i = 1 .. j``, from ``x0`` (n,) with disturbance samples ``d``
-        (j + 1, l) at the instants (``j >= 1``). Raises
+        (j + 1, l) at the instants (``j >= 1``); with ``margin`` (j,) (:meth:`margin`),
+        ``|y_i| <= y_max - margin_i + e``. Raises
         :class:`~prevlane.errors.PrevlaneRuntimeError` if HiGHS does not solve the LP."""
         steps = d.shape[0] - 1
         if steps > self._built:
@@ -179,7 +185,11 @@ class FeasibilityLP:
         result = linprog(
             cost,
             A_ub=A_ub,
-            b_ub=np.full(2 * steps, self.y_max),
+            b_ub=(
+                np.full(2 * steps, self.y_max)
+                if margin is None
+                else np.repeat(self.y_max - margin, 2)  # the rows +y_i, -y_i of each period
+            ),
             A_eq=A_eq,
             b_eq=drive.reshape(-1),
             bounds=np.column_stack([lower, upper]),
@@ -193,14 +203,29 @@ class FeasibilityLP:
             )
         return float(result.x[-1])
 
-    def feasible(self, x0: np.ndarray, d: np.ndarray) -> bool:
+    def feasible(self, x0: np.ndarray, d: np.ndarray, margin: np.ndarray | None = None) -> bool:
         """True if an admissible input sequence keeps ``|y_i| <= y_max``, ``i = 1 .. j``
-        (:meth:`excess` at most :data:`FEASIBILITY_TOL`). The linear tracking laws of
-        :mod:`prevlane._rescue_witness` are tried first: when one of them keeps the band
-        within the box, that sequence answers yes and no LP is solved."""
-        if self._witness.keeps(x0, d, FEASIBILITY_TOL):
+        (:meth:`excess` at most :data:`FEASIBILITY_TOL`; with ``margin``, the band narrowed by
+        it at each instant). The linear tracking laws of :mod:`prevlane._rescue_witness` are
+        tried first: when one of them keeps the band within the box, that sequence answers yes
+        and no LP is solved."""
+        if self._witness.keeps(x0, d, FEASIBILITY_TOL, margin):
             return True
-        return self.excess(x0, d) <= FEASIBILITY_TOL
+        return self.excess(x0, d, margin) <= FEASIBILITY_TOL
+
+    def margin(self, steps: int, e0: np.ndarray, e1: np.ndarray) -> np.ndarray:
+        """The largest change (steps,) of ``y_1 .. y_j`` that disturbance samples off by at most
+        ``e0 + e1 sigma`` at look-ahead ``sigma = i dt`` (``e0``, ``e1`` (l,), units of d and d
+        per s) can make with the inputs held fixed: ``sum_q |S_iq| (e0 + e1 q dt)``, ``S`` the
+        open-loop map from the samples to the outputs. A sequence that keeps the band narrowed
+        by it keeps the band for every such error: each instant's worst case is a sign choice
+        on the errors, attained by one realisation."""
+        if self._response is None or self._response.shape[0] < steps:
+            self._response = open_loop_response(self.stepper, steps)
+        nd = self.system.n_disturbances
+        lookahead = self.dt * np.arange(steps + 1)[:, None]
+        bound = (e0[None, :] + e1[None, :] * lookahead).reshape(-1)  # (steps + 1) l
+        return np.abs(self._response[:steps, : (steps + 1) * nd]) @ bound
 
 
 @lru_cache(maxsize=16)
@@ -416,12 +441,23 @@ def departure_warning_time(
     y_max: float,
     dt: float,
     inputs_in_flight: Any = None,
+    preview_error: Any = None,
 ) -> float | None:
     """The earliest time (s from now, a multiple of ``dt``) by which the output leaves
     ``|y| <= y_max`` whatever admissible input is applied, from state ``x`` (n,) with the
     ``preview``; 0 if it is outside now (by more than :data:`FEASIBILITY_TOL`); None if some
     input sequence keeps it inside at every instant the preview reaches
     (``floor(preview.horizon / dt)`` periods). See the module docstring.
+
+    ``preview_error``: None (the preview is exact), or ``e0`` or ``(e0, e1)`` (units of d and
+    of d per s, numbers >= 0 or (l,) each, :class:`prevlane.limited.LimitedPreviewCBF`'s
+    form): the preview may be off by up to ``e0 + e1 sigma`` at look-ahead ``sigma``. The
+    warning is then the earliest time by which *some* such error leaves no input sequence
+    that keeps the band against every such error: the band narrowed at each instant by the
+    most the errors can move the output (:meth:`FeasibilityLP.margin`). It fires no later
+    than the exact-preview warning, and earlier the larger the error; the sequences are
+    fixed in advance (a driver who sees the road as it comes may do better), so it is a
+    conservative warning, not an exact one.
 
     ``inputs_in_flight``: None, or the ``q`` inputs already sent to a plant whose inputs act
     ``q`` periods late (``(q,)`` for one input, else ``(q, m)``, oldest first: what
@@ -442,6 +478,11 @@ def departure_warning_time(
         )
     state = finite_vector("x", x, system.n_states, "the current state")
     flight = _flight(inputs_in_flight, system.n_inputs)
+    error = (
+        None
+        if preview_error is None
+        else parse_preview_error(preview_error, preview.n_disturbances)
+    )
     steps = math.floor(preview.horizon / lp.dt * (1.0 + _TIME_RTOL))
     if steps < 1:
         raise ConfigurationError(
@@ -451,22 +492,24 @@ def departure_warning_time(
     if abs(system.output(state)) > lp.y_max + FEASIBILITY_TOL:
         return 0.0
     d = period_samples(preview, lp.dt, steps + 1)
+    margin = np.zeros(steps) if error is None else lp.margin(steps, *error)
     q = flight.shape[0]
     if q:
         stepper = ExactStepper(system, lp.dt)
         for i in range(min(q, steps)):
             state = stepper.step(state, flight[i], d[i], d[i + 1])
-            if abs(system.output(state)) > lp.y_max + FEASIBILITY_TOL:
+            if abs(system.output(state)) > lp.y_max - margin[i] + FEASIBILITY_TOL:
                 return (i + 1) * lp.dt
         if q >= steps:
             return None
-        d, steps = d[q:], steps - q
-    if lp.feasible(state, d):
+        d, steps, margin = d[q:], steps - q, margin[q:]
+    band = None if error is None else margin  # the exact preview: the plain LP
+    if lp.feasible(state, d, band):
         return None
     good, bad = 0, steps  # kept inside for `good` periods, not for `bad`
     while bad - good > 1:
         mid = (good + bad) // 2
-        if lp.feasible(state, d[: mid + 1]):
+        if lp.feasible(state, d[: mid + 1], None if band is None else band[:mid]):
             good = mid
         else:
             bad = mid

@@ -42,6 +42,7 @@ import numpy as np
 from prevlane._validation import integer, positive_float
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 from prevlane.filter import FilterResult
+from prevlane.limited import parse_preview_error
 from prevlane.loop import PERIOD_RTOL
 from prevlane.preview import Preview
 from prevlane.rescue import FEASIBILITY_TOL, _feasibility_lp, departure_warning_time
@@ -60,6 +61,9 @@ class DepartureWarning:
     y_max : the output bound (units of y), > 0.
     dt : the control period (s), > 0: one call per control instant.
     refresh : solve the LP every ``refresh`` calls (an integer >= 1; see the module docstring).
+    preview_error : None (an exact preview), or the bound ``e0`` or ``(e0, e1)`` on the
+        preview's error (:func:`prevlane.rescue.departure_warning_time`): the warning then holds
+        against every such error (conservative).
 
     Call it as ``warning(x, preview) -> float | None`` at each control instant: s ahead of
     that instant, None when no departure is foreseen, NaN when an LP failed; on a plant with
@@ -69,10 +73,21 @@ class DepartureWarning:
     """
 
     def __init__(
-        self, system: LinearSystem, u_max: Any, y_max: float, dt: float, refresh: int = 1
+        self,
+        system: LinearSystem,
+        u_max: Any,
+        y_max: float,
+        dt: float,
+        refresh: int = 1,
+        preview_error: Any = None,
     ) -> None:
         # builds (and checks the parameters of) the LP shared with departure_warning_time
         self._lp = _feasibility_lp(system, u_max, y_max, dt)
+        self.preview_error = (
+            None
+            if preview_error is None
+            else parse_preview_error(preview_error, system.n_disturbances)
+        )
         self.system = system
         self.u_max = self._lp.u_max
         self.y_max = self._lp.y_max
@@ -98,7 +113,14 @@ class DepartureWarning:
             self._since = 0
             try:
                 self._last = departure_warning_time(
-                    self.system, x, preview, self.u_max, self.y_max, self.dt, inputs_in_flight
+                    self.system,
+                    x,
+                    preview,
+                    self.u_max,
+                    self.y_max,
+                    self.dt,
+                    inputs_in_flight,
+                    self.preview_error,
                 )
             except PrevlaneRuntimeError:
                 self._last = math.nan
@@ -159,7 +181,12 @@ class DepartureWarningFilter:
         self.barrier = barrier
         self.period = dt
         self.warning = DepartureWarning(
-            barrier.system, barrier.u_max, barrier.y_max, dt, refresh=refresh
+            barrier.system,
+            barrier.u_max,
+            barrier.y_max,
+            dt,
+            refresh=refresh,
+            preview_error=getattr(barrier, "preview_error", None),  # a limited-preview barrier's
         )
 
     def reset(self) -> None:

@@ -404,6 +404,49 @@ def test_the_env_warning_on_a_delayed_plant_applies_the_actions_in_flight():
     assert earlier >= 3
 
 
+def test_the_env_warning_with_a_preview_error_holds_against_every_error_in_the_bound():
+    """With ``preview_error`` (curvature, 1/m) the env's warning is the robust one on the
+    observed preview with the bound in yaw-rate units (``v0 E``), never later than the warning
+    that takes the preview as exact; a limited-preview filter's wrapper passes its own bound."""
+    config = {
+        "road": "arc",
+        "road_params": SHARP_ROAD,
+        "v0": 25.0,
+        "u_max": 0.1,
+        "duration": 3.5,
+        "departure_warning": True,
+        "curvature_bound": 0.06,
+        "preview_error": (0.004, 0.002),
+        "preview_horizon": 0.5,
+    }
+    env = penvs.LaneKeepingEnv(config)
+    env.reset(seed=0)
+    bound = (25.0 * 0.004, 25.0 * 0.002)
+    earlier = 0
+    for _ in range(350):
+        _, _, terminated, _, info = env.step(np.array([0.0]))
+        args = (env.system, env.state, env.preview, 0.1, env.y_max, env.dt)
+        warned = info["departure_warning_time"]
+        assert warned == departure_warning_time(*args, preview_error=bound)
+        exact = departure_warning_time(*args)
+        assert exact is None or (warned is not None and warned <= exact + 1e-12)
+        earlier += warned is not None and (exact is None or warned < exact)
+        if terminated or earlier >= 2:
+            break
+    assert earlier >= 2
+    limited = make_filter(
+        "prev",
+        env.system,
+        env.y_max,
+        0.1,
+        period=env.dt,
+        disturbance_bounds=(-25.0 * 0.06, 25.0 * 0.06),
+        preview_error=bound,
+    )
+    wrapped = DepartureWarningFilter(limited)
+    assert [e.tolist() for e in wrapped.warning.preview_error] == [[bound[0]], [bound[1]]]
+
+
 def test_the_wrapper_passes_the_warning_on():
     env = penvs.SafetyFilterWrapper(
         penvs.LaneKeepingEnv(duration=0.05, departure_warning=True, departure_warning_refresh=2),

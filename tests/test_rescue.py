@@ -690,3 +690,110 @@ def test_inputs_in_flight_of_the_wrong_shape_are_named():
         with pytest.raises(ShapeError, match="inputs_in_flight") as info:
             departure_warning_time(exp.system, x, preview, 0.1, Y_MAX, DT, bad)
         assert "\n" not in str(info.value)
+
+
+# -- preview error --------------------------------------------------------------------------------
+
+
+def _simulated_disturbance_response(system, steps: int) -> np.ndarray:
+    """``y_1 .. y_j`` per unit disturbance sample ``d_q`` with the inputs held at 0, each
+    column one simulation of :class:`ExactStepper` (an impulse in one sample)."""
+    stepper = ExactStepper(system, DT)
+    columns = []
+    for q in range(steps + 1):
+        d = np.zeros((steps + 1, 1))
+        d[q, 0] = 1.0
+        x, ys = np.zeros(system.n_states), []
+        for i in range(steps):
+            x = stepper.step(x, np.zeros(1), d[i], d[i + 1])
+            ys.append(float(system.output(x)))
+        columns.append(ys)
+    return np.array(columns).T  # (steps, steps + 1)
+
+
+def test_the_open_loop_response_is_the_simulated_one():
+    exp = _short_experiment()
+    lp = FeasibilityLP(exp.system, 0.1, Y_MAX, DT)
+    simulated = _simulated_disturbance_response(exp.system, 40)
+    margin = lp.margin(40, np.array([1.0]), np.array([0.0]))
+    np.testing.assert_allclose(margin, np.abs(simulated).sum(axis=1), rtol=1e-12, atol=1e-15)
+    e1 = lp.margin(40, np.array([0.0]), np.array([2.0]))
+    np.testing.assert_allclose(e1, np.abs(simulated) @ (2.0 * DT * np.arange(41)), rtol=1e-12)
+
+
+def _brute_force_robust_warning(exp, x, d, e0: float, e1: float, steps: int) -> float | None:
+    """The first horizon ``j`` no input sequence keeps ``|y_i| <= y_max - delta_i`` for, with
+    ``delta_i`` the most errors ``|e_q| <= e0 + e1 q dt`` move ``y_i`` (from simulated impulse
+    responses), scanned horizon by horizon."""
+    brute = BruteForce(exp.system, 0.1, steps)
+    response = _simulated_disturbance_response(exp.system, steps)
+    delta = np.abs(response) @ (e0 + e1 * DT * np.arange(steps + 1))
+    for j in range(1, steps + 1):
+        free = brute._outputs(np.asarray(x, float), np.zeros(j), d[: j + 1])[1:]
+        G = brute.toeplitz[:j, :j]
+        ones = np.ones((j, 1))
+        A = np.vstack([np.hstack([G, -ones]), np.hstack([-G, -ones])])
+        b = np.r_[Y_MAX - delta[:j] - free, Y_MAX - delta[:j] + free]
+        res = linprog(
+            np.r_[np.zeros(j), 1.0],
+            A_ub=A,
+            b_ub=b,
+            bounds=[(-0.1, 0.1)] * j + [(None, None)],
+            method="highs",
+        )
+        assert res.status == 0, res.message
+        if res.x[-1] > FEASIBILITY_TOL:
+            return j * DT
+    return None
+
+
+@pytest.mark.parametrize("error", [(0.1, 0.0), (0.0, 0.25), (0.05, 0.1)])
+def test_the_warning_with_a_preview_error_against_a_brute_force_scan(error):
+    """With an error bound the warning holds against every error within it: the first horizon
+    of the robust LP (band narrowed by the simulated worst case), no later than the exact
+    warning, equal to it for a zero bound."""
+    exp = _sharp_experiment()
+    legacy = _legacy_alone(exp, 0.1)
+    departure = int(np.flatnonzero(np.abs(legacy.y) > Y_MAX)[0])
+    grid = PreviewGrid.uniform(0.4, DT)
+    steps = round(0.4 / DT)
+    fired = 0
+    for k in (departure - 40, departure - 30, departure - 20):
+        d = exp.disturbance.sample(DT * (k + np.arange(steps + 1)))
+        preview = Preview(grid, exp.disturbance.sample(DT * k + grid.times))
+        args = (exp.system, legacy.x[k], preview, 0.1, Y_MAX, DT)
+        robust = departure_warning_time(*args, preview_error=error)
+        want = _brute_force_robust_warning(exp, legacy.x[k], d, *error, steps)
+        assert (robust is None and want is None) or robust == pytest.approx(want, abs=1e-12)
+        exact = departure_warning_time(*args)
+        assert exact is None or (robust is not None and robust <= exact + 1e-12)
+        assert departure_warning_time(*args, preview_error=0.0) == exact
+        fired += robust is not None and (exact is None or robust < exact)
+    assert fired >= 1  # the error makes a warning earlier somewhere
+
+
+def test_no_robust_warning_means_every_admissible_error_can_be_rescued():
+    """Where the warning with an error bound is None, the road as it really is (the preview
+    plus an adversarial error: each sample off by the bound, with the sign that pushes y the
+    way the road bends, or alternating) can be kept in the band: the exact warning of that
+    road is None too."""
+    exp = _sharp_experiment()
+    legacy = _legacy_alone(exp, 0.1)
+    departure = int(np.flatnonzero(np.abs(legacy.y) > Y_MAX)[0])
+    grid = PreviewGrid.uniform(0.4, DT)
+    e0 = 0.1  # rad/s: 0.004 1/m of curvature at 25 m/s
+    checked = 0
+    for k in range(departure - 120, departure, 10):
+        values = exp.disturbance.sample(DT * k + grid.times)
+        args = (exp.system, legacy.x[k], Preview(grid, values), 0.1, Y_MAX, DT)
+        if departure_warning_time(*args, preview_error=e0) is not None:
+            continue
+        for sign in (
+            np.ones(grid.n_samples),
+            -np.ones(grid.n_samples),
+            (-1.0) ** np.arange(grid.n_samples),
+        ):
+            true = Preview(grid, values + e0 * sign[:, None])
+            assert departure_warning_time(exp.system, legacy.x[k], true, 0.1, Y_MAX, DT) is None
+        checked += 1
+    assert checked >= 3

@@ -88,7 +88,9 @@ did at the step just taken) to the ``info`` it returns.
 ``config["departure_warning_refresh"]`` steps), the time by which the car leaves ``|y| <=
 y_max`` whatever steering is applied; None when none is foreseen, and always None without
 that key (NaN if its LP failed). With an ``input_delay`` the actions in flight are applied
-first: the steering chosen now acts only after them.
+first: the steering chosen now acts only after them. With a ``preview_error`` the warning holds
+against every error within its bound (:func:`prevlane.rescue.departure_warning_time`: a
+conservative warning, earlier than the exact one).
 """
 
 from __future__ import annotations
@@ -237,6 +239,7 @@ class LaneKeepingEnv(gym.Env):
                 cfg.y_max,
                 cfg.dt,
                 refresh=cfg.departure_warning_refresh,
+                preview_error=cfg.knowledge.filter_options(cfg.v0).get("preview_error"),
             )
             if cfg.departure_warning
             else None
