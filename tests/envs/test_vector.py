@@ -98,6 +98,15 @@ def test_equals_wrapped_envs_with_a_preview_error_stepped_row_by_row():
     assert truncated > 0 and intervened > 0
 
 
+def test_equals_wrapped_envs_with_a_delay_aware_filter():
+    """The filter of each row sits in the batch's loop, which gives a delay-aware barrier the
+    inputs in flight, as the wrapper does."""
+    keys = {**KEYS, "input_delay": 0.05, "curvature_bound": 0.05, "preview_error": 0.002}
+    vec = LaneKeepingVectorEnv(3, filter="prev", **keys)
+    _, _, intervened = _run_both(vec, _sync(keys, "prev", n=3), steps=150)
+    assert intervened > 0
+
+
 def test_equals_sync_with_an_input_delay():
     keys = {**KEYS, "input_delay": 0.03}
     vec = LaneKeepingVectorEnv(2, **keys)
