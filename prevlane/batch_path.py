@@ -52,7 +52,7 @@ if TYPE_CHECKING:
     from prevlane.loop import ClosedLoop
     from prevlane.sim import ExactStepper
 
-__all__ = ["STATUS_DTYPE", "BatchStep", "VectorPath"]
+__all__ = ["STATUS_DTYPE", "BatchStep", "VectorPath", "put_padded_row"]
 
 #: The status string of a row the filter left on its status-OK path, and of a row without one.
 _OK = FilterStatus.OK.value
@@ -109,12 +109,9 @@ class BatchStep(NamedTuple):
             k[i] = record.k
             u_legacy[i], u[i], u_applied[i] = record.u_legacy, record.u, record.u_applied
             x_next[i] = record.x_next
-            result = record.result
-            if result is not None:
-                h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
-                stop[i], ftime[i] = _float(result.stopping_time), _float(result.solve_time)
-                feasible[i], intervened[i] = result.feasible, result.intervened
-                status[i] = result.status.value
+            if record.result is not None:
+                ftime[i] = 0.0
+                _put_result(i, record.result, h_up, h_lo, stop, ftime, feasible, intervened, status)
         return cls(
             k=k,
             x=x,
@@ -136,6 +133,26 @@ def _float(value: Any) -> float:
     return np.nan if value is None else value
 
 
+def _put_result(
+    i: int,
+    result: Any,
+    h_up: np.ndarray,
+    h_lo: np.ndarray,
+    stop: np.ndarray,
+    ftime: np.ndarray,
+    feasible: np.ndarray,
+    intervened: np.ndarray,
+    status: np.ndarray,
+) -> None:
+    """Row ``i`` of the :class:`BatchStep` columns from a :class:`~prevlane.filter.FilterResult`
+    (its ``solve_time`` added to ``ftime[i]``)."""
+    h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
+    stop[i] = _float(result.stopping_time)
+    ftime[i] += result.solve_time
+    feasible[i], intervened[i] = result.feasible, result.intervened
+    status[i] = result.status.value
+
+
 class VectorPath:
     """The vectorised step of ``episodes`` (the :class:`~prevlane.loop.ClosedLoop` rows of a
     batch on ``stepper``), built by :meth:`build` when every episode qualifies (see the
@@ -144,9 +161,12 @@ class VectorPath:
     __slots__ = (
         "_bracket",
         "_bracket_tol",
+        "_c_direction",
         "_d_gain",
         "_direction",
         "_episodes",
+        "_false",
+        "_filtered",
         "_filters",
         "_free",
         "_gain",
@@ -154,23 +174,20 @@ class VectorPath:
         "_grid",
         "_index",
         "_max_newton",
-        "_false",
-        "_filtered",
         "_next_kernels",
         "_next_tuple",
         "_no_steps",
         "_now_kernels",
         "_now_tuple",
-        "_ok",
-        "_rows",
-        "_true",
         "_period",
         "_product",
         "_ratio",
+        "_rows",
         "_span",
-        "_c_direction",
+        "_status",
         "_tables",
         "_tol",
+        "_true",
         "_u_max",
         "_y_max",
     )
@@ -223,7 +240,7 @@ class VectorPath:
         path._next_kernels = [None] * B
         path._rows = np.arange(B)
         path._no_steps = np.zeros(B, dtype=np.intp)
-        path._ok = np.full(B, _OK if filtered else _NONE, dtype=STATUS_DTYPE)
+        path._status = np.full(B, _OK if filtered else _NONE, dtype=STATUS_DTYPE)
         path._true = np.ones(B, dtype=bool)
         path._false = np.zeros(B, dtype=np.uint8)
         path._y_max, path._gamma, path._u_max = np.empty(B), np.empty(B), np.empty(B)
@@ -246,12 +263,7 @@ class VectorPath:
 
     def _set_row(self, i: int, episode: ClosedLoop, part: tuple) -> None:
         schedule, barrier, _, (gain, d_gain) = part
-        table = schedule.table
-        if table.shape[0] > self._tables.shape[1]:  # a longer episode: room for its samples
-            grown = np.zeros((self._tables.shape[0], table.shape[0], table.shape[1]))
-            grown[:, : self._tables.shape[1]] = self._tables
-            self._tables = grown
-        self._tables[i, : table.shape[0]] = table
+        self._tables = put_padded_row(self._tables, i, schedule.table)
         self._episodes[i] = episode
         self._filters[i] = episode._safety_filter
         self._gain[i, :, 0] = gain
@@ -339,7 +351,7 @@ class VectorPath:
         elapsed = time.perf_counter() - start
         feasible = self._true.copy()
         intervened = intervened.view(bool)
-        status = self._ok.copy()
+        status = self._status.copy()
         if stepped is None:
             ftime.fill(elapsed / B)
             left = None if done.all() else done == 0
@@ -356,19 +368,9 @@ class VectorPath:
                 k = int(steps[i])
                 result = self._filters[i].step(X[i], episode._preview_at(k), float(u_legacy[i, 0]))
                 u[i] = result.u[0]
-                h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
-                stop[i] = _float(result.stopping_time)
-                ftime[i] += result.solve_time
-                feasible[i], intervened[i] = result.feasible, result.intervened
-                status[i] = result.status.value
+                _put_result(i, result, h_up, h_lo, stop, ftime, feasible, intervened, status)
         u = u[:, None]
-        if stepped is None:
-            Z = np.concatenate((X, u, d_now, d_next), axis=1)
-        else:
-            Z = np.concatenate((X, np.where(stepped[:, None], u, 0.0), d_now, d_next), axis=1)
-        x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
-        if stepped is not None:
-            x_next[idle] = X[idle]
+        x_next = self._advance(X, u, d_now, d_next, stepped)
         return BatchStep(
             k=steps,
             x=X,
@@ -399,10 +401,7 @@ class VectorPath:
         u = np.minimum(np.maximum(u_legacy, -bound), bound)
         if stepped is not None:
             u[~stepped] = np.nan
-        Z = np.concatenate((X, np.nan_to_num(u, nan=0.0), d_now, d_next), axis=1)
-        x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
-        if stepped is not None:
-            x_next[~stepped] = X[~stepped]
+        x_next = self._advance(X, u, d_now, d_next, stepped)
         B = X.shape[0]
         nan = np.full(B, np.nan)
         return BatchStep(
@@ -418,13 +417,29 @@ class VectorPath:
             filter_time=nan.copy(),
             feasible=self._true.copy(),
             intervened=self._false.view(bool).copy(),
-            status=self._ok.copy(),
+            status=self._status.copy(),
         )
 
-    @property
-    def has_legacy(self) -> bool:
-        """True if every row has a legacy controller (:meth:`legacy_inputs` can be asked)."""
-        return bool(np.isfinite(self._gain).all())
+    def _advance(
+        self,
+        X: np.ndarray,
+        u: np.ndarray,
+        d_now: np.ndarray,
+        d_next: np.ndarray,
+        stepped: np.ndarray | None,
+    ) -> np.ndarray:
+        """The next states (B, n): ``matmul(S, [x; u; d_now; d_next])`` per row (the product of
+        ``ExactStepper.step``); a row not ``stepped`` (its ``u`` NaN) keeps its state."""
+        held = u if stepped is None else np.where(stepped[:, None], u, 0.0)
+        Z = np.concatenate((X, held, d_now, d_next), axis=1)
+        x_next = np.matmul(self._product, Z[:, :, None])[:, :, 0]
+        if stepped is not None:
+            x_next[~stepped] = X[~stepped]
+        return x_next
+
+    def samples(self, steps: np.ndarray) -> np.ndarray:
+        """The disturbance samples ``d(t_k)`` (B, l) of each row at its step ``steps`` (B,)."""
+        return self._tables[self._rows, steps]
 
     def legacy_inputs(self, steps: np.ndarray, X: np.ndarray) -> np.ndarray:
         """The legacy inputs (B, 1) at the steps ``steps`` (B,) (>= 0; or one int for every
@@ -435,6 +450,19 @@ class VectorPath:
         if feedforward.shape[1] > 1:  # the dot product k_d . d of the controller
             feedforward = feedforward.sum(axis=1, keepdims=True)
         return feedforward - products
+
+
+def put_padded_row(table: np.ndarray, i: int, values: np.ndarray) -> np.ndarray:
+    """``table`` (B, T, ...) with row ``i`` set to ``values`` (T_i, ...) and zeros beyond: a
+    new, zero-padded table when ``T_i > T`` (the rows of a batch hold episodes of different
+    lengths), else ``table`` itself, changed in place."""
+    if values.shape[0] > table.shape[1]:
+        grown = np.zeros((table.shape[0], *values.shape))
+        grown[:, : table.shape[1]] = table
+        table = grown
+    table[i, : values.shape[0]] = values
+    table[i, values.shape[0] :] = 0.0
+    return table
 
 
 def _row_parts(episode: ClosedLoop, grid: Any, ratio: Any) -> tuple | None:

@@ -791,16 +791,25 @@ class BatchClosedLoop:
     def vectorised(self) -> bool:
         """True if :meth:`step_arrays` takes the vectorised path (:mod:`prevlane.batch_path`):
         every episode qualifies."""
-        self._build_vector()
+        if not self._vector_built:
+            self._build_vector()
         return self._vector is not None
 
+    def samples(self, steps: np.ndarray) -> np.ndarray:
+        """The disturbance samples ``d(t_k)`` (B, l) of each episode at its step ``steps``
+        (B,), from the vectorised path's tables (only where :attr:`vectorised`)."""
+        if not self.vectorised:
+            raise PrevlaneRuntimeError(
+                "samples() reads the vectorised path, which this batch has not"
+            )
+        return self._vector.samples(steps)  # type: ignore[union-attr]
+
     def _build_vector(self) -> None:
-        if not self._vector_built:
-            self._episodes_lead()
-            self._vector = VectorPath.build(self._stepper, self._episodes)
-            self._vector_built = True
-            self._row_n_steps = np.array([episode.n_steps for episode in self._episodes])
-            self._row_n_steps_min = int(self._row_n_steps.min())
+        self._episodes_lead()
+        self._vector = VectorPath.build(self._stepper, self._episodes)
+        self._vector_built = True
+        self._row_n_steps = np.array([episode.n_steps for episode in self._episodes])
+        self._row_n_steps_min = int(self._row_n_steps.min())
 
     def step_arrays(self, u_legacy: Any = None, active: Any = None) -> BatchStep:
         """:meth:`step` of every episode (or of the ``active`` ones), returned as arrays (a

@@ -146,7 +146,7 @@ class FeasibilityLP:
         self._eq = self._ub = None
         self._width = system.n_inputs + system.n_states
         self._witness = LinearWitness(self.stepper, self.u_max, self.y_max)
-        self._response: np.ndarray | None = None  # open_loop_response, built as needed
+        self._response: np.ndarray | None = None  # |open_loop_response|, built as needed
 
     def _build(self, steps: int) -> None:
         """The matrices for ``steps`` periods: dynamics ``x_{i+1} - Phi x_i - Gu u_i = drive_i``
@@ -221,11 +221,11 @@ class FeasibilityLP:
         by it keeps the band for every such error: each instant's worst case is a sign choice
         on the errors, attained by one realisation."""
         if self._response is None or self._response.shape[0] < steps:
-            self._response = open_loop_response(self.stepper, steps)
+            self._response = np.abs(open_loop_response(self.stepper, steps))
         nd = self.system.n_disturbances
         lookahead = self.dt * np.arange(steps + 1)[:, None]
         bound = (e0[None, :] + e1[None, :] * lookahead).reshape(-1)  # (steps + 1) l
-        return np.abs(self._response[:steps, : (steps + 1) * nd]) @ bound
+        return self._response[:steps, : (steps + 1) * nd] @ bound
 
 
 @lru_cache(maxsize=16)

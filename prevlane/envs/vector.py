@@ -37,6 +37,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from prevlane.batch_path import put_padded_row
 from prevlane.envs.config import LaneKeepingConfig
 from prevlane.envs.lane_keeping import LaneKeepingEnv
 from prevlane.envs.wrapper import SafetyFilterWrapper
@@ -125,11 +126,11 @@ class _RowEnv(LaneKeepingEnv):
 
 
 class _RowTables:
-    """What the vectorised step reads of each row environment, as arrays over the rows: the
-    curvature samples of its observation and its yaw-rate samples (``r_d``), padded to the
-    longest episode, its road edges and its number of steps; :meth:`refresh` after a row
-    resets. ``vectorised`` is False once a row has previews these arrays cannot hold (an
-    observed preview error, samples not tabulated)."""
+    """What the vectorised step reads of each row environment beyond its closed loop, as
+    arrays over the rows: the curvature samples of its observation (padded to the longest
+    episode), its road edges and its number of steps; :meth:`refresh` after a row resets.
+    ``vectorised`` is False once a row's observed curvatures are not tabulated on the grid of
+    the others (a preview error: the batch then steps its rows one by one too)."""
 
     def __init__(self, envs: list[_RowEnv]) -> None:
         first = envs[0]
@@ -139,7 +140,6 @@ class _RowTables:
         self.right, self.left = np.empty(N), np.empty(N)
         self.n_steps = np.empty(N, dtype=np.intp)
         self._kappa = np.zeros((N, 0))
-        self._rates = np.zeros((N, 0))
         self._offsets: np.ndarray | None = None
         self._rows = np.arange(N)[:, None]
         self.vectorised = True
@@ -148,13 +148,9 @@ class _RowTables:
 
     def refresh(self, i: int) -> None:
         env = self.envs[i]
-        kappa, rates = env._observed_kappa, env._yaw_rates
-        if (
-            env._observed_rates is not None
-            or kappa.table is None
-            or rates.table is None
-            or kappa.table.shape[1] != 1
-        ):
+        kappa = env._observed_kappa
+        table = getattr(kappa, "table", None)
+        if table is None or table.shape[1] != 1:
             self.vectorised = False
             return
         offsets = np.arange(0, kappa._span, kappa.ratio)
@@ -163,8 +159,7 @@ class _RowTables:
         elif not np.array_equal(offsets, self._offsets):
             self.vectorised = False
             return
-        self._kappa = _put_row(self._kappa, i, kappa.table[:, 0])
-        self._rates = _put_row(self._rates, i, rates.table[:, 0])
+        self._kappa = put_padded_row(self._kappa, i, table[:, 0])
         self.right[i], self.left[i] = env.road_geometry.edge_offsets
         self.n_steps[i] = env.n_steps
 
@@ -172,20 +167,6 @@ class _RowTables:
         """The observed curvature preview (N, N_preview + 1) of each row at its step ``k``,
         ``LaneKeepingEnv._observation``'s, 1/m."""
         return self._kappa[self._rows, k[:, None] + self._offsets]
-
-    def yaw_rates(self, k: np.ndarray) -> np.ndarray:
-        """``r_d = v0 kappa`` (N,) of each row at its step ``k`` (rad/s)."""
-        return self._rates[self._rows[:, 0], k]
-
-
-def _put_row(table: np.ndarray, i: int, values: np.ndarray) -> np.ndarray:
-    """``table`` (N, T) with row ``i`` set to ``values`` (grown, zero-padded, if longer)."""
-    if values.shape[0] > table.shape[1]:
-        grown = np.zeros((table.shape[0], values.shape[0]))
-        grown[:, : table.shape[1]] = table
-        table = grown
-    table[i, : values.shape[0]] = values
-    return table
 
 
 def _merge_infos(
@@ -427,7 +408,7 @@ class LaneKeepingVectorEnv(VectorEnv):
             "s": rows.s0 + rows.v0 * t,
             "y": y,
             "u": u,
-            "r_d": rows.yaw_rates(k),
+            "r_d": self.batch.samples(k)[:, 0],  # the preview's first sample
             "off_road": terminated,
             "crashed": False,
             "departure_warning_time": None,

@@ -189,8 +189,6 @@ def test_the_batch_filter_equals_the_filter_row_by_row(lane, y, nu, psi, r, kapp
     """Random states near and past the bound: every row the kernel takes equals
     ``SafetyFilter.step`` bit for bit, and every row it leaves is one the filter does not
     solve with status OK."""
-    from prevlane._kernel import sampled_filter_batch
-
     road = _arc(0.2, 10.0, kappa)
     schedule = PreviewSchedule(as_signal(road), CONFIG.grid, 0.0, DT, CONFIG.n_steps)
     x = np.array([y, nu, psi, r])
@@ -221,7 +219,6 @@ def test_the_batch_filter_equals_the_filter_row_by_row(lane, y, nu, psi, r, kapp
             want = getattr(result, name)
             got = getattr(step, name)[i]
             assert (np.isnan(got) and (want is None or np.isnan(want))) or got == want, name
-    assert callable(sampled_filter_batch)
 
 
 def test_linear_feedback_is_the_controller(lqr):
