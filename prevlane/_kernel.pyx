@@ -11,6 +11,8 @@ leaves inside one cell, the safeguarded Halley refinement on the cell's Taylor p
 from libc.math cimport copysign, fabs, isfinite, sqrt, INFINITY, NAN
 from libc.stdlib cimport free, malloc
 
+from prevlane._polynomial cimport derivatives, horner
+
 import numpy as np
 
 from prevlane._kernel_types import PredictionCode, ProjectionCode
@@ -144,41 +146,17 @@ cdef inline double _dot(const double* row, const double* z, Py_ssize_t w) noexce
     return acc
 
 
-cdef inline double _horner(const double* coeffs, int count, double sigma) noexcept nogil:
-    cdef double value = 0.0
-    cdef int j
-    for j in range(count - 1, -1, -1):
-        value = value * sigma + coeffs[j]
-    return value
-
-
-cdef inline void _derivatives(
-    const double* coeffs, int count, double sigma,
-    double* value, double* rate, double* accel, double* jerk,
-) noexcept nogil:
-    """y and its first three derivatives (scaled by 1, 1, 1/2, 1/6) by one Horner pass."""
-    cdef double v = 0.0, r = 0.0, a = 0.0, k = 0.0
-    cdef int j
-    for j in range(count - 1, -1, -1):
-        k = k * sigma + a
-        a = a * sigma + r
-        r = r * sigma + v
-        v = v * sigma + coeffs[j]
-    value[0] = v
-    rate[0] = r
-    accel[0] = a
-    jerk[0] = k
-
-
 cdef int _interior_minimum(
     const double* coeffs, int count, int s, double h, double* sigma_out, double* f_out
 ) noexcept nogil:
     """1 and ``(sigma, s ydot(sigma))`` if the minimum of ``s ydot`` in ``(0, h)`` is <= 0."""
     cdef double lo = 0.0, hi = h, sigma = 0.5 * h
     cdef double value, rate, accel, jerk, g, step, candidate
+    cdef double d[4]
     cdef int it
     for it in range(MAX_ITER):
-        _derivatives(coeffs, count, sigma, &value, &rate, &accel, &jerk)
+        derivatives(coeffs, count, sigma, d)
+        value, rate, accel, jerk = d[0], d[1], d[2], d[3]
         g = s * accel
         if s * rate <= 0.0:
             sigma_out[0] = sigma
@@ -205,10 +183,11 @@ cdef void _stop_in_cell(
     """First root of ydot in [0, h] and y there (see prevlane.cell_roots.stop_in_cell)."""
     cdef double lo = 0.0, hi = h, slope, curv, sigma, disc, q, r1, r2, r
     cdef double value, rate, accel, jerk, f, d1, denominator, step, candidate
+    cdef double d[4]
     cdef int it
     if f_hi == 0.0:
         sigma_out[0] = h
-        y_out[0] = _horner(coeffs, count, h)
+        y_out[0] = horner(coeffs, count, h)
         return
     slope = 2.0 * s * coeffs[2]
     curv = (f_hi - f_lo - slope * h) / (h * h)
@@ -228,7 +207,8 @@ cdef void _stop_in_cell(
                 if r < h:
                     sigma = r
     for it in range(MAX_ITER):
-        _derivatives(coeffs, count, sigma, &value, &rate, &accel, &jerk)
+        derivatives(coeffs, count, sigma, d)
+        value, rate, accel, jerk = d[0], d[1], d[2], d[3]
         f = s * rate
         if f == 0.0:
             sigma_out[0] = sigma
@@ -251,11 +231,11 @@ cdef void _stop_in_cell(
             candidate = 0.5 * (lo + hi)
         if hi - lo <= ROOT_TOL:
             sigma_out[0] = candidate
-            y_out[0] = _horner(coeffs, count, candidate)
+            y_out[0] = horner(coeffs, count, candidate)
             return
         sigma = candidate
     sigma_out[0] = sigma
-    y_out[0] = _horner(coeffs, count, sigma)
+    y_out[0] = horner(coeffs, count, sigma)
 
 
 cdef class PredictionKernel:
@@ -422,7 +402,7 @@ cdef class PredictionKernel:
                     if hit:
                         _stop_in_cell(coeffs, count, s, h, previous, f_hi, &sigma, &y_stop)
                         if self._response != NULL:
-                            c_t = _horner(self._response + cell * count, count, sigma)
+                            c_t = horner(self._response + cell * count, count, sigma)
                         else:
                             c_t = NAN
                         out.code = FOUND_C

@@ -19,6 +19,8 @@ It runs for ``alpha(h) = gamma h``; the outcome codes are those of :mod:`prevlan
 
 from libc.math cimport fabs, isnan, signbit, sqrt, INFINITY, NAN
 
+from prevlane._polynomial cimport derivatives, horner
+
 from itertools import accumulate
 
 import numpy as np
@@ -66,30 +68,6 @@ cdef struct Sup:
     double value
     Py_ssize_t cell
     double offset
-
-
-cdef inline void derivatives(const double* c, int width, double sigma, double* out) noexcept nogil:
-    """``y, y', y''/2, y'''/6`` at ``sigma`` of ``sum_j c[j] sigma^j`` (one Horner pass from the
-    highest power down, as :func:`prevlane.cell_roots.derivatives`)."""
-    cdef double value = 0.0, rate = 0.0, accel = 0.0, jerk = 0.0
-    cdef int j
-    for j in range(width - 1, -1, -1):
-        jerk = jerk * sigma + accel
-        accel = accel * sigma + rate
-        rate = rate * sigma + value
-        value = value * sigma + c[j]
-    out[0] = value
-    out[1] = rate
-    out[2] = accel
-    out[3] = jerk
-
-
-cdef inline double horner(const double* c, int width, double sigma) noexcept nogil:
-    cdef double value = 0.0
-    cdef int j
-    for j in range(width - 1, -1, -1):
-        value = value * sigma + c[j]
-    return value
 
 
 cdef bint interior_minimum(const double* c, int width, double s, double h,

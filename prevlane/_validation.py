@@ -242,6 +242,22 @@ def finite_vector(name: str, value: object, size: int, meaning: str) -> np.ndarr
     return vector
 
 
+def array_rows(name: str, value: object, rows: int, width: int, meaning: str) -> np.ndarray:
+    """``value`` as a float array of shape ``(rows, width)`` (a vector of ``rows`` is taken as a
+    column when ``width == 1``); ``meaning`` says what the rows are, for the message. A one-line
+    :class:`ShapeError` naming ``name`` otherwise. Finiteness is the caller's to check."""
+    expected = f"{meaning}, shape ({rows}, {width})"
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ShapeError(f"{name} must be {expected}, got {_describe(value)}", field=name) from exc
+    if width == 1 and array.shape == (rows,):
+        return array[:, None]
+    if array.shape != (rows, width):
+        raise ShapeError(f"{name} must be {expected}, got shape {array.shape}", field=name)
+    return array
+
+
 def expect_shape(name: str, array: np.ndarray, shape: tuple[int, ...], meaning: str) -> None:
     """Raise :class:`ShapeError` unless ``array.shape == shape``."""
     if array.shape != shape:

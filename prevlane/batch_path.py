@@ -56,7 +56,6 @@ __all__ = ["STATUS_DTYPE", "BatchStep", "VectorPath", "put_padded_row"]
 
 #: The status string of a row the filter left on its status-OK path, and of a row without one.
 _OK = FilterStatus.OK.value
-_NONE = "none"
 _STATUS_WIDTH = max(len(status.value) for status in FilterStatus)
 #: The dtype of :attr:`BatchStep.status`: a string as long as the longest status.
 STATUS_DTYPE = np.dtype(f"<U{_STATUS_WIDTH}")
@@ -92,6 +91,21 @@ class BatchStep(NamedTuple):
     status: np.ndarray
 
     @classmethod
+    def of(
+        cls,
+        k: np.ndarray,
+        x: np.ndarray,
+        u_legacy: np.ndarray,
+        u: np.ndarray,
+        u_applied: np.ndarray,
+        x_next: np.ndarray,
+        columns: FilterColumns,
+    ) -> BatchStep:
+        """The step from its loop arrays and the filter's :class:`FilterColumns`."""
+        loop = {"k": k, "x": x, "u_legacy": u_legacy, "u": u, "u_applied": u_applied}
+        return cls(**loop, x_next=x_next, **columns._asdict())
+
+    @classmethod
     def from_records(cls, records: list[Any], x: np.ndarray) -> BatchStep:
         """The arrays of the ``B`` :class:`~prevlane.loop.StepRecord` (None for a row not
         stepped) of one step from the states ``x`` (B, n)."""
@@ -99,10 +113,7 @@ class BatchStep(NamedTuple):
         k = np.full(B, -1, dtype=np.intp)
         u_legacy, u, u_applied = (np.full((B, m), np.nan) for _ in range(3))
         x_next = x.copy()
-        h_up, h_lo, stop, ftime = (np.full(B, np.nan) for _ in range(4))
-        feasible = np.ones(B, dtype=bool)
-        intervened = np.zeros(B, dtype=bool)
-        status = np.full(B, "none", dtype=STATUS_DTYPE)
+        columns = FilterColumns.empty(B)
         for i, record in enumerate(records):
             if record is None:
                 continue
@@ -110,47 +121,49 @@ class BatchStep(NamedTuple):
             u_legacy[i], u[i], u_applied[i] = record.u_legacy, record.u, record.u_applied
             x_next[i] = record.x_next
             if record.result is not None:
-                ftime[i] = 0.0
-                _put_result(i, record.result, h_up, h_lo, stop, ftime, feasible, intervened, status)
+                columns.filter_time[i] = 0.0
+                columns.put(i, record.result)
+        return cls.of(k, x, u_legacy, u, u_applied, x_next, columns)
+
+
+class FilterColumns(NamedTuple):
+    """The filter's columns of a :class:`BatchStep` (same names and meaning), (B,) each."""
+
+    h_up: np.ndarray
+    h_lo: np.ndarray
+    stopping_time: np.ndarray
+    filter_time: np.ndarray
+    feasible: np.ndarray
+    intervened: np.ndarray
+    status: np.ndarray
+
+    @classmethod
+    def empty(cls, B: int, status: str = "none") -> FilterColumns:
+        """The columns of ``B`` rows without a filter's values: NaN, feasible, not
+        intervened, ``status``."""
+        h_up, h_lo, stop, ftime = np.full((4, B), np.nan)
         return cls(
-            k=k,
-            x=x,
-            u_legacy=u_legacy,
-            u=u,
-            u_applied=u_applied,
-            x_next=x_next,
             h_up=h_up,
             h_lo=h_lo,
             stopping_time=stop,
             filter_time=ftime,
-            feasible=feasible,
-            intervened=intervened,
-            status=status,
+            feasible=np.ones(B, dtype=bool),
+            intervened=np.zeros(B, dtype=bool),
+            status=np.full(B, status, dtype=STATUS_DTYPE),
         )
+
+    def put(self, i: int, result: Any) -> None:
+        """Row ``i`` from a :class:`~prevlane.filter.FilterResult` (its ``solve_time`` added
+        to ``filter_time[i]``)."""
+        self.h_up[i], self.h_lo[i] = _float(result.h_up), _float(result.h_lo)
+        self.stopping_time[i] = _float(result.stopping_time)
+        self.filter_time[i] += result.solve_time
+        self.feasible[i], self.intervened[i] = result.feasible, result.intervened
+        self.status[i] = result.status.value
 
 
 def _float(value: Any) -> float:
     return np.nan if value is None else value
-
-
-def _put_result(
-    i: int,
-    result: Any,
-    h_up: np.ndarray,
-    h_lo: np.ndarray,
-    stop: np.ndarray,
-    ftime: np.ndarray,
-    feasible: np.ndarray,
-    intervened: np.ndarray,
-    status: np.ndarray,
-) -> None:
-    """Row ``i`` of the :class:`BatchStep` columns from a :class:`~prevlane.filter.FilterResult`
-    (its ``solve_time`` added to ``ftime[i]``)."""
-    h_up[i], h_lo[i] = _float(result.h_up), _float(result.h_lo)
-    stop[i] = _float(result.stopping_time)
-    ftime[i] += result.solve_time
-    feasible[i], intervened[i] = result.feasible, result.intervened
-    status[i] = result.status.value
 
 
 class VectorPath:
@@ -165,7 +178,6 @@ class VectorPath:
         "_d_gain",
         "_direction",
         "_episodes",
-        "_false",
         "_filtered",
         "_filters",
         "_free",
@@ -184,10 +196,8 @@ class VectorPath:
         "_ratio",
         "_rows",
         "_span",
-        "_status",
         "_tables",
         "_tol",
-        "_true",
         "_u_max",
         "_y_max",
     )
@@ -240,9 +250,6 @@ class VectorPath:
         path._next_kernels = [None] * B
         path._rows = np.arange(B)
         path._no_steps = np.zeros(B, dtype=np.intp)
-        path._status = np.full(B, _OK if filtered else _NONE, dtype=STATUS_DTYPE)
-        path._true = np.ones(B, dtype=bool)
-        path._false = np.zeros(B, dtype=np.uint8)
         path._y_max, path._gamma, path._u_max = np.empty(B), np.empty(B), np.empty(B)
         for i, part in enumerate(parts):
             path._set_row(i, episodes[i], part)
@@ -315,9 +322,10 @@ class VectorPath:
             d_next = tables[rows, at + 1, :]
         if not self._filtered:
             return self._step_unfiltered(steps, stepped, X, u_legacy, d_now, d_next)
-        u, h_up, h_lo, stop, ftime = np.empty((5, B))
+        u = np.empty(B)
         done = np.empty(B, dtype=np.uint8)
-        intervened = self._false.copy()
+        columns = FilterColumns.empty(B, _OK)
+        ftime, status = columns.filter_time, columns.status
         start = time.perf_counter()
         sampled_filter_batch(
             self._now_tuple,
@@ -342,23 +350,20 @@ class VectorPath:
             FEASIBILITY_TOL,
             INTERVENTION_TOL,
             u,
-            h_up,
-            h_lo,
-            stop,
+            columns.h_up,
+            columns.h_lo,
+            columns.stopping_time,
             done,
-            intervened,
+            columns.intervened.view(np.uint8),
         )
         elapsed = time.perf_counter() - start
-        feasible = self._true.copy()
-        intervened = intervened.view(bool)
-        status = self._status.copy()
         if stepped is None:
             ftime.fill(elapsed / B)
             left = None if done.all() else done == 0
         else:
             idle = ~stepped
             ftime.fill(elapsed / max(B - int(np.count_nonzero(idle)), 1))
-            for out in (u, h_up, h_lo, stop, ftime):
+            for out in (u, columns.h_up, columns.h_lo, columns.stopping_time, ftime):
                 out[idle] = np.nan
             status[idle] = "none"
             left = stepped & (done == 0)
@@ -368,24 +373,10 @@ class VectorPath:
                 k = int(steps[i])
                 result = self._filters[i].step(X[i], episode._preview_at(k), float(u_legacy[i, 0]))
                 u[i] = result.u[0]
-                _put_result(i, result, h_up, h_lo, stop, ftime, feasible, intervened, status)
+                columns.put(i, result)
         u = u[:, None]
         x_next = self._advance(X, u, d_now, d_next, stepped)
-        return BatchStep(
-            k=steps,
-            x=X,
-            u_legacy=u_legacy,
-            u=u,
-            u_applied=u,  # no delay on this path
-            x_next=x_next,
-            h_up=h_up,
-            h_lo=h_lo,
-            stopping_time=stop,
-            filter_time=ftime,
-            feasible=feasible,
-            intervened=intervened,
-            status=status,
-        )
+        return BatchStep.of(steps, X, u_legacy, u, u, x_next, columns)  # u_applied = u: no delay
 
     def _step_unfiltered(
         self,
@@ -402,23 +393,7 @@ class VectorPath:
         if stepped is not None:
             u[~stepped] = np.nan
         x_next = self._advance(X, u, d_now, d_next, stepped)
-        B = X.shape[0]
-        nan = np.full(B, np.nan)
-        return BatchStep(
-            k=steps,
-            x=X,
-            u_legacy=u_legacy,
-            u=u,
-            u_applied=u,
-            x_next=x_next,
-            h_up=nan,
-            h_lo=nan.copy(),
-            stopping_time=nan.copy(),
-            filter_time=nan.copy(),
-            feasible=self._true.copy(),
-            intervened=self._false.view(bool).copy(),
-            status=self._status.copy(),
-        )
+        return BatchStep.of(steps, X, u_legacy, u, u, x_next, FilterColumns.empty(X.shape[0]))
 
     def _advance(
         self,

@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from prevlane._validation import (
+    array_rows,
     finite_vector,
     nonnegative_float,
     positive_float,
@@ -615,17 +616,7 @@ class BatchClosedLoop:
             raise ShapeError("schedules must hold at least one episode, got 0", field="schedules")
         system = stepper.system
         n, m, nd = system.n_states, system.n_inputs, system.n_disturbances
-        try:
-            states = np.array(x0, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(
-                f"x0 must be the {B} initial states, shape ({B}, {n}), got {x0!r}", field="x0"
-            ) from exc
-        if states.shape != (B, n):
-            raise ShapeError(
-                f"x0 must be the {B} initial states, shape ({B}, {n}), got shape {states.shape}",
-                field="x0",
-            )
+        states = array_rows("x0", x0, B, n, f"the {B} initial states").copy()
         per_episode = {
             "legacy": _per_episode("legacy", legacy, B, "legacy(t, x, preview) -> u"),
             "safety_filter": _per_episode(
@@ -941,20 +932,7 @@ class BatchClosedLoop:
         """The legacy inputs as (B, m) rows, or :class:`~prevlane.errors.ShapeError`."""
         B = len(self._episodes)
         m = self._episodes[0].bound.size
-        try:
-            rows = np.asarray(u_legacy, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(
-                f"u_legacy must be the {B} legacy inputs, shape ({B}, {m}), got {u_legacy!r}",
-                field="u_legacy",
-            ) from exc
-        if m == 1 and rows.shape == (B,):
-            rows = rows[:, None]
-        if rows.shape != (B, m):
-            raise ShapeError(
-                f"u_legacy must be the {B} legacy inputs, shape ({B}, {m}), got shape {rows.shape}",
-                field="u_legacy",
-            )
+        rows = array_rows("u_legacy", u_legacy, B, m, f"the {B} legacy inputs")
         finite = np.isfinite(rows).all(axis=1) | ~np.asarray(mask, dtype=bool)
         if not finite.all():
             i = int(np.flatnonzero(~finite)[0])

@@ -419,40 +419,11 @@ class BrakingPlan:
             s = result.direction
             c_t = result.c_t  # NaN unless the response has one column (then the kernel has it)
             c_T = np.array((c_t,)) if c_t == c_t else self._c_T(result.cell, result.sigma)
-            return BrakingPrediction(
-                direction=s,
-                y=result.y,
-                ydot=result.ydot,
-                status=StopStatus.FOUND,
-                stopping_time=result.stopping_time,
-                y_stop=result.y_stop,
-                c_T=c_T,
-                u_brake=self._brake[s],
-            )
+            return self._found(s, result.y, result.ydot, result.stopping_time, result.y_stop, c_T)
         if code is _NOT_IN_PREVIEW:
-            s = result.direction
-            return BrakingPrediction(
-                direction=s,
-                y=result.y,
-                ydot=result.ydot,
-                status=StopStatus.NOT_IN_PREVIEW,
-                stopping_time=math.nan,
-                y_stop=math.nan,
-                c_T=np.full(self._q, math.nan),
-                u_brake=self._brake[s],
-            )
+            return self._not_in_preview(result.direction, result.y, result.ydot)
         if code is _AT_REST:
-            y = result.y
-            return BrakingPrediction(
-                direction=0,
-                y=y,
-                ydot=result.ydot,
-                status=StopStatus.AT_REST,
-                stopping_time=0.0,
-                y_stop=y,
-                c_T=self._c_response.copy(),
-                u_brake=np.zeros(self._m),
-            )
+            return self._at_rest(result.y, result.ydot)
         raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
 
     def _predict_python(self, x: np.ndarray, d: np.ndarray) -> BrakingPrediction:
@@ -467,17 +438,7 @@ class BrakingPlan:
         if not math.isfinite(ydot):
             raise NonFiniteError(f"x must be finite, got {np.asarray(x).tolist()}")
         if ydot == 0.0:
-            y = float(self._first_rows[size + 1].dot(z))
-            return BrakingPrediction(
-                direction=0,
-                y=y,
-                ydot=ydot,
-                status=StopStatus.AT_REST,
-                stopping_time=0.0,
-                y_stop=y,
-                c_T=self._c_response.copy(),
-                u_brake=np.zeros(self._m),
-            )
+            return self._at_rest(float(self._first_rows[size + 1].dot(z)), ydot)
         s = 1 if ydot > 0.0 else -1
         z[-1] = s
         # first chunk: one product gives ydot at its knots, y, x at its end, yddot at both ends
@@ -518,17 +479,7 @@ class BrakingPlan:
                         return found
                 previous = current
             x_end = product[size + 2 : acc]
-        nan = math.nan
-        return BrakingPrediction(
-            direction=s,
-            y=y,
-            ydot=ydot,
-            status=StopStatus.NOT_IN_PREVIEW,
-            stopping_time=nan,
-            y_stop=nan,
-            c_T=np.full(self._q, nan),
-            u_brake=self._brake[s],
-        )
+        return self._not_in_preview(s, y, ydot)
 
     def end_state(self, x: np.ndarray, d: np.ndarray, direction: int) -> np.ndarray:
         """Exact state (n,) at the last preview sample when the braking input of ``direction``
@@ -576,7 +527,13 @@ class BrakingPlan:
             c_t = np.array([horner(self._response_lists[cell], sigma)])
         else:
             c_t = self._c_T(cell, sigma)
-        t_stop = self._knot_list[cell] + sigma
+        return self._found(s, y, ydot, self._knot_list[cell] + sigma, y_stop, c_t)
+
+    def _found(
+        self, s: int, y: float, ydot: float, t_stop: float, y_stop: float, c_T: np.ndarray
+    ) -> BrakingPrediction:
+        """The prediction of a stop at ``t_stop`` (s) with ``y(t_stop) = y_stop``, braking
+        towards ``-s``, ``c_T`` the response of ``y`` at the stop."""
         return BrakingPrediction(
             direction=s,
             y=y,
@@ -584,8 +541,35 @@ class BrakingPlan:
             status=StopStatus.FOUND,
             stopping_time=t_stop,
             y_stop=y_stop,
-            c_T=c_t,
+            c_T=c_T,
             u_brake=self._brake[s],
+        )
+
+    def _not_in_preview(self, s: int, y: float, ydot: float) -> BrakingPrediction:
+        """The prediction when braking towards ``-s`` does not stop within the preview."""
+        nan = math.nan
+        return BrakingPrediction(
+            direction=s,
+            y=y,
+            ydot=ydot,
+            status=StopStatus.NOT_IN_PREVIEW,
+            stopping_time=nan,
+            y_stop=nan,
+            c_T=np.full(self._q, nan),
+            u_brake=self._brake[s],
+        )
+
+    def _at_rest(self, y: float, ydot: float) -> BrakingPrediction:
+        """The prediction at ``ydot == 0``: stopped already, no braking input."""
+        return BrakingPrediction(
+            direction=0,
+            y=y,
+            ydot=ydot,
+            status=StopStatus.AT_REST,
+            stopping_time=0.0,
+            y_stop=y,
+            c_T=self._c_response.copy(),
+            u_brake=np.zeros(self._m),
         )
 
     def _c_T(self, cell: int, sigma: float) -> np.ndarray:

@@ -37,11 +37,12 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from prevlane._validation import array_rows
 from prevlane.batch_path import put_padded_row
 from prevlane.envs.config import LaneKeepingConfig
 from prevlane.envs.lane_keeping import LaneKeepingEnv
 from prevlane.envs.wrapper import SafetyFilterWrapper
-from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
+from prevlane.errors import ConfigurationError, PrevlaneRuntimeError
 from prevlane.loop import BatchClosedLoop, ClosedLoop, StepRecord
 from prevlane.plants.bicycle import LateralState
 
@@ -332,19 +333,7 @@ class LaneKeepingVectorEnv(VectorEnv):
         """One control period of every episode that is running; an episode that ended at the
         previous step is reset instead (NEXT_STEP autoreset)."""
         N = self.num_envs
-        try:
-            given = np.asarray(actions, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ShapeError(
-                f"actions must have shape ({N}, 1) (steering, rad), got {actions!r}",
-                field="actions",
-            ) from exc
-        if given.shape not in ((N, 1), (N,)):
-            raise ShapeError(
-                f"actions must have shape ({N}, 1) (steering, rad), got {given.shape}",
-                field="actions",
-            )
-        given = given.reshape(N, 1)
+        given = array_rows("actions", actions, N, 1, f"the {N} steering angles (rad)")
         running = ~self._autoreset
         if self._rows.vectorised and self.batch.vectorised:
             return self._step_vectorised(given, running)
