@@ -11,7 +11,7 @@ leaves inside one cell, the safeguarded Halley refinement on the cell's Taylor p
 from libc.math cimport copysign, fabs, isfinite, sqrt, INFINITY, NAN
 from libc.stdlib cimport free, malloc
 
-from prevlane._polynomial cimport derivatives, horner
+from prevlane._polynomial cimport derivatives, horner, interior_minimum
 
 import numpy as np
 
@@ -144,36 +144,6 @@ cdef inline double _dot(const double* row, const double* z, Py_ssize_t w) noexce
     for i in range(w):
         acc += row[i] * z[i]
     return acc
-
-
-cdef int _interior_minimum(
-    const double* coeffs, int count, int s, double h, double* sigma_out, double* f_out
-) noexcept nogil:
-    """1 and ``(sigma, s ydot(sigma))`` if the minimum of ``s ydot`` in ``(0, h)`` is <= 0."""
-    cdef double lo = 0.0, hi = h, sigma = 0.5 * h
-    cdef double value, rate, accel, jerk, g, step, candidate
-    cdef double d[4]
-    cdef int it
-    for it in range(MAX_ITER):
-        derivatives(coeffs, count, sigma, d)
-        value, rate, accel, jerk = d[0], d[1], d[2], d[3]
-        g = s * accel
-        if s * rate <= 0.0:
-            sigma_out[0] = sigma
-            f_out[0] = s * rate
-            return 1
-        if g < 0.0:
-            lo = sigma
-        else:
-            hi = sigma
-        step = accel / (3.0 * jerk) if jerk != 0.0 else INFINITY
-        candidate = sigma - step
-        if not (lo < candidate < hi):
-            candidate = 0.5 * (lo + hi)
-        if hi - lo <= ROOT_TOL or fabs(candidate - sigma) <= ROOT_TOL:
-            return 0
-        sigma = candidate
-    return 0
 
 
 cdef void _stop_in_cell(
@@ -398,7 +368,7 @@ cdef class PredictionKernel:
                     f_hi = current
                     hit = 1
                     if f_hi > 0.0:
-                        hit = _interior_minimum(coeffs, count, s, h, &h, &f_hi)
+                        hit = interior_minimum(coeffs, count, s, h, ROOT_TOL, &h, &f_hi)
                     if hit:
                         _stop_in_cell(coeffs, count, s, h, previous, f_hi, &sigma, &y_stop)
                         if self._response != NULL:

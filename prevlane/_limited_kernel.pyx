@@ -19,7 +19,7 @@ It runs for ``alpha(h) = gamma h``; the outcome codes are those of :mod:`prevlan
 
 from libc.math cimport fabs, isnan, signbit, sqrt, INFINITY, NAN
 
-from prevlane._polynomial cimport derivatives, horner
+from prevlane._polynomial cimport derivatives, horner, interior_minimum
 
 from itertools import accumulate
 
@@ -68,34 +68,6 @@ cdef struct Sup:
     double value
     Py_ssize_t cell
     double offset
-
-
-cdef bint interior_minimum(const double* c, int width, double s, double h,
-                           double* sigma_out, double* value_out) noexcept nogil:
-    """:func:`prevlane.cell_roots.interior_minimum`: True with ``(sigma, s y'(sigma))`` at the
-    minimum of ``s y'`` inside ``(0, h)`` if it is ``<= 0``."""
-    cdef double lo = 0.0, hi = h, sigma = 0.5 * h, g, step, candidate
-    cdef double d[4]
-    cdef int it
-    for it in range(200):
-        derivatives(c, width, sigma, d)
-        g = s * d[2]
-        if s * d[1] <= 0.0:
-            sigma_out[0] = sigma
-            value_out[0] = s * d[1]
-            return True
-        if g < 0.0:
-            lo = sigma
-        else:
-            hi = sigma
-        step = d[2] / (3.0 * d[3]) if d[3] != 0.0 else INFINITY
-        candidate = sigma - step
-        if not (lo < candidate and candidate < hi):
-            candidate = 0.5 * (lo + hi)
-        if hi - lo <= CELL_ROOT_TOL or fabs(candidate - sigma) <= CELL_ROOT_TOL:
-            return False
-        sigma = candidate
-    return False
 
 
 cdef double hermite_root(double h, double f0, double f1, double g0, double g1) noexcept nogil:
@@ -500,11 +472,11 @@ cdef class LimitedKernel:
             guess = hermite_root(h, f_lo, f_hi, g_lo, g_hi)
             stationary(coeffs, self.width, 0.0, h, f_lo, f_hi, guess, True, &sigma, &val)
         elif kind == 1:
-            found = interior_minimum(coeffs, self.width, 1.0, h, &sigma, &val)
+            found = interior_minimum(coeffs, self.width, 1.0, h, CELL_ROOT_TOL, &sigma, &val)
             if found:
                 stationary(coeffs, self.width, 0.0, sigma, f_lo, val, 0.0, False, &sigma, &val)
         else:
-            found = interior_minimum(coeffs, self.width, -1.0, h, &sigma, &val)
+            found = interior_minimum(coeffs, self.width, -1.0, h, CELL_ROOT_TOL, &sigma, &val)
             if found:
                 stationary(coeffs, self.width, sigma, h, -val, f_hi, 0.0, False, &sigma, &val)
         if found and val > inner[0].value:
