@@ -39,15 +39,15 @@ and exercised; it is reported with the results.
 from __future__ import annotations
 
 import argparse
-import gc
 import time
 from typing import Any
 
 import numpy as np
 from prevlane.experiments.bench_common import (
-    add_output_arguments,
+    TargetCheck,
+    add_benchmark_parser,
     check_counts,
-    emit,
+    gc_paused,
     report,
     single_threaded_blas,
     software,
@@ -130,18 +130,12 @@ def _stats(ns: list[int]) -> tuple[float, float]:
 
 
 def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
-    """Call ``fn(i)`` for ``i < n``; return the results and the times (ns) of calls ``>= warmup``.
-
-    The cyclic garbage collector is paused while timing (as ``timeit`` does): its pauses grow
-    with the number of results kept alive and would otherwise dominate the p99.
-    """
+    """Call ``fn(i)`` for ``i < n``; return the results and the times (ns) of calls ``>= warmup``,
+    with the garbage collector paused (:func:`~experiments.bench_common.gc_paused`)."""
     out: list[Any] = []
     ns: list[int] = []
     clock = time.perf_counter_ns
-    gc.collect()
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused():
         for i in range(n):
             t0 = clock()
             res = fn(i)
@@ -149,9 +143,6 @@ def _time_calls(fn: Any, n: int, warmup: int) -> tuple[list[Any], list[int]]:
             out.append(res)
             if i >= warmup:
                 ns.append(t1 - t0)
-    finally:
-        if was_enabled:
-            gc.enable()
     return out, ns
 
 
@@ -163,10 +154,7 @@ def _time_alternately(
     outs: tuple[list[Any], list[Any]] = ([], [])
     times: tuple[list[int], list[int]] = ([], [])
     clock = time.perf_counter_ns
-    gc.collect()
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused():
         for i in range(n):
             t0 = clock()
             a = first(i)
@@ -178,9 +166,6 @@ def _time_alternately(
             if i >= warmup:
                 times[0].append(t1 - t0)
                 times[1].append(t2 - t1)
-    finally:
-        if was_enabled:
-            gc.enable()
     return (outs[0], times[0]), (outs[1], times[1])
 
 
@@ -410,7 +395,7 @@ def _run_core_benchmark(steps: int, seed: int, u_max: float, gamma: float) -> di
     }
 
 
-def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
+def target_checks(result: dict[str, Any]) -> list[TargetCheck]:
     """(description, passed, measured) for each target line."""
     return [
         (
@@ -492,26 +477,24 @@ def format_report(result: dict[str, Any]) -> str:
     return report(lines, target_checks(result))
 
 
-def _run(args: argparse.Namespace) -> int:
-    result = run_core_benchmark(steps=args.steps, seed=args.seed, u_max=args.u_max)
-    return emit(result, args, format_report, target_checks)
-
-
 #: ``prevlane bench core`` lives in the ``bench`` group of :mod:`experiments.cli`.
 COMMAND_GROUP = "bench"
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``core`` under ``prevlane bench``."""
-    parser = subparsers.add_parser(
+    return add_benchmark_parser(
+        subparsers,
         "core",
+        doc=__doc__,
         help="time one filter step (Prev-CBF, straightforward, standard CBF, OSQP, MPC, "
         "sampled-data and limited-preview Prev-CBF)",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        options=(
+            ("--steps", int, 2000, "timed steps"),
+            ("--seed", int, 0, "seed of the cases"),
+            ("--u-max", float, U_MAX, "input bound (rad)"),
+        ),
+        benchmark=run_core_benchmark,
+        format_report=format_report,
+        target_checks=target_checks,
     )
-    parser.add_argument("--steps", type=int, default=2000, help="timed steps")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the cases")
-    parser.add_argument("--u-max", type=float, default=U_MAX, help="input bound (rad)")
-    add_output_arguments(parser)
-    parser.set_defaults(func=_run)
-    return parser

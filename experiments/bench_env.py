@@ -19,7 +19,6 @@ thread. ffmpeg runs in its own process, so (c) depends on the number of free cor
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 import tempfile
 import time
@@ -28,9 +27,10 @@ from typing import Any
 
 import numpy as np
 from prevlane.experiments.bench_common import (
-    add_output_arguments,
+    TargetCheck,
+    add_benchmark_parser,
     check_counts,
-    emit,
+    gc_paused,
     report,
     single_threaded_blas,
     software,
@@ -74,10 +74,7 @@ def _time_steps(env, steps: int, warmup: int, step_fn=None) -> list[int]:
     obs, _ = env.reset(seed=0)
     ns: list[int] = []
     clock = time.perf_counter_ns
-    gc.collect()
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
+    with gc_paused():
         for i in range(steps + warmup):
             action = policy(obs)
             t0 = clock()
@@ -87,9 +84,6 @@ def _time_steps(env, steps: int, warmup: int, step_fn=None) -> list[int]:
                 ns.append(t1 - t0)
             if terminated or truncated:
                 obs, _ = env.reset(seed=0)
-    finally:
-        if was_enabled:
-            gc.enable()
     return ns
 
 
@@ -189,7 +183,7 @@ def run_env_benchmark(steps: int = 5000, frames: int = 200, warmup: int = 200) -
     }
 
 
-def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
+def target_checks(result: dict[str, Any]) -> list[TargetCheck]:
     """(description, passed, measured) for each target."""
     return [
         (
@@ -235,27 +229,24 @@ def format_report(result: dict[str, Any]) -> str:
     return report(lines, target_checks(result))
 
 
-def _run(args: argparse.Namespace) -> int:
-    result = run_env_benchmark(steps=args.steps, frames=args.frames, warmup=min(200, args.steps))
-    return emit(result, args, format_report, target_checks)
-
-
 #: ``prevlane bench env`` lives in the ``bench`` group of :mod:`experiments.cli`.
 COMMAND_GROUP = "bench"
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``env`` under ``prevlane bench``."""
-    parser = subparsers.add_parser(
+    return add_benchmark_parser(
+        subparsers,
         "env",
+        doc=__doc__,
         help="time env.step and 1280x720 render + encode of prevlane/LaneKeeping-v0",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        options=(("--steps", int, 5000, "timed steps"), ("--frames", int, 200, "video frames")),
+        benchmark=lambda steps, frames: run_env_benchmark(
+            steps=steps, frames=frames, warmup=min(200, steps)
+        ),
+        format_report=format_report,
+        target_checks=target_checks,
     )
-    parser.add_argument("--steps", type=int, default=5000, help="timed steps")
-    parser.add_argument("--frames", type=int, default=200, help="video frames")
-    add_output_arguments(parser)
-    parser.set_defaults(func=_run)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -47,9 +47,9 @@ import time
 from typing import Any
 
 from prevlane.experiments.bench_common import (
-    add_output_arguments,
+    TargetCheck,
+    add_benchmark_parser,
     check_counts,
-    emit,
     report,
     single_threaded_blas,
 )
@@ -440,7 +440,7 @@ def run_benchmark(
     return result
 
 
-def target_checks(result: dict[str, Any]) -> list[tuple[str, bool, str]]:
+def target_checks(result: dict[str, Any]) -> list[TargetCheck]:
     return [
         (
             f"Dask ({result['dask_workers']} workers) / in process >= {TARGET_RATIO:g}",
@@ -541,55 +541,29 @@ def format_report(result: dict[str, Any]) -> str:
     return report(lines, target_checks(r))
 
 
-def _run(args: argparse.Namespace) -> int:
-    result = run_benchmark(
-        roads=args.roads,
-        duration=args.duration,
-        dask_workers=args.dask_workers,
-        repeats=args.repeats,
-        rounds=args.rounds,
-        batch=args.batch,
-        vector_envs=args.vector_envs,
-        memory_runs=args.memory_runs,
-    )
-    return emit(result, args, format_report, target_checks)
-
-
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sweep`` under ``prevlane bench``."""
-    parser = subparsers.add_parser(
+    return add_benchmark_parser(
+        subparsers,
         "sweep",
+        doc=__doc__,
         help="episodes/s in process vs on a local Dask cluster; time of a 30 s episode",
-        description=__doc__.split("\n\n")[0] if __doc__ else None,
+        options=(
+            ("--roads", int, 16, "random roads in the throughput sweep (4 runs each)"),
+            ("--duration", float, 10.0, "simulated time per throughput run (s)"),
+            ("--dask-workers", int, 2, "worker processes of the local Dask cluster"),
+            ("--repeats", int, 7, "repeats of the 30 s episode"),
+            ("--batch", int, 32, "episodes of the batched-vs-one-by-one comparison"),
+            ("--vector-envs", int, 64, "environments of the vector-env comparison"),
+            (
+                "--memory-runs",
+                int,
+                10_000,
+                "runs of the memory sweep (peak RSS, key sweep_10k_rss_mb)",
+            ),
+            ("--rounds", int, 2, "alternations in process / Dask; the best of each counts"),
+        ),
+        benchmark=run_benchmark,
+        format_report=format_report,
+        target_checks=target_checks,
     )
-    parser.add_argument(
-        "--roads", type=int, default=16, help="random roads in the throughput sweep (4 runs each)"
-    )
-    parser.add_argument(
-        "--duration", type=float, default=10.0, help="simulated time per throughput run (s)"
-    )
-    parser.add_argument(
-        "--dask-workers", type=int, default=2, help="worker processes of the local Dask cluster"
-    )
-    parser.add_argument("--repeats", type=int, default=7, help="repeats of the 30 s episode")
-    parser.add_argument(
-        "--batch", type=int, default=32, help="episodes of the batched-vs-one-by-one comparison"
-    )
-    parser.add_argument(
-        "--vector-envs", type=int, default=64, help="environments of the vector-env comparison"
-    )
-    parser.add_argument(
-        "--memory-runs",
-        type=int,
-        default=10_000,
-        help="runs of the memory sweep (peak RSS, key sweep_10k_rss_mb)",
-    )
-    parser.add_argument(
-        "--rounds",
-        type=int,
-        default=2,
-        help="alternations in process / Dask; the best of each counts",
-    )
-    add_output_arguments(parser)
-    parser.set_defaults(func=_run)
-    return parser
