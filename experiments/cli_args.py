@@ -53,6 +53,19 @@ def given(**options: object) -> dict[str, object]:
     return {name: value for name, value in options.items() if value is not None}
 
 
+def given_options(args: argparse.Namespace, *names: str) -> dict[str, object]:
+    """:func:`given` of the options ``names`` of ``args``, each the parameter of the same name
+    (lists of values as tuples)."""
+    values = {name: getattr(args, name) for name in names}
+    return given(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+
+
+def flags_for(*names: str, **flags: str) -> dict[str, str]:
+    """The flag of each parameter: ``--`` and the name with dashes (``input_delay``:
+    ``--input-delay``), or the one given in ``flags`` (name: flag)."""
+    return {**{name: "--" + name.replace("_", "-") for name in names}, **flags}
+
+
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """The help of every ``prevlane`` command.
 
@@ -226,6 +239,54 @@ def add_float_options(
         )
 
 
+def add_vector_option(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+    option: str,
+    components: tuple[str, ...],
+    help: str,
+) -> None:
+    """An option taking one float per name of ``components`` (its metavar), not given by
+    default."""
+    parser.add_argument(
+        option, type=float, nargs=len(components), default=None, metavar=components, help=help
+    )
+
+
+def add_timing_arguments(
+    parser: argparse.ArgumentParser, defaults: Mapping[str, object], duration_help: str
+) -> None:
+    """The barrier settings (:func:`add_barrier_arguments`), ``--dt``, ``--duration`` and
+    ``--preview-horizon`` of the lane-keeping commands, not given by default (``defaults``: the
+    experiment's)."""
+    add_barrier_arguments(parser)
+    add_float_options(parser, defaults, [("--dt", "dt", "control period (s)")])
+    parser.add_argument("--duration", type=float, default=None, help=duration_help)
+    add_float_options(parser, defaults, [("--preview-horizon", "preview_horizon", "preview (s)")])
+
+
+def add_results_arguments(
+    parser: argparse.ArgumentParser,
+    out: Path,
+    contents: str,
+    figures: str | None = None,
+    **switches: str,
+) -> None:
+    """``--out`` (the directory of ``contents``, default ``out``), ``--no-figures`` (skip the
+    ``figures``) unless None, a flag ``--NAME`` for each of ``switches`` (name: help), then
+    ``--json`` of the experiment commands."""
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=out,
+        help=f"output directory for {contents}, created if missing",
+    )
+    if figures is not None:
+        parser.add_argument("--no-figures", action="store_true", help=f"skip the {figures}")
+    for name, text in switches.items():
+        parser.add_argument(f"--{name}", action="store_true", help=text)
+    parser.add_argument("--json", action="store_true", help="print the records as JSON")
+
+
 def add_run_arguments(
     parser: argparse.ArgumentParser,
     defaults: Mapping[str, object],
@@ -293,12 +354,9 @@ def road_options(args: argparse.Namespace) -> dict[str, object]:
 
 
 #: The flag of each setting of what the filter knows (:mod:`controllers.knowledge`).
-KNOWLEDGE_FLAGS: Mapping[str, str] = {
-    "curvature_bound": "--curvature-bound",
-    "preview_error": "--preview-error",
-    "preview_error_seed": "--preview-error-seed",
-    "input_delay": "--input-delay",
-}
+KNOWLEDGE_FLAGS: Mapping[str, str] = flags_for(
+    "curvature_bound", "preview_error", "preview_error_seed", "input_delay"
+)
 
 
 def add_knowledge_arguments(parser: argparse.ArgumentParser) -> None:
@@ -349,12 +407,7 @@ def add_knowledge_arguments(parser: argparse.ArgumentParser) -> None:
 
 def knowledge_options(args: argparse.Namespace) -> dict[str, object]:
     """The settings of :func:`add_knowledge_arguments` that were given."""
-    return given(
-        curvature_bound=args.curvature_bound,
-        preview_error=None if args.preview_error is None else tuple(args.preview_error),
-        preview_error_seed=args.preview_error_seed,
-        input_delay=args.input_delay,
-    )
+    return given_options(args, *KNOWLEDGE_FLAGS)
 
 
 @contextmanager
@@ -372,12 +425,9 @@ def naming_flags(flags: Mapping[str, str] = KNOWLEDGE_FLAGS) -> Iterator[None]:
 
 
 #: The flag of each legacy-driver setting of the lane-keeping command.
-LEGACY_FLAGS: Mapping[str, str] = {
-    "legacy_driver": "--legacy",
-    "legacy": "--legacy",
-    "legacy_seed": "--legacy-seed",
-    "initial_state": "--initial-state",
-}
+LEGACY_FLAGS: Mapping[str, str] = flags_for(
+    "legacy_seed", "initial_state", legacy_driver="--legacy", legacy="--legacy"
+)
 
 
 def add_legacy_arguments(parser: argparse.ArgumentParser) -> None:
@@ -403,13 +453,11 @@ def add_legacy_arguments(parser: argparse.ArgumentParser) -> None:
         help="seed (an int >= 0) drawing the inattention window of --legacy hold or the delay "
         "of --legacy delayed (default: not given: their fixed defaults)",
     )
-    group.add_argument(
+    add_vector_option(
+        group,
         "--initial-state",
-        type=float,
-        nargs=4,
-        default=None,
-        metavar=("Y", "NU", "PSI", "R"),
-        help="state [y, nu, psi, r] at the start (m, m/s, rad, rad/s) (default: zeros)",
+        ("Y", "NU", "PSI", "R"),
+        "state [y, nu, psi, r] at the start (m, m/s, rad, rad/s) (default: zeros)",
     )
     group.add_argument(
         "--scenario",
@@ -435,8 +483,28 @@ def experiment_builder(args: argparse.Namespace):
 
 def legacy_options(args: argparse.Namespace) -> dict[str, object]:
     """The settings of :func:`add_legacy_arguments` that were given (not ``--scenario``)."""
-    return given(
-        legacy_driver=args.legacy,
-        legacy_seed=args.legacy_seed,
-        initial_state=None if args.initial_state is None else tuple(args.initial_state),
+    return given(legacy_driver=args.legacy) | given_options(args, "legacy_seed", "initial_state")
+
+
+def add_setting_groups(parser: argparse.ArgumentParser) -> None:
+    """The groups ``what the filter knows`` (:func:`add_knowledge_arguments`), ``legacy driver
+    and scenario`` (:func:`add_legacy_arguments`) and ``plant (a CommonRoad vehicle)``
+    (:func:`experiments.vehicle_study.add_vehicle_arguments`) of the lane-keeping commands."""
+    from prevlane.experiments.vehicle_study import add_vehicle_arguments
+
+    add_knowledge_arguments(parser)
+    add_legacy_arguments(parser)
+    add_vehicle_arguments(parser.add_argument_group("plant (a CommonRoad vehicle)"))
+
+
+def lane_keeping_experiment(args: argparse.Namespace, **options: object):
+    """The lane-keeping experiment (:func:`experiment_builder`) of the options the lane-keeping
+    commands share that were given (road, knowledge, legacy driver, speed, barrier, timing),
+    and ``options``; the library fills in the rest."""
+    return experiment_builder(args)(
+        **road_options(args),
+        **knowledge_options(args),
+        **legacy_options(args),
+        **given_options(args, "v0", "alpha", "f0_bound", "dt", "duration", "preview_horizon"),
+        **options,
     )

@@ -7,9 +7,10 @@ from pathlib import Path
 
 from prevlane.experiments.cli_args import (
     add_float_options,
+    add_results_arguments,
     add_run_arguments,
     defaults_of,
-    given,
+    given_options,
     output_directory,
     print_results,
     run_options,
@@ -45,13 +46,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             ("--preview-horizon", "preview_horizon", "preview (s)"),
         ],
     )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/exoskeleton"),
-        help="output directory for records and figures, created if missing",
-    )
-    parser.add_argument("--json", action="store_true", help="print the records as JSON")
+    add_results_arguments(parser, Path("results/exoskeleton"), "records and figures")
     parser.set_defaults(func=run)
     return parser
 
@@ -63,12 +58,7 @@ def run(args: argparse.Namespace) -> int:
 
     experiment = ExoskeletonExperiment(
         **run_options(args),
-        **given(
-            alpha=args.alpha,
-            dt=args.dt,
-            duration=args.duration,
-            preview_horizon=args.preview_horizon,
-        ),
+        **given_options(args, "alpha", "dt", "duration", "preview_horizon"),
     )
     out = output_directory(args.out)
     records, trajectories = run_recorded(experiment, out)

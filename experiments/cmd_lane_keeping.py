@@ -13,22 +13,21 @@ from pathlib import Path
 from prevlane.experiments.cli_args import (
     KNOWLEDGE_FLAGS,
     LEGACY_FLAGS,
-    add_barrier_arguments,
     add_float_options,
-    add_knowledge_arguments,
-    add_legacy_arguments,
+    add_results_arguments,
     add_road_arguments,
     add_run_arguments,
+    add_setting_groups,
+    add_timing_arguments,
+    add_vector_option,
     defaults_of,
-    experiment_builder,
     given,
-    knowledge_options,
-    legacy_options,
+    given_options,
+    lane_keeping_experiment,
     library_default,
     naming_flags,
     output_directory,
     print_results,
-    road_options,
     run_options,
     run_recorded,
 )
@@ -56,34 +55,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "compositions to run for each bound: none (the LQR alone), standard (standard CBF), prev "
         "(sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
     )
-    add_barrier_arguments(parser)
-    add_float_options(parser, default, [("--dt", "dt", "control period (s)")])
-    parser.add_argument(
-        "--duration",
-        type=float,
-        default=None,
-        help=f"simulated time (s) (default: the road's length / v0, at most {MAX_DURATION:g} s)",
-    )
-    add_float_options(
+    add_timing_arguments(
         parser,
         default,
-        [
-            ("--preview-horizon", "preview_horizon", "preview (s)"),
-            ("--preview-step", "preview_step", "preview step (s)"),
-        ],
+        f"simulated time (s) (default: the road's length / v0, at most {MAX_DURATION:g} s)",
     )
-    add_knowledge_arguments(parser)
-    add_legacy_arguments(parser)
-    from prevlane.experiments.vehicle_study import add_vehicle_arguments
-
-    add_vehicle_arguments(parser.add_argument_group("plant (a CommonRoad vehicle)"))
-    parser.add_argument(
+    add_float_options(parser, default, [("--preview-step", "preview_step", "preview step (s)")])
+    add_setting_groups(parser)
+    add_vector_option(
+        parser,
         "--lqr-q",
-        type=float,
-        nargs=4,
-        default=None,
-        metavar=("Q_Y", "Q_NU", "Q_PSI", "Q_R"),
-        help=library_default("diagonal of the LQR weight Q for [y, nu, psi, r]", lqr.q),
+        ("Q_Y", "Q_NU", "Q_PSI", "Q_R"),
+        library_default("diagonal of the LQR weight Q for [y, nu, psi, r]", lqr.q),
     )
     add_float_options(parser, {"r": lqr.r}, [("--lqr-r", "r", "LQR input weight R")])
     for name, what in (("nu", "|nu| bound (m/s)"), ("r", "|r| bound (rad/s)")):
@@ -93,21 +76,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             default=None,
             help=f"{what} of --f0-bound state-bounds (default: the largest of the LQR-alone run)",
         )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/lane-keeping"),
-        help="output directory for records and figures, created if missing",
-    )
-    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
-    parser.add_argument(
-        "--html",
-        action="store_true",
-        help="also write --out/index.html: the table (sortable), the figures and side-by-side "
+    add_results_arguments(
+        parser,
+        Path("results/lane-keeping"),
+        "records and figures",
+        figures="figures",
+        html="also write --out/index.html: the table (sortable), the figures and side-by-side "
         "videos (LQR alone | Prev-CBF, Prev-CBF | standard CBF; needs highway-env), a "
         "self-contained folder",
     )
-    parser.add_argument("--json", action="store_true", help="print the records as JSON")
     parser.set_defaults(func=run)
     return parser
 
@@ -206,21 +183,9 @@ def _experiment(args: argparse.Namespace, lqr: dict):
     """The experiment of the options given (the library fills in the rest)."""
     from prevlane.controllers.lqr import LqrWeights
 
-    return experiment_builder(args)(
-        **road_options(args),
+    return lane_keeping_experiment(
+        args,
         **run_options(args),
-        **knowledge_options(args),
-        **legacy_options(args),
-        **given(
-            v0=args.v0,
-            alpha=args.alpha,
-            dt=args.dt,
-            duration=args.duration,
-            preview_horizon=args.preview_horizon,
-            preview_step=args.preview_step,
-            lqr=LqrWeights(**lqr) if lqr else None,
-            f0_bound=args.f0_bound,
-            nu_max=args.nu_max,
-            r_max=args.r_max,
-        ),
+        **given_options(args, "preview_step", "nu_max", "r_max"),
+        **given(lqr=LqrWeights(**lqr) if lqr else None),
     )

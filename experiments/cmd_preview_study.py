@@ -17,8 +17,12 @@ import sys
 from pathlib import Path
 
 from prevlane.experiments.cli_args import (
+    add_float_options,
+    add_results_arguments,
     defaults_of,
+    flags_for,
     given,
+    given_options,
     library_default,
     output_directory,
     print_results,
@@ -48,20 +52,17 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help=library_default("seed of the first random road", default["road_seed"]),
     )
-    parser.add_argument(
-        "--road-length",
-        type=float,
-        default=None,
-        help=library_default("length of each random road (m)", default["road_length"]),
-    )
-    parser.add_argument(
-        "--design-speed",
-        type=float,
-        default=None,
-        help=library_default(
-            "design speed of the roads (m/s); the curvature bound is 1 / R_min of it",
-            default["design_speed"],
-        ),
+    add_float_options(
+        parser,
+        default,
+        [
+            ("--road-length", "road_length", "length of each random road (m)"),
+            (
+                "--design-speed",
+                "design_speed",
+                "design speed of the roads (m/s); the curvature bound is 1 / R_min of it",
+            ),
+        ],
     )
     parser.add_argument(
         "--horizons",
@@ -71,11 +72,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         metavar="T_P",
         help=library_default("preview horizons (s)", default["horizons"]),
     )
-    parser.add_argument(
-        "--u-max",
-        type=float,
-        default=None,
-        help=library_default("steering bound of the intervention metrics (rad)", default["u_max"]),
+    add_float_options(
+        parser, default, [("--u-max", "u_max", "steering bound of the intervention metrics (rad)")]
     )
     parser.add_argument(
         "--duration",
@@ -83,35 +81,23 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="simulated time of every run (s) (default: each road's length / v0)",
     )
-    parser.add_argument(
-        "--resolution",
-        type=float,
-        default=None,
-        help=library_default("resolution of the bisection on u_max (rad)", default["resolution"]),
+    add_float_options(
+        parser,
+        default,
+        [("--resolution", "resolution", "resolution of the bisection on u_max (rad)")],
     )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("results/preview-study"),
-        help="output directory for records, table and figure, created if missing",
+    add_results_arguments(
+        parser, Path("results/preview-study"), "records, table and figure", figures="figure"
     )
-    parser.add_argument("--no-figures", action="store_true", help="skip the figure")
-    parser.add_argument("--json", action="store_true", help="print the records as JSON")
     parser.set_defaults(func=run)
     return parser
 
 
+#: The options named as the study's parameters.
+OPTIONS = ("roads", "road_length", "design_speed", "horizons", "u_max", "resolution", "duration")
+
 #: The study's parameter of each option, for the error messages.
-FLAGS = {
-    "roads": "--roads",
-    "road_seed": "--seed",
-    "road_length": "--road-length",
-    "design_speed": "--design-speed",
-    "horizons": "--horizons",
-    "u_max": "--u-max",
-    "resolution": "--resolution",
-    "duration": "--duration",
-}
+FLAGS = flags_for(*OPTIONS, road_seed="--seed")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,16 +107,8 @@ def run(args: argparse.Namespace) -> int:
 
     with naming_flags(FLAGS):
         study = PreviewStudy(
-            **given(
-                roads=args.roads,
-                road_seed=args.seed,
-                road_length=args.road_length,
-                design_speed=args.design_speed,
-                horizons=None if args.horizons is None else tuple(args.horizons),
-                u_max=args.u_max,
-                resolution=args.resolution,
-                duration=args.duration,
-            )
+            **given(road_seed=args.seed),
+            **given_options(args, *OPTIONS),
         )
     out = output_directory(args.out)
 

@@ -27,17 +27,14 @@ import sys
 from pathlib import Path
 
 from prevlane.experiments.cli_args import (
-    add_barrier_arguments,
-    add_knowledge_arguments,
-    add_legacy_arguments,
+    add_float_options,
     add_road_arguments,
-    experiment_builder,
+    add_setting_groups,
+    add_timing_arguments,
+    defaults_of,
     given,
-    knowledge_options,
-    legacy_options,
-    library_default,
+    lane_keeping_experiment,
     naming_flags,
-    road_options,
 )
 from prevlane.experiments.run_videos import PANEL_LABELS
 
@@ -56,16 +53,16 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    from prevlane.plants.bicycle import DEFAULT_U_MAX, DEFAULT_V0
-    from prevlane.preview import DEFAULT_PREVIEW_HORIZON
-    from prevlane.sim import DEFAULT_DT
+    from prevlane.experiments.lane_keeping import LaneKeepingExperiment
+
+    from prevlane.plants.bicycle import DEFAULT_U_MAX
 
     # options not given stay None: the experiment and the environment fill in their defaults
+    default = {**defaults_of(LaneKeepingExperiment), "u_max": DEFAULT_U_MAX}
     parser = subparsers.add_parser(
         "render",
         help="offscreen mp4 of the highway-env lane-keeping scene (LQR alone / with filters)",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     road = add_road_arguments(parser, seed_help="seed of a random road (and of the traffic)")
     road.add_argument("--lanes", type=int, default=None, help="number of lanes (default: road's)")
@@ -75,14 +72,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         help="IDM vehicles on the other lanes (needs --lanes >= 2) (default: none)",
     )
-    parser.add_argument(
-        "--v0", type=float, default=None, help=library_default("speed (m/s)", DEFAULT_V0)
-    )
-    parser.add_argument(
-        "--u-max",
-        type=float,
-        default=None,
-        help=library_default("steering bound (rad)", DEFAULT_U_MAX),
+    add_float_options(
+        parser,
+        default,
+        [("--v0", "v0", "speed (m/s)"), ("--u-max", "u_max", "steering bound (rad)")],
     )
     parser.add_argument(
         "--filters",
@@ -91,27 +84,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         choices=tuple(PANEL_LABELS),
         help="compositions to show (default: none prev with --side-by-side, else prev)",
     )
-    add_barrier_arguments(parser)
-    parser.add_argument(
-        "--dt", type=float, default=None, help=library_default("control period (s)", DEFAULT_DT)
+    add_timing_arguments(
+        parser, default, "simulated time and video length (s) (default: the road's length / v0)"
     )
-    parser.add_argument(
-        "--duration",
-        type=float,
-        default=None,
-        help="simulated time and video length (s) (default: the road's length / v0)",
-    )
-    parser.add_argument(
-        "--preview-horizon",
-        type=float,
-        default=None,
-        help=library_default("preview (s)", DEFAULT_PREVIEW_HORIZON),
-    )
-    add_knowledge_arguments(parser)
-    add_legacy_arguments(parser)
-    from prevlane.experiments.vehicle_study import add_vehicle_arguments
-
-    add_vehicle_arguments(parser.add_argument_group("plant (a CommonRoad vehicle)"))
+    add_setting_groups(parser)
     parser.add_argument("--fps", type=float, default=25.0, help="frames per second, default 25")
     parser.add_argument(
         "--departure-warning",
@@ -163,20 +139,8 @@ def run(args: argparse.Namespace) -> int:
             u_max_values = (args.u_max,)
         else:  # a scenario's own bound, else the library's default steering bound
             u_max_values = None if args.scenario is not None else (DEFAULT_U_MAX,)
-        experiment = experiment_builder(args)(
-            **road_options(args),
-            **knowledge_options(args),
-            **legacy_options(args),
-            **given(
-                v0=args.v0,
-                u_max_values=u_max_values,
-                filters=tuple(filters),
-                alpha=args.alpha,
-                dt=args.dt,
-                duration=args.duration,
-                preview_horizon=args.preview_horizon,
-                f0_bound=args.f0_bound,
-            ),
+        experiment = lane_keeping_experiment(
+            args, **given(u_max_values=u_max_values, filters=tuple(filters))
         )
         if vehicle is not None:  # the options a vehicle plant does not take, before any work
             vehicle_scenario(experiment, vehicle)

@@ -25,7 +25,6 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         "report",
         help="figures, summary table (CSV, Markdown) and report.md of a sweep directory",
         description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("dir", type=Path, help="output directory of prevlane sweep")
     parser.add_argument("--pdf", action="store_true", help="also save the figures as PDF")
