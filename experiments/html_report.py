@@ -238,6 +238,24 @@ def _videos_unavailable() -> str | None:
     return None
 
 
+def _comparison_video(
+    experiment: Any,
+    names: tuple[str, str],
+    u_max: float,
+    path: Path,
+    caption: str,
+    **render: Any,
+) -> HtmlVideo:
+    """The side-by-side video of the filters ``names`` at ``u_max`` rendered to ``path``
+    (:func:`~experiments.run_videos.render_comparison` with the options ``render``), titled by
+    the panels' labels."""
+    from prevlane.experiments.run_videos import PANEL_LABELS, render_comparison
+
+    result = render_comparison(experiment, names, u_max, path, **render)
+    title = " | ".join(PANEL_LABELS.get(n, n) for n in names)
+    return HtmlVideo(path, Path(result["poster"]), title, caption)
+
+
 # -- lane keeping ----------------------------------------------------------------------------------
 
 
@@ -264,8 +282,6 @@ def lane_keeping_html(
     """``out_dir/index.html`` of a ``prevlane lane-keeping`` run: the records' table, the
     figures, and (``videos``) the two side-by-side videos of :mod:`this module <.html_report>`
     rendered to ``out_dir/videos/``. Returns the page's path."""
-    from prevlane.experiments.run_videos import PANEL_LABELS, render_comparison
-
     out = Path(out_dir)
     items: list[HtmlVideo] = []
     notes: list[str] = []
@@ -286,33 +302,29 @@ def lane_keeping_html(
                 f"No Prev-CBF | standard CBF video: the standard CBF has no authority at u_max "
                 f"= {u_max:g} rad (a_max <= 0)."
             )
-        for names in pairs:
-            path = out / "videos" / f"{names[0]}_vs_{names[1]}.mp4"
-            result = render_comparison(
+        caption = (
+            f"u_max = {u_max:g} rad, road {experiment.road_label}, "
+            f"v0 = {experiment.v0:g} m/s, legacy {experiment.legacy_driver}; poster at "
+            + (
+                f"t = {poster_time:.2f} s ({POSTER_AFTER:g} s after the first Prev-CBF "
+                "intervention)"
+                if poster_time is not None
+                else "the middle of the run"
+            )
+        )
+        items += [
+            _comparison_video(
                 experiment,
                 names,
                 u_max,
-                path,
+                out / "videos" / f"{names[0]}_vs_{names[1]}.mp4",
+                caption,
                 fps=fps,
                 progress=progress,
                 poster_time=poster_time,
             )
-            title = " | ".join(PANEL_LABELS.get(n, n) for n in names)
-            items.append(
-                HtmlVideo(
-                    path,
-                    Path(result["poster"]),
-                    title,
-                    f"u_max = {u_max:g} rad, road {experiment.road_label}, "
-                    f"v0 = {experiment.v0:g} m/s, legacy {experiment.legacy_driver}; poster at "
-                    + (
-                        f"t = {poster_time:.2f} s ({POSTER_AFTER:g} s after the first Prev-CBF "
-                        "intervention)"
-                        if poster_time is not None
-                        else "the middle of the run"
-                    ),
-                )
-            )
+            for names in pairs
+        ]
     table = HtmlTable(
         "Runs",
         records,
@@ -339,7 +351,6 @@ def sweep_videos(
 ) -> tuple[list[HtmlVideo], list[str]]:
     """Render the chosen runs of the sweep in ``out_dir`` (module docstring) to
     ``out_dir/videos/``; returns the videos and notes on what could not be rendered."""
-    from prevlane.experiments.run_videos import PANEL_LABELS, render_comparison
     from prevlane.experiments.sweep import paired
     from prevlane.experiments.sweep.store import read_results
     from prevlane.experiments.sweep.worker import build_experiment, run_from_row, vehicle_model
@@ -397,22 +408,16 @@ def sweep_videos(
         if "standard" in names and experiment.a_max(u_max) <= 0.0:
             notes.append(f"{stem}: the standard CBF has no authority (a_max <= 0); no video.")
             continue
-        path = out / "videos" / f"{stem}.mp4"
-        result = render_comparison(
+        video = _comparison_video(
             experiment,
             names,
             u_max,
-            path,
+            out / "videos" / f"{stem}.mp4",
+            f"{what}; run {run_id}, road {experiment.road_label}, u_max = {u_max:g} rad",
             fps=fps,
             progress=progress,
             vehicle=vehicle_model(run),  # None: the linear plant
             model_margin=run.params.get("model_margin") or "none",
-        )
-        video = HtmlVideo(
-            path,
-            Path(result["poster"]),
-            " | ".join(PANEL_LABELS.get(n, n) for n in names),
-            f"{what}; run {run_id}, road {experiment.road_label}, u_max = {u_max:g} rad",
         )
         done[(run_id, names)] = video
         items.append(video)

@@ -65,6 +65,31 @@ def save_figure(fig: Any, path: Path, pdf: bool) -> Path:
     return path
 
 
+def _plot_band(ax: Any, name: str, x: Any, middle: Any, low: Any, high: Any) -> None:
+    """The curve ``middle`` against ``x`` of the filter ``name`` (its colour, marker, line style
+    and label) over the shaded band from ``low`` to ``high``."""
+    color = FILTER_COLORS.get(name)
+    marker, line = FILTER_STYLES.get(name, ("o", "-"))
+    ax.plot(
+        x,
+        middle,
+        marker=marker,
+        linestyle=line,
+        color=color,
+        markersize=5,
+        label=FILTER_LABELS.get(name, name),
+    )
+    ax.fill_between(x, low, high, color=color, alpha=0.15, linewidth=0)
+
+
+def _label_panel(ax: Any, xlabel: str, ylabel: str, title: str) -> None:
+    """The axis labels, the title and the grid of one panel."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+
+
 def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
     fig, axes = _figure(len(panels))
     for ax, (title, group) in zip(axes, panels, strict=True):
@@ -80,23 +105,11 @@ def _fig_safe(panels, filters, u_label, path, pdf) -> Path:
                 frac.append(k / n)
                 lo.append(a)
                 hi.append(b)
-            color = FILTER_COLORS.get(name)
-            marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(
-                us,
-                frac,
-                marker=marker,
-                linestyle=line,
-                color=color,
-                markersize=5,
-                label=FILTER_LABELS.get(name, name),
-            )
-            ax.fill_between(us, lo, hi, color=color, alpha=0.15, linewidth=0)
+            _plot_band(ax, name, us, frac, lo, hi)
         ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel(u_label)
-        ax.set_ylabel("fraction of runs safe")
-        ax.set_title(title or "fraction safe (95 % Wilson interval)", fontsize=9)
-        ax.grid(alpha=0.3)
+        _label_panel(
+            ax, u_label, "fraction of runs safe", title or "fraction safe (95 % Wilson interval)"
+        )
     axes[0].legend(fontsize=8)
     return save_figure(fig, path, pdf)
 
@@ -119,22 +132,13 @@ def _fig_l1(panels, filters, u_label, path, pdf) -> Path:
             if not stats:
                 continue
             u, q1, q2, q3 = np.array(stats).T
-            color = FILTER_COLORS.get(name)
-            marker, line = FILTER_STYLES.get(name, ("o", "-"))
-            ax.plot(
-                u,
-                q2,
-                marker=marker,
-                linestyle=line,
-                color=color,
-                markersize=5,
-                label=FILTER_LABELS.get(name, name),
-            )
-            ax.fill_between(u, q1, q3, color=color, alpha=0.15, linewidth=0)
-        ax.set_xlabel(u_label)
-        ax.set_ylabel("intervention L1 = integral |u - k| dt")
-        ax.set_title(title or "intervention (median, interquartile range)", fontsize=9)
-        ax.grid(alpha=0.3)
+            _plot_band(ax, name, u, q2, q1, q3)
+        _label_panel(
+            ax,
+            u_label,
+            "intervention L1 = integral |u - k| dt",
+            title or "intervention (median, interquartile range)",
+        )
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     return save_figure(fig, path, pdf)
@@ -190,11 +194,8 @@ def _fig_ecdf(
                 label=label,
                 linestyle=FILTER_STYLES.get(name, ("o", "-"))[1],
             )
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel(ylabel)
         ax.set_ylim(-0.03, 1.03)
-        ax.set_title(title or title0, fontsize=9)
-        ax.grid(alpha=0.3)
+        _label_panel(ax, xlabel, ylabel, title or title0)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=8)
     return save_figure(fig, path, pdf)
