@@ -25,7 +25,7 @@ import inspect
 import math
 from collections.abc import Callable, Mapping
 from types import MappingProxyType
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 from prevlane.roads._checks import describe, nonnegative_float, number_pair, positive_float
@@ -41,9 +41,12 @@ __all__ = [
     "DEFAULT_J_MAX",
     "GRAVITY",
     "ROAD_GENERATORS",
+    "ROAD_OPTIONS",
+    "RoadOptions",
     "SeedLike",
     "arc",
     "generator_name",
+    "generator_parameters",
     "make_road",
     "max_curvature_rate",
     "min_radius",
@@ -123,41 +126,44 @@ class _Builder:
         return CurvatureProfile(np.array(self.s), np.array(self.kappa))
 
 
-def _road(
-    profile: CurvatureProfile,
-    x0: float,
-    y0: float,
-    heading0: float,
-    lane_width: float,
-    n_lanes: int,
-    name: str | None,
-) -> Road:
-    """The :class:`Road` on ``profile`` with the road options every generator takes."""
-    return Road(
-        profile,
-        x0=x0,
-        y0=y0,
-        heading0=heading0,
-        lane_width=lane_width,
-        n_lanes=n_lanes,
-        name=name,
+class RoadOptions(TypedDict, total=False):
+    """The keyword-only road options every generator takes; :class:`~roads.geometry.Road` holds
+    their defaults and checks them."""
+
+    x0: float
+    y0: float
+    heading0: float
+    lane_width: float
+    n_lanes: int
+    name: str | None
+
+
+#: The names of :class:`RoadOptions`.
+ROAD_OPTIONS: tuple[str, ...] = tuple(RoadOptions.__annotations__)
+
+
+def _road(profile: CurvatureProfile, generator: str, options: Mapping[str, Any]) -> Road:
+    """The :class:`Road` on ``profile`` with the road ``options`` given to ``generator``; an
+    unknown option is a one-line :class:`~roads.errors.UnknownParameterError` listing the
+    generator's parameters."""
+    reject_unknown_keys(
+        f"road generator {generator!r}",
+        options,
+        generator_parameters(generator),
+        what="parameter",
+        error=UnknownParameterError,
     )
+    return Road(profile, **options)
 
 
 def straight(
     length: float = 200.0,
-    *,
-    x0: float = 0.0,
-    y0: float = 0.0,
-    heading0: float = 0.0,
-    lane_width: float = 3.5,
-    n_lanes: int = 1,
-    name: str | None = None,
+    **options: Unpack[RoadOptions],
 ) -> Road:
     """A straight road of ``length`` (m). Deterministic."""
     length = positive_float("length", length)
     profile = CurvatureProfile([0.0, length], [0.0, 0.0])
-    return _road(profile, x0, y0, heading0, lane_width, n_lanes, name)
+    return _road(profile, "straight", options)
 
 
 def _curve_lengths(
@@ -199,12 +205,7 @@ def arc(
     transition_length: float = 0.0,
     lead_in: float = 0.0,
     lead_out: float = 0.0,
-    x0: float = 0.0,
-    y0: float = 0.0,
-    heading0: float = 0.0,
-    lane_width: float = 3.5,
-    n_lanes: int = 1,
-    name: str | None = None,
+    **options: Unpack[RoadOptions],
 ) -> Road:
     """A circular curve of ``radius`` (m), optionally with clothoid transitions. Deterministic.
 
@@ -245,7 +246,7 @@ def arc(
     builder.add(arc_length, kappa)
     builder.add(lt, 0.0)
     builder.add(lead_out, 0.0)
-    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
+    return _road(builder.profile(), "arc", options)
 
 
 def s_curve(
@@ -257,12 +258,7 @@ def s_curve(
     first: str = "left",
     lead_in: float = 0.0,
     lead_out: float = 0.0,
-    x0: float = 0.0,
-    y0: float = 0.0,
-    heading0: float = 0.0,
-    lane_width: float = 3.5,
-    n_lanes: int = 1,
-    name: str | None = None,
+    **options: Unpack[RoadOptions],
 ) -> Road:
     """Two opposite curves of equal ``radius`` and ``angle``: the road ends parallel to its start.
 
@@ -311,7 +307,7 @@ def s_curve(
     builder.add(arc_length, -kappa)
     builder.add(lt, 0.0)
     builder.add(lead_out, 0.0)
-    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
+    return _road(builder.profile(), "s-curve", options)
 
 
 def random_road(
@@ -326,12 +322,7 @@ def random_road(
     deflection: tuple[float, float] = (0.2, 1.2),
     radius_factor: tuple[float, float] = (1.0, 4.0),
     transition_factor: tuple[float, float] = (1.0, 1.5),
-    x0: float = 0.0,
-    y0: float = 0.0,
-    heading0: float = 0.0,
-    lane_width: float = 3.5,
-    n_lanes: int = 1,
-    name: str | None = None,
+    **options: Unpack[RoadOptions],
 ) -> Road:
     """A random road of exactly ``length`` m: straights and clothoid-transitioned curves.
 
@@ -401,7 +392,7 @@ def random_road(
     # Final straight, ending exactly at ``length``.
     builder.s.append(total)
     builder.kappa.append(0.0)
-    return _road(builder.profile(), x0, y0, heading0, lane_width, n_lanes, name)
+    return _road(builder.profile(), "random", options)
 
 
 #: Road generators by name (read-only).
@@ -430,6 +421,14 @@ def generator_name(name: object) -> str:
     return key
 
 
+def generator_parameters(name: str) -> tuple[str, ...]:
+    """The keyword parameters of the generator registered as ``name`` (:func:`generator_name`),
+    its road options (:data:`ROAD_OPTIONS`) included and ``seed`` left out."""
+    signature = inspect.signature(ROAD_GENERATORS[generator_name(name)]).parameters.values()
+    own = [p.name for p in signature if p.kind is not p.VAR_KEYWORD and p.name != "seed"]
+    return (*own, *ROAD_OPTIONS)
+
+
 def takes_seed(name: str) -> bool:
     """Whether the generator registered as ``name`` (:func:`generator_name`) is random: it
     takes a ``seed`` and needs one."""
@@ -448,7 +447,7 @@ def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) ->
     key = generator_name(generator)
     build = ROAD_GENERATORS[key]
     signature = inspect.signature(build)
-    valid = [p for p in signature.parameters if p != "seed"]
+    valid = generator_parameters(key)
     reject_unknown_keys(
         f"road generator {key!r}", params, valid, what="parameter", error=UnknownParameterError
     )
@@ -463,11 +462,12 @@ def make_road(generator: str, /, seed: SeedLike | None = None, **params: Any) ->
     missing = [
         p.name
         for p in signature.parameters.values()
-        if p.default is inspect.Parameter.empty and p.name not in params
+        if p.default is p.empty and p.kind is not p.VAR_KEYWORD and p.name not in params
     ]
     if missing:
         raise RoadParameterError(
-            f"road generator {key!r} needs parameter(s) {missing}; valid parameters are {valid}",
+            f"road generator {key!r} needs parameter(s) {missing}; valid parameters are "
+            f"{list(valid)}",
             field=missing[0],
         )
     return build(**params)

@@ -65,7 +65,6 @@ from __future__ import annotations
 
 import glob
 import hashlib
-import inspect
 import json
 import math
 import numbers
@@ -555,8 +554,8 @@ def _vehicle_axes(grid: Mapping[str, Any]) -> tuple[dict[str, Any], ...]:
 
 
 def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTable:
-    from prevlane.roads import ROAD_GENERATORS, UnknownGeneratorError
-    from prevlane.roads.generators import generator_name
+    from prevlane.roads import UnknownGeneratorError
+    from prevlane.roads.generators import generator_name, generator_parameters, takes_seed
 
     _check_keys(where, table, ROAD_KEYS)
     if ("files" in table) == ("generator" in table):
@@ -601,13 +600,11 @@ def _road_table(where: str, table: Mapping[str, Any], base_dir: Path) -> RoadTab
         key = generator_name(table["generator"])
     except UnknownGeneratorError as exc:
         raise SpecError(f"{where}.generator: {exc}") from None
-    signature = inspect.signature(ROAD_GENERATORS[key])
-    random = "seed" in signature.parameters
+    random = takes_seed(key)
     params = None
     if "params" in table:
         params = _plain(_table(f"{where}.params", table["params"]))
-        valid = [p for p in signature.parameters if p != "seed"]
-        _check_keys(f"{where}.params", params, valid)
+        _check_keys(f"{where}.params", params, generator_parameters(key))
         _check_finite(f"{where}.params", params)
     if random:
         if "seeds" not in table:

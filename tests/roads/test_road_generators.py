@@ -273,6 +273,28 @@ def test_unknown_parameters_list_the_valid_ones():
     assert info.value.field == "raduis"
 
 
+@pytest.mark.parametrize(
+    ("generator", "build"),
+    [("straight", straight), ("arc", arc), ("s-curve", s_curve), ("random", random_road)],
+)
+def test_road_options_have_one_default_and_reject_typos(generator, build):
+    # the generators take the road options through to Road: its defaults, its checks
+    args = {"length": 300.0, "seed": 2} if generator == "random" else {}
+    road = build(**args)
+    defaults = Road(road.profile)
+    for option in ("x0", "y0", "heading0", "lane_width", "n_lanes", "name"):
+        assert getattr(road, option) == getattr(defaults, option), option
+    assert build(**args, lane_width=3.25, n_lanes=2).lane_width == 3.25
+    with pytest.raises(RoadParameterError, match="lane_width"):
+        build(**args, lane_width=-1.0)
+    with pytest.raises(UnknownParameterError) as info:
+        build(**args, lane_widht=3.0)
+    message = str(info.value)
+    assert f"road generator {generator!r}" in message
+    assert "did you mean 'lane_width'" in message
+    assert info.value.field == "lane_widht"
+
+
 def test_random_generator_needs_seed_and_length():
     with pytest.raises(RoadParameterError, match="needs seed"):
         make_road("random", length=100.0)
