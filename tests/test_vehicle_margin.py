@@ -15,6 +15,7 @@ from prevlane.roads import make_road
 from scipy.integrate import solve_ivp
 
 from prevlane.errors import ConfigurationError
+from prevlane.plants.bicycle import DEFAULT_Y_MAX
 from prevlane.plants.margin import braking_error, braking_error_margin
 from prevlane.plants.vehicle import VehicleModel, VehiclePlant
 from prevlane.sim import ExactStepper
@@ -115,3 +116,70 @@ def test_auto_margin_covers_the_calibration_envelope() -> None:
     assert 0.0 < margin < 0.1
     record = scenario.run("prev", 0.18, margin=margin)[0]
     assert record["violations"] == 0
+
+
+def _margin_study(seeds, v0: float, y_max: float, u_max_values=(0.18,), filters=("prev",)):
+    from prevlane.experiments.vehicle_study import study
+
+    return study(
+        seeds=seeds,
+        v0_values=(v0,),
+        u_max_values=u_max_values,
+        frictions=(1.0,),
+        filters=filters,
+        model_margin="auto",
+        y_max=y_max,
+    )
+
+
+def _assert_auto_keeps_the_band(records, min_acting: int) -> None:
+    """Every run of the auto margin stays in the band, and enough of them needed the filter
+    (with the band at 0.6 m the LQR alone never leaves it at 20 m/s: no test at all)."""
+    assert all(r["model_margin_choice"] == "auto" and r["model_margin"] > 0.0 for r in records)
+    assert [(r["road"], r["filter"]) for r in records if r["violations"]] == []
+    assert all(r["worst_excess"] == 0.0 for r in records)
+    acting = {r["road"] for r in records if r["intervention_l1"] > 0.0}
+    assert len(acting) >= min_acting, sorted(acting)
+
+
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_auto_margin_keeps_20_random_roads_in_the_band_at_20_m_s() -> None:
+    """st, set 2, mu 1.0, v0 20 m/s, u_max 0.18 rad, band 0.4 m (so that the filter acts): the
+    default and 20 random roads, prev with the auto margin calibrated on the default road."""
+    records = _margin_study(range(20), 20.0, 0.4)
+    assert len(records) == 21
+    _assert_auto_keeps_the_band(records, min_acting=2)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_auto_margin_keeps_200_random_roads_in_the_band_at_20_m_s() -> None:
+    """As the 20-road test, on the default and 200 random roads, u_max 0.18 and 0.5 rad, for
+    prev and the standard CBF."""
+    records = _margin_study(range(200), 20.0, 0.4, (0.18, 0.5), ("prev", "standard"))
+    assert len(records) == 201 * 2 * 2
+    _assert_auto_keeps_the_band(records, min_acting=15)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_auto_margin_at_30_m_s_refuses_rather_than_runs_unsafe() -> None:
+    """At 30 m/s the steering-rate limit makes the calibration diverge (the margin exceeds the
+    band): every run is then refused and flagged, none is run with a margin that does not hold.
+    Default and 200 random roads, band 0.6 m, u_max 0.18 and 0.5 rad, prev and standard."""
+    records = _margin_study(range(200), 30.0, DEFAULT_Y_MAX, (0.18, 0.5), ("prev", "standard"))
+    assert len(records) == 201 * 2 * 2
+    for r in records:
+        refused = r.get("reason") == "model_margin >= y_max"
+        assert refused == (r["model_margin"] >= DEFAULT_Y_MAX), r
+        assert refused or r["violations"] == 0, r
+    assert all(r["violations"] is None for r in records if r.get("reason"))
+
+
+def test_auto_margin_at_30_m_s_is_flagged_on_the_default_road() -> None:
+    """The fast variant of the 30 m/s refusal: the default road and one random road."""
+    records = _margin_study(range(1), 30.0, DEFAULT_Y_MAX, filters=("prev", "standard"))
+    assert len(records) == 4
+    for r in records:
+        assert r["model_margin"] >= DEFAULT_Y_MAX
+        assert r["reason"] == "model_margin >= y_max" and r["violations"] is None
