@@ -23,6 +23,10 @@ what the centre line needs), ``friction_limit`` (``mu p_dy1 g``), ``friction_exc
 :attr:`~prevlane.plants.vehicle.VehicleModel.slip_limit`) and ``station_drift`` (largest
 ``|s - v0 t|``, m).
 
+Besides the filters of :data:`prevlane.factory.FILTER_NAMES`, a run can use ``prev-servo``
+(:class:`prevlane.servo_filter.ServoPreviewFilter`): the Prev-CBF that plans its braking through
+the plant's steering servo, reading the wheel angle from the plant (:data:`VEHICLE_FILTERS`).
+
 :func:`study` runs the grid of the issue; ``python -m prevlane.experiments.vehicle_study`` prints
 it (``--help`` for the options).
 """
@@ -50,7 +54,7 @@ from prevlane.roads.preview import RoadCurvatureSignal
 from prevlane._validation import nonnegative_float, positive_float
 from prevlane.classk import DEFAULT_GAMMA
 from prevlane.errors import ConfigurationError
-from prevlane.factory import check_filter_name, make_filter
+from prevlane.factory import FILTER_NAMES, check_filter_name, make_filter
 from prevlane.plants.bicycle import DEFAULT_Y_MAX, BicycleParams, LateralState, lateral_system
 from prevlane.plants.margin import braking_error_margin
 from prevlane.plants.vehicle import (
@@ -67,10 +71,12 @@ from prevlane.plants.vehicle import (
     check_vehicle,
 )
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
+from prevlane.servo_filter import ServoPreviewFilter
 from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
 
 __all__ = [
     "STUDY_FILTERS",
+    "VEHICLE_FILTERS",
     "STUDY_FRICTION",
     "STUDY_SEEDS",
     "STUDY_U_MAX",
@@ -95,6 +101,10 @@ STUDY_V0 = (20.0, 30.0)
 STUDY_U_MAX = (0.18, 0.5)
 STUDY_FRICTION = (1.0, 0.6)
 STUDY_FILTERS = ("prev", "standard")
+#: The filters of a vehicle run: those of :data:`prevlane.factory.FILTER_NAMES` and
+#: ``prev-servo``, the Prev-CBF that plans through the steering servo
+#: (:class:`prevlane.servo_filter.ServoPreviewFilter`; it reads the plant's wheel angle).
+VEHICLE_FILTERS = (*FILTER_NAMES, "prev-servo")
 
 
 class FrictionLimitWarning(UserWarning):
@@ -174,7 +184,7 @@ class VehicleScenario:
         counted against ``y_max``. A standard CBF without authority (``a_max <= 0``) and a
         margin of at least ``y_max`` are not run (``reason``, metrics None). Warns
         (:class:`FrictionLimitWarning`) when the road needs more than the tyres carry."""
-        name = check_filter_name(name)
+        name = check_filter_name(name, VEHICLE_FILTERS)
         u_max = positive_float("u_max", u_max)
         margin = nonnegative_float("model_margin", margin, unit="m")
         record = self.base_record(name, u_max)
@@ -199,7 +209,9 @@ class VehicleScenario:
             return record, None, None
         plant = VehiclePlant(self.vehicle, self.road, self.v0, self.dt, self.y_max)
         system = plant.system
-        safety_filter = self.safety_filter(name, system, u_max, margin, a_max)
+        safety_filter = self.safety_filter(
+            name, system, u_max, margin, a_max, actuator=lambda: plant.steering_angle
+        )
         traj = simulate(
             system,
             plant.measurement,
@@ -221,12 +233,30 @@ class VehicleScenario:
         u_max: float,
         margin: float = 0.0,
         a_max: float | None = None,
+        actuator: Callable[[], float] | None = None,
     ) -> Any:
         """The filter ``name`` of a run (None for ``none``) on ``system`` (the identified linear
         model, :attr:`VehiclePlant.system`) for the band ``y_max - margin`` (m) at ``u_max``
-        (rad); ``a_max`` (m/s^2) of ``standard``, None: :meth:`a_max`. The same filter whether
-        the run is :meth:`run` or an environment episode (:func:`experiments.run_videos.
-        experiment_panel`)."""
+        (rad); ``a_max`` (m/s^2) of ``standard``, None: :meth:`a_max`; ``actuator() ->`` the
+        plant's wheel angle (rad), which ``prev-servo`` (:mod:`prevlane.servo_filter`) reads.
+        The same filter whether the run is :meth:`run` or an environment episode
+        (:func:`experiments.run_videos.experiment_panel`; ``prev-servo`` only in :meth:`run`)."""
+        if name == "prev-servo":
+            if actuator is None:
+                raise ConfigurationError(
+                    "filter 'prev-servo' reads the plant's wheel angle: run it with "
+                    "VehicleScenario.run (the environment does not provide the angle)",
+                    field="filter",
+                )
+            return ServoPreviewFilter(
+                system,
+                self.y_max - margin,
+                u_max,
+                self.dt,
+                self.vehicle.servo,
+                actuator,
+                alpha=self.alpha,
+            )
         if name == "standard" and a_max is None:
             a_max = self.a_max(u_max)
         return make_filter(
@@ -374,6 +404,7 @@ def study(
     ``steering_rate_limit`` (rad/s): :class:`~prevlane.plants.vehicle.VehicleModel`'s.
     ``on_record(record)`` is called after each run."""
     choice = parse_model_margin(model_margin)
+    filters = tuple(check_filter_name(name, VEHICLE_FILTERS) for name in filters)
     roads = ([_road(None)] if default_road else []) + [_road(s) for s in seeds]
     margins: dict[tuple[float, float, float], float] = {}
     records = []
@@ -640,7 +671,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--friction", type=float, nargs="+", default=list(STUDY_FRICTION))
     parser.add_argument("--v0", type=float, nargs="+", default=list(STUDY_V0))
     parser.add_argument("--u-max", type=float, nargs="+", default=list(STUDY_U_MAX))
-    parser.add_argument("--filters", nargs="+", default=list(STUDY_FILTERS))
+    parser.add_argument(
+        "--filters",
+        nargs="+",
+        default=list(STUDY_FILTERS),
+        help=f"filters to run, of {', '.join(VEHICLE_FILTERS)}",
+    )
     parser.add_argument("--model-margin", default="none", help="none, auto or a margin (m)")
     parser.add_argument("--y-max", type=float, default=DEFAULT_Y_MAX, help="band (m)")
     parser.add_argument("--steering-rate-limit", type=float, default=None, help="rad/s")
@@ -648,27 +684,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     sink = open(args.records, "w") if args.records else None  # noqa: SIM115
     try:
-        records = study(
-            range(args.seeds),
-            args.v0,
-            args.u_max,
-            args.friction,
-            args.filters,
-            model=args.plant,
-            vehicle=args.vehicle,
-            on_record=None
-            if sink is None
-            else (lambda r: print(json.dumps(r), file=sink, flush=True)),
-            model_margin=args.model_margin,
-            y_max=args.y_max,
-            steering_rate_limit=args.steering_rate_limit,
-        )
+        records = _study_of(args, sink)
+    except ConfigurationError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
     finally:
         if sink is not None:
             sink.close()
     for row in summarize(records):
         print(json.dumps(row))
     return 0
+
+
+def _study_of(args: argparse.Namespace, sink: Any) -> list[dict[str, Any]]:
+    """:func:`study` of the command line's ``args``, each record written to ``sink`` (a file
+    or None) as it comes."""
+    return study(
+        range(args.seeds),
+        args.v0,
+        args.u_max,
+        args.friction,
+        args.filters,
+        model=args.plant,
+        vehicle=args.vehicle,
+        on_record=None if sink is None else (lambda r: print(json.dumps(r), file=sink, flush=True)),
+        model_margin=args.model_margin,
+        y_max=args.y_max,
+        steering_rate_limit=args.steering_rate_limit,
+    )
 
 
 if __name__ == "__main__":

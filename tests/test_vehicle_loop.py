@@ -14,7 +14,9 @@ from prevlane.experiments.vehicle_study import (
 )
 from prevlane.roads import make_road
 
-from prevlane.plants.vehicle import VehicleModel
+from prevlane.errors import ConfigurationError
+from prevlane.factory import UnknownFilterError
+from prevlane.plants.vehicle import VehicleModel, VehiclePlant
 
 
 @pytest.fixture(scope="module")
@@ -104,3 +106,78 @@ def test_prev_keeps_the_band_on_20_random_roads_with_a_fast_steering_actuator() 
     )
     assert len(records) == 21
     assert [r["road"] for r in records if r["violations"]] == []
+
+
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+@pytest.mark.parametrize("seed", [None, 192])
+def test_the_servo_aware_filter_keeps_the_car_at_30_m_s(seed) -> None:
+    """The rate limit that breaks the Prev-CBF at 30 m/s (st, u_max 0.18: it diverges by tens
+    of metres on the default road and on random road 192) is what prev-servo plans with: the
+    same runs stay within 0.1 mm of the band (the st model's own mismatch with the identified
+    model), every step admissible."""
+    road, label = _road(seed)
+    scenario = VehicleScenario(road, label, 30.0)
+    plain = scenario.run("prev", 0.18)[0]
+    assert plain["worst_excess"] > 10.0
+    record, _, history = scenario.run("prev-servo", 0.18)
+    assert record["filter"] == "prev-servo"
+    assert record["worst_excess"] < 1e-4
+    assert record["infeasible_steps"] == 0
+    assert record["intervention_l1"] < plain["intervention_l1"]
+    assert np.max(np.abs(np.diff(history.steering))) <= 0.4 * 0.01 * (1 + 1e-9)
+
+
+def test_prev_servo_needs_the_wheel_angle() -> None:
+    road, label = _road(None)
+    scenario = VehicleScenario(road, label, 30.0)
+    with pytest.raises(ConfigurationError, match="reads the plant's wheel angle") as info:
+        scenario.safety_filter(
+            "prev-servo", VehiclePlant(scenario.vehicle, road, 30.0, 0.01).system, 0.18
+        )
+    assert info.value.field == "filter"
+    with pytest.raises(UnknownFilterError, match="did you mean 'prev-servo'"):
+        scenario.run("prev-srevo", 0.18)
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_the_servo_aware_filter_on_200_random_roads_at_30_m_s() -> None:
+    """st, set 2, mu 1.0, 30 m/s, u_max 0.18 and 0.5: on the default and 200 random roads,
+    wherever the LQR alone leaves the band, prev-servo stays within 0.1 mm of it with every step
+    admissible."""
+    lqr = study(
+        v0_values=(30.0,),
+        u_max_values=(0.18,),
+        frictions=(1.0,),
+        filters=("none",),
+        seeds=range(200),
+    )
+    leaving = [r["road"] for r in lqr if r["violations"]]
+    assert len(leaving) >= 20
+    seeds = [int(label.split(":")[1]) for label in leaving if label != "default"]
+    records = study(
+        v0_values=(30.0,),
+        u_max_values=(0.18, 0.5),
+        frictions=(1.0,),
+        filters=("prev-servo",),
+        seeds=seeds,
+        default_road="default" in leaving,
+    )
+    assert len(records) == 2 * len(leaving)
+    assert max(r["worst_excess"] for r in records) < 1e-4
+    assert sum(r["infeasible_steps"] for r in records) == 0
+
+
+@pytest.mark.parametrize(
+    ("argv", "text"),
+    [
+        (["--filters", "prev-srevo"], "unknown filter 'prev-srevo' (did you mean 'prev-servo'?)"),
+        (["--plant", "xx"], "plant must be one of st, std, mb, got 'xx'"),
+    ],
+)
+def test_the_study_command_gives_one_line_errors(argv, text, capsys) -> None:
+    from prevlane.experiments.vehicle_study import main
+
+    assert main(["--seeds", "0", "--v0", "30", "--u-max", "0.18", "--friction", "1", *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert text in err and "\n" not in err

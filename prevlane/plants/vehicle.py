@@ -417,6 +417,12 @@ class VehiclePlant:
         return self._x.copy()
 
     @property
+    def steering_angle(self) -> float:
+        """The front-wheel angle ``delta`` (rad) now: the servo's position, a state of every
+        CommonRoad model (index 2)."""
+        return float(self._x[2])
+
+    @property
     def station(self) -> float:
         """The true station ``s`` (m) now."""
         return self._s
