@@ -50,13 +50,14 @@ the two plans brake with the full command in opposite directions, and behind a s
 the angle that one bound's rescue builds up takes ``2 u_max / v_max`` to unwind, so a state can
 be reached where each bound needs its own braking command now. No command then meets (V2); the
 step is flagged (``EMPTY_SET``, or ``H_NEGATIVE`` outside the set) and the braking command of
-the bound with the smaller ``h`` is applied. Such a conflict comes before any exit from the
-band in every run measured, so a run that leaves is flagged first; it is a
-measured property, not a theorem (``tests/test_servo_filter.py``: on the linear bicycle with
-the default parameters at 30 m/s behind the 0.4 rad/s servo the filter is driven into this
-conflict and leaves the band; on the identified BMW 320i at 30 m/s it keeps the band on the
-roads where the LQR alone leaves it). A plan whose output does not stop within the preview is
-flagged ``NO_STOPPING_TIME`` with that bound's braking command.
+the bound with the smaller ``h`` is applied. On the filter's own model (the linear model and
+(S1)) the conflict came before the exit it led to in every run measured, so such a run is
+flagged first; that is a measured property, not a theorem, and a plant that differs from the
+model can leave the band unflagged by its mismatch (``tests/test_servo_filter.py``: on the
+linear bicycle with the default parameters at 30 m/s behind the 0.4 rad/s servo the filter is
+driven into this conflict and leaves the band; on the identified BMW 320i at 30 m/s it keeps
+the band on the roads where the LQR alone leaves it). A plan whose output does not stop
+within the preview is flagged ``NO_STOPPING_TIME`` with that bound's braking command.
 
 Discretisation
 --------------
