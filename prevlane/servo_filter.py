@@ -328,6 +328,8 @@ class ServoPreviewFilter:
         return base_y, base_v, resp
 
     def _check_preview(self, preview: Any) -> int:
+        """The number of periods ``N`` the ``preview`` reaches; :class:`PreviewError` unless it
+        is a :class:`Preview` sampled at the control instants."""
         if not isinstance(preview, Preview):
             raise PreviewError(f"preview must be a prevlane.Preview, got {type(preview).__name__}")
         times = preview.times
