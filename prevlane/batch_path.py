@@ -102,8 +102,15 @@ class BatchStep(NamedTuple):
         columns: FilterColumns,
     ) -> BatchStep:
         """The step from its loop arrays and the filter's :class:`FilterColumns`."""
-        loop = {"k": k, "x": x, "u_legacy": u_legacy, "u": u, "u_applied": u_applied}
-        return cls(**loop, x_next=x_next, **columns._asdict())
+        return cls(
+            k=k,
+            x=x,
+            u_legacy=u_legacy,
+            u=u,
+            u_applied=u_applied,
+            x_next=x_next,
+            **columns._asdict(),
+        )
 
     @classmethod
     def from_records(cls, records: list[Any], x: np.ndarray) -> BatchStep:

@@ -385,11 +385,12 @@ class ServoPreviewFilter:
             u, feasible, status = self._brake[rising[0]], False, FilterStatus.NO_STOPPING_TIME
         else:
             u, feasible = kc, True
-            for s in (1.0, -1.0):
-                if feasible and not admissible(u, s):
-                    u, feasible = self._boundary(u, s, admissible)
-            if feasible:
-                feasible = admissible(u, 1.0) and admissible(u, -1.0)
+            if not admissible(u, 1.0):
+                u, feasible = self._boundary(u, 1.0, admissible)
+            if feasible and not admissible(u, -1.0):
+                # the lower bound moved the command: the upper one is checked again there
+                u, feasible = self._boundary(u, -1.0, admissible)
+                feasible = feasible and admissible(u, 1.0)
             if feasible:
                 status = FilterStatus.OK
             else:

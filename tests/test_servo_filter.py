@@ -114,7 +114,9 @@ def test_servo_angle_is_the_solution_of_s1(delta0, command, time_constant, rate)
 
 def _braked_peak(system, x, delta, signal, t0, s, u_b):
     """Oracle of (V1): the plant (linear model + servo) with u_b held from (x, delta) at t0,
-    integrated densely until s ydot <= 0; the largest s y up to there."""
+    integrated densely over the 3 s preview; the largest s y up to the first instant, once the
+    servo has left its rate limit (|delta - u_b| <= v T), at which s ydot <= 0. Also whether
+    the output stopped before that (where the rule of (V1) differs from the first stop)."""
     A, B, Bd, C = system.A, system.B[:, 0], system.Bd, system.C[0]
 
     def rhs(t, z):
@@ -122,26 +124,30 @@ def _braked_peak(system, x, delta, signal, t0, s, u_b):
             (A @ z[:-1] + B * z[-1] + Bd @ np.atleast_1d(signal(t0 + t)), [SERVO.rate(z[-1], u_b)])
         )
 
-    def stop(t, z):
-        return s * (C @ A @ z[:-1] + C @ Bd @ np.atleast_1d(signal(t0 + t)))
-
-    stop.terminal, stop.direction = True, -1
     z0 = np.concatenate((x, [delta]))
-    if stop(0.0, z0) <= 0.0:
-        return s * (C @ x)
-    sol = solve_ivp(rhs, (0.0, 2.9), z0, events=stop, rtol=RTOL, atol=ATOL, dense_output=True)
-    assert sol.status == 1, "the braked output must stop within the preview"
-    t = np.linspace(0.0, sol.t[-1], 2000)
-    return float(np.max(s * (C @ sol.sol(t)[:-1])))
+    sol = solve_ivp(rhs, (0.0, 3.0), z0, rtol=RTOL, atol=ATOL, dense_output=True)
+    t = np.linspace(0.0, 3.0, 30001)
+    z = sol.sol(t)
+    d = np.array([np.atleast_1d(signal(t0 + ti)) for ti in t])
+    y = s * (C @ z[:-1])
+    ydot = s * (C @ A @ z[:-1] + d @ (C @ Bd))
+    rate = SERVO.rate_max if u_b > delta else -SERVO.rate_min
+    arrived = np.abs(z[-1] - u_b) <= rate * SERVO.time_constant * (1 + 1e-9)
+    stops = np.flatnonzero((ydot <= 0.0) & arrived)
+    assert stops.size, "the braked output must stop within the preview"
+    early = bool(np.any(ydot[: stops[0]] <= 0.0))
+    return float(np.max(y[: stops[0] + 1])), early
 
 
 def test_barriers_are_the_braked_plants_peaks() -> None:
-    """h_up and h_lo of the filter equal y_max minus the braked plant's peaks (solve_ivp with
-    events), at states of a closed-loop run, within the discretisation (sub-millimetre)."""
+    """h_up and h_lo of the filter equal y_max minus the braked plant's peaks (solve_ivp), at
+    states of a closed-loop run, within the discretisation (sub-millimetre); among them states
+    whose braked output stops once before the servo arrives (the peak counted is the later one)."""
     traj, plant = _run(30.0, 0.18, "servo", duration=5.0)
     system, signal, _, timing = _setting(30.0, duration=5.0)
+    angle = 0.0
     f = ServoPreviewFilter(system, Y_MAX, 0.18, DT, SERVO, lambda: angle)
-    checked = 0
+    checked = early_stops = 0
     for k in range(0, 500, 25):
         angle = plant.angles[k]
         grid = np.arange(301) * DT
@@ -151,10 +157,12 @@ def test_barriers_are_the_braked_plants_peaks() -> None:
             continue
         for s, h in ((1.0, result.h_up), (-1.0, result.h_lo)):
             u_b = -s * float(system.braking_direction[0]) * 0.18  # pushes s y down
-            peak = _braked_peak(system, traj.x[k], angle, signal, traj.t[k], s, u_b)
+            peak, early = _braked_peak(system, traj.x[k], angle, signal, traj.t[k], s, u_b)
             assert Y_MAX - h == pytest.approx(peak, abs=2e-4), (k, s)
+            early_stops += early
         checked += 1
     assert checked >= 15
+    assert early_stops >= 1
 
 
 def _excess(traj) -> float:
@@ -184,12 +192,18 @@ def test_keeps_the_band_behind_the_servo_on_random_roads(seed) -> None:
     assert np.all(traj.feasible == 1)
 
 
-def test_a_conflict_of_the_bounds_is_flagged_before_the_car_leaves() -> None:
+@pytest.fixture(scope="module")
+def conflict_run():
+    """The servo-aware filter on the linear bicycle with the default parameters at 30 m/s."""
+    return _run(30.0, 0.18, "servo", params=BicycleParams(v0=30.0))[0]
+
+
+def test_a_conflict_of_the_bounds_is_flagged_before_the_car_leaves(conflict_run) -> None:
     """Where it fails: the linear bicycle with the default parameters (prevlane.plants.bicycle)
     at 30 m/s behind the same servo. The two bounds' braking plans come into conflict (module
     docstring) and the car leaves the band, but the first flagged step comes before the first
     exit: the run is never silently unsafe."""
-    traj, _ = _run(30.0, 0.18, "servo", params=BicycleParams(v0=30.0))
+    traj = conflict_run
     outside = np.flatnonzero(np.abs(traj.x[:, 0]) > Y_MAX + 1e-5)
     flagged = np.flatnonzero(traj.status != FilterStatus.OK.value)
     assert outside.size > 0 and flagged.size > 0
@@ -197,12 +211,15 @@ def test_a_conflict_of_the_bounds_is_flagged_before_the_car_leaves() -> None:
     assert traj.status[flagged[0]] in (FilterStatus.EMPTY_SET.value, FilterStatus.H_NEGATIVE.value)
 
 
-def test_steps_are_flagged_and_never_pass_the_legacy_command_through_unchecked() -> None:
-    traj, _ = _run(30.0, 0.18, "servo")
-    statuses = set(traj.status)
-    assert statuses <= {s.value for s in FilterStatus}
-    ok = np.array([s == FilterStatus.OK.value for s in traj.status])
-    # wherever a step is not OK it was flagged infeasible and applied a braking command
+def test_steps_are_flagged_and_never_pass_the_legacy_command_through_unchecked(
+    conflict_run,
+) -> None:
+    """In the run driven into conflicts (default bicycle parameters, 30 m/s), every step that is
+    not OK is flagged infeasible and applies a full braking command, never the legacy one."""
+    traj = conflict_run
+    assert set(traj.status) <= {s.value for s in FilterStatus}
+    ok = traj.status == FilterStatus.OK.value
+    assert np.count_nonzero(~ok) > 0
     assert np.all(traj.feasible[~ok] == 0)
     assert np.all(np.isclose(np.abs(traj.u[~ok, 0]), 0.18))
 

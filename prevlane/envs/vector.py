@@ -382,6 +382,8 @@ class LaneKeepingVectorEnv(VectorEnv):
         terminated = ((y < rows.right) | (y > rows.left)) & running
         truncated = ~terminated & (k >= rows.n_steps) & running
         y_max, penalty = self.envs[0].y_max, self.config.off_road_penalty
+        # in Python floats, as LaneKeepingEnv.step: numpy's square of an array differs from
+        # float ** 2 in the last bit for about one value in a thousand
         rewards = np.array(
             [
                 (1.0 - (yi / y_max) ** 2 - (penalty if ended else 0.0)) if stepped else 0.0
