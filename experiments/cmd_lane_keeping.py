@@ -32,6 +32,9 @@ from prevlane.experiments.cli_args import (
     run_recorded,
 )
 
+from prevlane.errors import ConfigurationError
+from prevlane.servo_filter import SERVO_FILTER
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     from prevlane.controllers.lqr import LqrWeights
@@ -50,10 +53,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     add_run_arguments(
         parser,
         default,
-        FILTERS,
+        (*FILTERS, SERVO_FILTER),
         "steering bounds (rad), one set of runs each; as in the paper's Fig. 3",
         "compositions to run for each bound: none (the LQR alone), standard (standard CBF), prev "
-        "(sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF)",
+        "(sampled-data Prev-CBF), prev-ct (continuous-time Prev-CBF), mpc (MPC safety filter); "
+        f"with a CommonRoad --plant also {SERVO_FILTER} (the Prev-CBF planning through the "
+        "steering servo)",
     )
     add_timing_arguments(
         parser,
@@ -147,19 +152,38 @@ def run(args: argparse.Namespace) -> int:
     from prevlane.experiments.tables import lane_keeping_table
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
-    from prevlane.experiments.vehicle_study import run_vehicle_experiment, vehicle_options
+    from prevlane.experiments.vehicle_study import (
+        run_vehicle_experiment,
+        vehicle_options,
+        vehicle_scenario,
+    )
 
-    vehicle, margin = vehicle_options(args)
+    vehicle, margin, curve = vehicle_options(args)
+    asked = None if args.filters is None else tuple(dict.fromkeys(args.filters))
+    if asked is not None and SERVO_FILTER in asked:
+        if vehicle is None:
+            raise ConfigurationError(
+                f"--filters {SERVO_FILTER} needs a CommonRoad plant (--plant st, std or mb): it "
+                f"reads the wheel angle of the vehicle's steering servo",
+                field="--filters",
+            )
+        # the experiment holds the compositions; prev-servo runs on the vehicle beside them
+        args.filters = [name for name in asked if name != SERVO_FILTER] or ["none"]
     with naming_flags({**KNOWLEDGE_FLAGS, **LEGACY_FLAGS}):
         experiment = _experiment(args, lqr)
+        scenario = None if vehicle is None else vehicle_scenario(experiment, vehicle, curve)
     out = output_directory(args.out)
     if vehicle is None:
         records, trajectories = run_recorded(experiment, out)
     else:
+        names = experiment.filters if asked is None else asked
+        pairs = [(name, u) for u in experiment.u_max_values for name in names]
         records, trajectories = run_recorded(
             experiment,
             out,
-            run=lambda **kw: run_vehicle_experiment(experiment, vehicle, margin, **kw),
+            run=lambda **kw: run_vehicle_experiment(
+                experiment, vehicle, margin, scenario=scenario, pairs=pairs, **kw
+            ),
         )
     figures = []
     if not args.no_figures:

@@ -131,7 +131,13 @@ def run(args: argparse.Namespace) -> int:
 
     filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
     check_mp4_path(args.out, "--out")
-    vehicle, margin = vehicle_options(args)
+    vehicle, margin, curve = vehicle_options(args)
+    if curve is not None:
+        raise ConfigurationError(
+            "--curve-lateral-acceleration is not available in render: the environment drives "
+            "at a constant speed (use prevlane lane-keeping)",
+            field="--curve-lateral-acceleration",
+        )
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
     with naming_flags():

@@ -30,11 +30,12 @@ STYLE = {
     "prev": {"color": "tab:red", "ls": "-", "lw": 1.6, "label": "Prev-CBF"},
     "prev-ct": {"color": "tab:orange", "ls": ":", "lw": 1.2, "label": "Prev-CBF (cont.-time)"},
     "mpc": {"color": "tab:green", "ls": "-.", "lw": 1.4, "label": "MPC safety filter"},
+    "prev-servo": {"color": "tab:brown", "ls": "-", "lw": 1.6, "label": "Prev-CBF (servo-aware)"},
 }
 #: Drawing order of the lateral plots (the dashed standard CBF on top of the Prev-CBF).
-ORDER = ("none", "mpc", "prev", "prev-ct", "standard")
+ORDER = ("none", "mpc", "prev", "prev-servo", "prev-ct", "standard")
 #: Drawing order of the intervention plot (the Prev-CBF on top of the chattering ones).
-ORDER_INTERVENTIONS = ("standard", "prev-ct", "mpc", "prev")
+ORDER_INTERVENTIONS = ("standard", "prev-ct", "mpc", "prev-servo", "prev")
 #: The marker of the latest rescue time ``t*`` (a vertical line).
 RESCUE_STYLE = {"color": "tab:purple", "ls": (0, (1, 2)), "lw": 1.6}
 #: The label of that marker (its legend entry begins with it).

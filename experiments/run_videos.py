@@ -109,7 +109,7 @@ def experiment_panel(
                 f"(plant, vehicle, friction) do not carry; the panel would show another plant",
                 field="vehicle",
             )
-        margin = 0.0 if name == "none" else scenario.margin(choice, u_max)
+        margin = 0.0 if name == "none" else scenario.margin(choice, u_max, name)
         safety_filter = scenario.safety_filter(name, base.system, u_max, margin)
         if safety_filter is not None:
             env = penvs.SafetyFilterWrapper(env, safety_filter)

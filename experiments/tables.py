@@ -59,7 +59,8 @@ LANE_KEEPING_COLUMNS: tuple[Column, ...] = (
         "filter",
         "filter",
         "none = LQR alone (saturated at u_max), standard = standard CBF, prev = sampled-data "
-        "Prev-CBF, prev-ct = continuous-time Prev-CBF, mpc = MPC safety filter",
+        "Prev-CBF, prev-ct = continuous-time Prev-CBF, mpc = MPC safety filter, prev-servo = "
+        "Prev-CBF planning through the steering servo (CommonRoad plants)",
     ),
     ("u_max", "u_max (rad)", "steering bound"),
     (

@@ -34,6 +34,7 @@ it (``--help`` for the options).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import warnings
@@ -48,8 +49,9 @@ from prevlane.controllers.lqr import LaneKeepingLQR, LqrWeights, lane_keeping_lq
 from prevlane.experiments.lane_keeping import DEPARTURE_TOL, steady_state_on_curve
 from prevlane.experiments.metrics import VIOLATION_TOL, first_time, trajectory_metrics
 from prevlane.roads import Road, RoadSource
-from prevlane.roads.defaults import drive_time
-from prevlane.roads.preview import RoadCurvatureSignal
+from prevlane.roads.defaults import MAX_DURATION, drive_time
+from prevlane.roads.preview import ProfiledCurvatureSignal, RoadCurvatureSignal
+from prevlane.roads.speed import SpeedProfile, curve_speed_profile
 
 from prevlane._validation import nonnegative_float, positive_float
 from prevlane.classk import DEFAULT_GAMMA
@@ -71,7 +73,8 @@ from prevlane.plants.vehicle import (
     check_vehicle,
 )
 from prevlane.preview import DEFAULT_PREVIEW_HORIZON, DEFAULT_PREVIEW_STEP
-from prevlane.servo_filter import ServoPreviewFilter
+from prevlane.scheduled import DEFAULT_SPEED_STEP, ScheduledFilter, ScheduledLegacy, SpeedGrid
+from prevlane.servo_filter import SERVO_FILTER, ServoPreviewFilter
 from prevlane.sim import DEFAULT_DT, SimulationConfig, Trajectory, simulate
 
 __all__ = [
@@ -104,7 +107,7 @@ STUDY_FILTERS = ("prev", "standard")
 #: The filters of a vehicle run: those of :data:`prevlane.factory.FILTER_NAMES` and
 #: ``prev-servo``, the Prev-CBF that plans through the steering servo
 #: (:class:`prevlane.servo_filter.ServoPreviewFilter`; it reads the plant's wheel angle).
-VEHICLE_FILTERS = (*FILTER_NAMES, "prev-servo")
+VEHICLE_FILTERS = (*FILTER_NAMES, SERVO_FILTER)
 
 
 class FrictionLimitWarning(UserWarning):
@@ -118,7 +121,12 @@ class VehicleScenario:
     ``road``: a :class:`roads.Road`; ``road_label``: its name in the records; ``v0`` (m/s);
     ``vehicle``: the :class:`~prevlane.plants.vehicle.VehicleModel`; ``dt``, ``preview_horizon``,
     ``preview_step`` (s); ``alpha`` (1/s); ``lqr``: the LQR weights; ``y_max`` (m);
-    ``duration`` (s; None: ``road.length / v0``, at most ``MAX_DURATION``).
+    ``duration`` (s; None: the time to drive the road, at most ``MAX_DURATION``);
+    ``curve_lateral_acceleration`` (m/s^2): None drives at the constant speed ``v0``; a number
+    slows for curves to that lateral acceleration (:func:`roads.speed.curve_speed_profile`, cruise
+    speed ``v0``), and the LQR and the filter are then scheduled over the speed
+    (:mod:`prevlane.scheduled`: the linear model identified at the grid speed nearest the
+    measured one, grid step ``speed_step`` m/s).
     """
 
     road: Road
@@ -132,9 +140,39 @@ class VehicleScenario:
     lqr: LqrWeights = field(default_factory=LqrWeights)
     y_max: float = DEFAULT_Y_MAX
     duration: float | None = None
+    curve_lateral_acceleration: float | None = None
+    speed_step: float = DEFAULT_SPEED_STEP
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "v0", positive_float("v0", self.v0))
+        if self.curve_lateral_acceleration is not None:
+            a_lat = positive_float(
+                "curve_lateral_acceleration", self.curve_lateral_acceleration, unit="m/s^2"
+            )
+            object.__setattr__(self, "curve_lateral_acceleration", a_lat)
+        object.__setattr__(self, "speed_step", positive_float("speed_step", self.speed_step))
+
+    @cached_property
+    def speed_profile(self) -> SpeedProfile | None:
+        """The reference speed of a run that slows for curves, None at constant speed."""
+        if self.curve_lateral_acceleration is None:
+            return None
+        return curve_speed_profile(self.road, self.v0, self.curve_lateral_acceleration)
+
+    def at_speed(self, v: float) -> VehicleScenario:
+        """This scenario at the constant speed ``v`` (m/s): the source of the scheduled
+        members' models, LQR gains and ``a_max`` (kept, one per speed)."""
+        if v == self.v0 and self.speed_profile is None:
+            return self
+        if v not in self._constant_speed:
+            self._constant_speed[v] = dataclasses.replace(
+                self, v0=v, curve_lateral_acceleration=None
+            )
+        return self._constant_speed[v]
+
+    @cached_property
+    def _constant_speed(self) -> dict[float, VehicleScenario]:
+        return {}
 
     @cached_property
     def params(self) -> BicycleParams:
@@ -143,12 +181,20 @@ class VehicleScenario:
 
     @cached_property
     def timing(self) -> SimulationConfig:
-        """The run's timing; ``duration`` None: the time to drive the road at ``v0``."""
-        duration = drive_time(self.road.length, self.v0) if self.duration is None else self.duration
+        """The run's timing; ``duration`` None: the time to drive the road at ``v0`` (at the
+        speed profile's pace when it slows for curves)."""
+        duration = self.duration
+        if duration is None and self.speed_profile is not None:
+            duration = min(self.speed_profile.duration, MAX_DURATION)
+        elif duration is None:
+            duration = drive_time(self.road.length, self.v0)
         return SimulationConfig(self.dt, duration, self.preview_horizon, self.preview_step)
 
     @cached_property
-    def signal(self) -> RoadCurvatureSignal:
+    def signal(self) -> RoadCurvatureSignal | ProfiledCurvatureSignal:
+        """The preview ``v kappa`` along the road at ``v0``, or along the speed profile."""
+        if self.speed_profile is not None:
+            return ProfiledCurvatureSignal(self.road, self.speed_profile)
         return RoadCurvatureSignal(self.road, self.v0)
 
     @cached_property
@@ -164,8 +210,13 @@ class VehicleScenario:
 
     @property
     def road_lateral_acceleration(self) -> float:
-        """``v0^2 max |kappa|`` (m/s^2): what the centre line of the sharpest curve needs."""
-        return self.v0**2 * self.road.profile.max_abs_curvature
+        """``v0^2 max |kappa|`` (m/s^2): what the centre line of the sharpest curve needs; with
+        a speed profile ``max v_ref(s)^2 |kappa(s)|``, at the speed the car slows to."""
+        profile = self.speed_profile
+        if profile is None:
+            return self.v0**2 * self.road.profile.max_abs_curvature
+        kappa = np.abs(np.asarray(self.road.curvature(profile.stations), dtype=float))
+        return float(np.max(profile.speeds**2 * kappa))
 
     def a_max(self, u_max: float) -> float:
         """The standard CBF's ``a_max`` (m/s^2) from the ``"state-bounds"`` F0 bound."""
@@ -207,16 +258,36 @@ class VehicleScenario:
         if margin >= self.y_max:
             record.update(reason="model_margin >= y_max", violations=None, worst_excess=None)
             return record, None, None
-        plant = VehiclePlant(self.vehicle, self.road, self.v0, self.dt, self.y_max)
-        system = plant.system
-        safety_filter = self.safety_filter(
-            name, system, u_max, margin, a_max, actuator=lambda: plant.steering_angle
+        plant = VehiclePlant(
+            self.vehicle,
+            self.road,
+            self.v0,
+            self.dt,
+            self.y_max,
+            speed_profile=self.speed_profile,
         )
+        system = plant.system
+        actuator = lambda: plant.steering_angle  # noqa: E731
+        if self.speed_profile is None:
+            safety_filter = self.safety_filter(name, system, u_max, margin, a_max, actuator)
+            legacy: Any = LaneKeepingLQR(self.gain)
+        else:
+            grid = SpeedGrid(self.v0, self.speed_step)
+            speed = lambda: plant.speed  # noqa: E731
+
+            def member(v: float) -> Any:
+                at_v = self.at_speed(v)
+                model = system if v == self.v0 else lateral_system(at_v.params)
+                a_max_v = at_v.a_max(u_max) if name == "standard" else None
+                return at_v.safety_filter(name, model, u_max, margin, a_max_v, actuator)
+
+            safety_filter = None if name == "none" else ScheduledFilter(member, grid, speed)
+            legacy = ScheduledLegacy(lambda v: self.at_speed(v).legacy, grid, speed)
         traj = simulate(
             system,
             plant.measurement,
             self.signal,
-            LaneKeepingLQR(self.gain),
+            legacy,
             self.timing,
             safety_filter,
             u_max=u_max if safety_filter is None else None,
@@ -224,6 +295,8 @@ class VehicleScenario:
         )
         history = plant.history()
         record.update(reason=None, **self.vehicle_metrics(traj, history))
+        if isinstance(safety_filter, ScheduledFilter):
+            record["scheduled_speeds"] = len(safety_filter.speeds)
         return record, traj, history
 
     def safety_filter(
@@ -241,7 +314,7 @@ class VehicleScenario:
         plant's wheel angle (rad), which ``prev-servo`` (:mod:`prevlane.servo_filter`) reads.
         The same filter whether the run is :meth:`run` or an environment episode
         (:func:`experiments.run_videos.experiment_panel`; ``prev-servo`` only in :meth:`run`)."""
-        if name == "prev-servo":
+        if name == SERVO_FILTER:
             if actuator is None:
                 raise ConfigurationError(
                     "filter 'prev-servo' reads the plant's wheel angle: run it with "
@@ -274,20 +347,21 @@ class VehicleScenario:
         """The legacy driver of a run: the LQR of :attr:`gain` (memoryless)."""
         return LaneKeepingLQR(self.gain)
 
-    def margin(self, choice: str | float, u_max: float) -> float:
-        """The band margin (m) of a :func:`parse_model_margin` ``choice`` at ``u_max``:
-        0 for ``none``, :func:`calibrate_margin` for ``auto`` (calibrated once per ``u_max``
-        and kept), else the number."""
+    def margin(self, choice: str | float, u_max: float, name: str = "prev") -> float:
+        """The band margin (m) of a :func:`parse_model_margin` ``choice`` at ``u_max`` for the
+        filter ``name``: 0 for ``none``, :func:`calibrate_margin` for ``auto`` (calibrated once
+        per ``u_max`` and kind of prediction, kept), else the number."""
         if choice == "none":
             return 0.0
         if choice == "auto":
-            if u_max not in self._auto_margins:
-                self._auto_margins[u_max] = calibrate_margin(self, u_max)
-            return self._auto_margins[u_max]
+            key = (u_max, name == SERVO_FILTER)
+            if key not in self._auto_margins:
+                self._auto_margins[key] = calibrate_margin(self, u_max, servo=key[1])
+            return self._auto_margins[key]
         return float(choice)
 
     @cached_property
-    def _auto_margins(self) -> dict[float, float]:
+    def _auto_margins(self) -> dict[tuple[float, bool], float]:
         return {}
 
     def base_record(self, name: str, u_max: float) -> dict[str, Any]:
@@ -313,7 +387,18 @@ class VehicleScenario:
             "road_lateral_acceleration": self.road_lateral_acceleration,
             "friction_limit": vehicle.friction_limit,
             "friction_exceeded_by_road": self.road_lateral_acceleration > vehicle.friction_limit,
+            "curve_lateral_acceleration": self.curve_lateral_acceleration,
+            "min_reference_speed": (
+                self.v0 if self.speed_profile is None else self.speed_profile.min_speed
+            ),
         }
+
+    def reference_station(self, t: np.ndarray) -> np.ndarray:
+        """Where the preview schedule assumes the car is at the times ``t`` (s): ``v0 t``, or
+        the speed profile's station."""
+        if self.speed_profile is None:
+            return self.v0 * t
+        return self.speed_profile.station_at(t)
 
     def vehicle_metrics(self, traj: Trajectory, history: VehicleHistory) -> dict[str, Any]:
         """The metrics of docs/metrics.md on the measured ``y`` and the vehicle's own."""
@@ -327,7 +412,9 @@ class VehicleScenario:
             max_lateral_acceleration=float(np.max(np.abs(history.lateral_acceleration))),
             friction_limited_steps=int(np.count_nonzero(history.friction_limited)),
             max_slip=float(np.max(np.abs(history.slip))),
-            station_drift=float(np.max(np.abs(history.station - self.v0 * history.t))),
+            station_drift=float(
+                np.max(np.abs(history.station - self.reference_station(history.t)))
+            ),
             min_speed=float(history.speed.min()),
         )
         return metrics
@@ -350,14 +437,18 @@ def parse_model_margin(value: Any, field: str = "model_margin") -> str | float:
     return nonnegative_float(field, value, unit="m")
 
 
-def calibrate_margin(scenario: VehicleScenario, u_max: float, stride: int = 10) -> float:
+def calibrate_margin(
+    scenario: VehicleScenario, u_max: float, stride: int = 10, *, servo: bool = False
+) -> float:
     """The ``auto`` margin ``M`` (m) of (M2) (:mod:`prevlane.plants.margin`) for ``u_max``
     (rad): the envelope ``X`` is every ``stride``-th instant inside the band ``|y| <= y_max`` of
     the LQR alone and of ``prev`` without margin on ``scenario`` (its road, speed and vehicle).
-    A margin of at least ``y_max`` means no band is left: the runs with it are not made
+    ``servo``: the margin of ``prev-servo``, whose prediction includes the steering servo: the
+    envelope from the LQR alone and ``prev-servo``, the braking error of the model behind the
+    servo. A margin of at least ``y_max`` means no band is left: the runs with it are not made
     (``reason = "model_margin >= y_max"``)."""
     samples = []
-    for name in ("none", "prev"):
+    for name in ("none", SERVO_FILTER if servo else "prev"):
         _, _, history = scenario.run(name, u_max)
         inside = np.abs(history.measured[:, LateralState.Y]) <= scenario.y_max
         for i in np.flatnonzero(inside)[::stride]:
@@ -370,6 +461,9 @@ def calibrate_margin(scenario: VehicleScenario, u_max: float, stride: int = 10) 
         u_max,
         samples,
         y_max=scenario.y_max,
+        speed_profile=scenario.speed_profile,
+        speed_step=scenario.speed_step,
+        servo=scenario.vehicle.servo if servo else None,
     )
 
 
@@ -395,18 +489,24 @@ def study(
     model_margin: Any = "none",
     y_max: float = DEFAULT_Y_MAX,
     steering_rate_limit: float | None = None,
+    curve_lateral_acceleration: float | None = None,
 ) -> list[dict[str, Any]]:
     """Records of every (road, v0, friction, u_max, filter): the default road (if
     ``default_road``) and the random roads of ``seeds``, on the CommonRoad ``model`` with
     parameter set ``vehicle``. ``model_margin`` (:func:`parse_model_margin`) applies to the
     filters other than ``none``; ``auto`` is calibrated once per (v0, friction, u_max) on the
-    default road (:func:`calibrate_margin`) and used on every road. ``y_max``: the band (m);
-    ``steering_rate_limit`` (rad/s): :class:`~prevlane.plants.vehicle.VehicleModel`'s.
-    ``on_record(record)`` is called after each run."""
+    default road (:func:`calibrate_margin`; ``prev-servo`` has its own) and used on every
+    road. ``y_max``: the band (m);
+    ``steering_rate_limit`` (rad/s): :class:`~prevlane.plants.vehicle.VehicleModel`'s;
+    ``curve_lateral_acceleration`` (m/s^2): slow for curves (:class:`VehicleScenario`), None:
+    constant speed. ``on_record(record)`` is called after each run."""
     choice = parse_model_margin(model_margin)
+    curve = parse_curve_lateral_acceleration(
+        curve_lateral_acceleration, "curve_lateral_acceleration"
+    )
     filters = tuple(check_filter_name(name, VEHICLE_FILTERS) for name in filters)
     roads = ([_road(None)] if default_road else []) + [_road(s) for s in seeds]
-    margins: dict[tuple[float, float, float], float] = {}
+    calibration: dict[tuple[float, float], VehicleScenario] = {}
     records = []
     for road, label in roads:
         for v0 in v0_values:
@@ -417,22 +517,21 @@ def study(
                     friction=mu,
                     steering_rate_limit=steering_rate_limit,
                 )
-                scenario = VehicleScenario(road, label, v0, vehicle_model, y_max=y_max)
+                scenario = VehicleScenario(
+                    road, label, v0, vehicle_model, y_max=y_max, curve_lateral_acceleration=curve
+                )
+                # auto: calibrated on the default road, once per (v0, friction), kept by it
+                if (v0, mu) not in calibration:
+                    calibration[(v0, mu)] = dataclasses.replace(
+                        scenario, road=_road(None)[0], road_label="default"
+                    )
+                base = calibration[(v0, mu)]
                 for u_max in u_max_values:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", FrictionLimitWarning)
-                        if choice == "auto" and (v0, mu, u_max) not in margins:
-                            base = VehicleScenario(*_road(None), v0, vehicle_model, y_max=y_max)
-                            margins[(v0, mu, u_max)] = calibrate_margin(base, u_max)
-                        margin = (
-                            0.0
-                            if choice == "none"
-                            else margins[(v0, mu, u_max)]
-                            if choice == "auto"
-                            else choice
-                        )
                         for name in filters:
-                            record = scenario.run(name, u_max, 0.0 if name == "none" else margin)[0]
+                            margin = 0.0 if name == "none" else base.margin(choice, u_max, name)
+                            record = scenario.run(name, u_max, margin)[0]
                             record["model_margin_choice"] = choice
                             records.append(record)
                             if on_record is not None:
@@ -519,10 +618,13 @@ _LINEAR_ONLY = {
 PLANTS = ("linear", *MODELS)
 
 
-def vehicle_scenario(experiment: Any, vehicle: VehicleModel) -> VehicleScenario:
+def vehicle_scenario(
+    experiment: Any, vehicle: VehicleModel, curve_lateral_acceleration: float | None = None
+) -> VehicleScenario:
     """The :class:`VehicleScenario` of a lane-keeping experiment's road, speed, timing, preview,
-    class-K gain, LQR weights and band, on ``vehicle``. Options the vehicle plant does not take
-    yet (:data:`_LINEAR_ONLY`) must be left at their defaults, else a one-line
+    class-K gain, LQR weights and band, on ``vehicle``, slowing for curves to
+    ``curve_lateral_acceleration`` (m/s^2; None: at constant speed). Options the vehicle plant
+    does not take yet (:data:`_LINEAR_ONLY`) must be left at their defaults, else a one-line
     :class:`~prevlane.errors.ConfigurationError` naming the first one."""
     for name, default in _LINEAR_ONLY.items():
         value = getattr(experiment, name, default)
@@ -544,6 +646,7 @@ def vehicle_scenario(experiment: Any, vehicle: VehicleModel) -> VehicleScenario:
         lqr=experiment.lqr,
         y_max=experiment.params.y_max,
         duration=experiment.duration,
+        curve_lateral_acceleration=curve_lateral_acceleration,
     )
 
 
@@ -573,7 +676,7 @@ def run_vehicle_experiment(
     records, trajectories = [], {}
     total = len(pairs)
     for name, u_max in pairs:
-        margin = 0.0 if name == "none" else scenario.margin(choice, u_max)
+        margin = 0.0 if name == "none" else scenario.margin(choice, u_max, name)
         record, traj, _ = scenario.run(name, u_max, margin)
         record["model_margin_choice"] = choice
         if "feasible" not in record:  # as the linear plant's records say it
@@ -612,12 +715,24 @@ def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="band margin for model error (m): none, auto or a number (default: none)",
     )
+    parser.add_argument(
+        "--curve-lateral-acceleration",
+        default=None,
+        metavar="A_LAT",
+        help="slow for curves to this lateral acceleration (m/s^2; --v0 the cruise speed), the "
+        "LQR and filter scheduled over the measured speed (default: constant speed)",
+    )
 
 
-def vehicle_options(args: argparse.Namespace) -> tuple[VehicleModel | None, str | float]:
-    """The vehicle (None: the linear plant) and the model margin of the parsed flags; one-line
+def vehicle_options(
+    args: argparse.Namespace,
+) -> tuple[VehicleModel | None, str | float, float | None]:
+    """The vehicle (None: the linear plant), the model margin and the curves' lateral
+    acceleration (m/s^2; None: constant speed) of the parsed flags; one-line
     :class:`~prevlane.errors.ConfigurationError` naming the flag for a bad value, or for
-    ``--vehicle``, ``--friction`` or ``--model-margin`` without a CommonRoad ``--plant``."""
+    ``--vehicle``, ``--friction``, ``--model-margin`` or ``--curve-lateral-acceleration``
+    without a CommonRoad ``--plant``."""
+    curve = getattr(args, "curve_lateral_acceleration", None)
     plant = "linear" if args.plant is None else args.plant
     if plant != "linear":
         if plant not in MODELS:
@@ -632,6 +747,7 @@ def vehicle_options(args: argparse.Namespace) -> tuple[VehicleModel | None, str 
             ("--vehicle", args.vehicle),
             ("--friction", args.friction),
             ("--model-margin", args.model_margin),
+            ("--curve-lateral-acceleration", curve),
         )
         if value is not None
     ]
@@ -642,7 +758,7 @@ def vehicle_options(args: argparse.Namespace) -> tuple[VehicleModel | None, str 
                 f"--plant linear",
                 field=extras[0],
             )
-        return None, "none"
+        return None, "none", None
     vehicle = DEFAULT_VEHICLE
     if args.vehicle is not None:
         text = str(args.vehicle).strip()
@@ -658,7 +774,25 @@ def vehicle_options(args: argparse.Namespace) -> tuple[VehicleModel | None, str 
     margin = parse_model_margin(
         "none" if args.model_margin is None else args.model_margin, "--model-margin"
     )
-    return VehicleModel(model=plant, vehicle=vehicle, friction=friction), margin
+    if curve is not None:
+        curve = parse_curve_lateral_acceleration(curve, "--curve-lateral-acceleration")
+    return VehicleModel(model=plant, vehicle=vehicle, friction=friction), margin, curve
+
+
+def parse_curve_lateral_acceleration(value: Any, field: str) -> float | None:
+    """None (constant speed) or the curves' lateral acceleration (m/s^2, > 0; a number or a
+    numeric string), else a one-line :class:`~prevlane.errors.ConfigurationError` naming
+    ``field``."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            raise ConfigurationError(
+                f"{field} must be a lateral acceleration > 0 (m/s^2), got {value!r}", field=field
+            ) from None
+    return positive_float(field, value, unit="m/s^2")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -680,6 +814,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--model-margin", default="none", help="none, auto or a margin (m)")
     parser.add_argument("--y-max", type=float, default=DEFAULT_Y_MAX, help="band (m)")
     parser.add_argument("--steering-rate-limit", type=float, default=None, help="rad/s")
+    parser.add_argument(
+        "--curve-lateral-acceleration",
+        type=float,
+        default=None,
+        metavar="A_LAT",
+        help="slow for curves to this lateral acceleration (m/s^2; default: constant speed)",
+    )
     parser.add_argument("--records", help="write every record to this JSON-lines file")
     args = parser.parse_args(argv)
     sink = open(args.records, "w") if args.records else None  # noqa: SIM115
@@ -711,6 +852,7 @@ def _study_of(args: argparse.Namespace, sink: Any) -> list[dict[str, Any]]:
         model_margin=args.model_margin,
         y_max=args.y_max,
         steering_rate_limit=args.steering_rate_limit,
+        curve_lateral_acceleration=args.curve_lateral_acceleration,
     )
 
 

@@ -91,7 +91,10 @@ from prevlane.preview import Preview
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
-__all__ = ["BISECTION_STEPS", "ServoPreviewFilter", "servo_angle"]
+__all__ = ["BISECTION_STEPS", "SERVO_FILTER", "ServoPreviewFilter", "servo_angle"]
+
+#: The name of this filter in the experiments and on the command line.
+SERVO_FILTER = "prev-servo"
 
 #: Bisection steps of a bound's admissible commands: the bracket (at most ``2 u_max``) is
 #: halved to below 1e-12 rad for any ``u_max <= 1`` rad.

@@ -18,7 +18,12 @@ from prevlane.roads._checks import finite_float, nonnegative_float
 
 from prevlane.preview import Preview, PreviewGrid
 
-__all__ = ["RoadCurvatureSignal", "curvature_preview", "curvature_preview_values"]
+__all__ = [
+    "ProfiledCurvatureSignal",
+    "RoadCurvatureSignal",
+    "curvature_preview",
+    "curvature_preview_values",
+]
 
 
 class _HasCurvature(Protocol):
@@ -82,6 +87,37 @@ class RoadCurvatureSignal:
     def __call__(self, t: Any) -> Any:
         kappa = np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
         out = self.v0 * kappa if self.yaw_rate else kappa
+        return float(out) if out.ndim == 0 else out
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return self(np.asarray(times, dtype=float)).reshape(-1, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class ProfiledCurvatureSignal:
+    """The previewable disturbance ``d(t) = v(t) kappa(s(t))`` (rad/s) of a road driven at a
+    speed profile (:class:`roads.speed.SpeedProfile`): ``s(t)`` and ``v(t)`` the profile's
+    station and speed ``t`` seconds after it was at ``s = 0``.
+
+    The counterpart of :class:`RoadCurvatureSignal` (same interface) for a car that slows for
+    curves; ``yaw_rate=False`` gives ``kappa(s(t))`` (1/m).
+    """
+
+    road: _HasCurvature
+    profile: Any
+    yaw_rate: bool = True
+
+    @property
+    def n_disturbances(self) -> int:
+        return 1
+
+    def arc_length(self, t: Any) -> Any:
+        """``s(t)`` (m) of the profile."""
+        return self.profile.station_at(t)
+
+    def __call__(self, t: Any) -> Any:
+        kappa = np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
+        out = np.asarray(self.profile.speed_at(t)) * kappa if self.yaw_rate else kappa
         return float(out) if out.ndim == 0 else out
 
     def sample(self, times: np.ndarray) -> np.ndarray:

@@ -24,17 +24,19 @@ def _parse(*argv: str) -> argparse.Namespace:
 
 
 def test_defaults_are_the_linear_plant() -> None:
-    assert vehicle_options(_parse()) == (None, "none")
-    assert vehicle_options(_parse("--plant", "linear")) == (None, "none")
+    assert vehicle_options(_parse()) == (None, "none", None)
+    assert vehicle_options(_parse("--plant", "linear")) == (None, "none", None)
 
 
 def test_flags_build_the_vehicle() -> None:
-    vehicle, margin = vehicle_options(
+    vehicle, margin, curve = vehicle_options(
         _parse("--plant", "std", "--vehicle", "3", "--friction", "0.6", "--model-margin", "auto")
     )
     assert vehicle == VehicleModel(model="std", vehicle=3, friction=0.6)
-    assert margin == "auto"
+    assert margin == "auto" and curve is None
     assert vehicle_options(_parse("--plant", "st", "--model-margin", "0.05"))[1] == 0.05
+    argv = ("--plant", "st", "--curve-lateral-acceleration", "3.5", "--model-margin", "0.01")
+    assert vehicle_options(_parse(*argv))[1:] == (0.01, 3.5)
 
 
 @pytest.mark.parametrize(
@@ -51,6 +53,10 @@ def test_flags_build_the_vehicle() -> None:
         (("--plant", "st", "--model-margin", "-1"), "--model-margin"),
         (("--friction", "0.6"), "--friction"),
         (("--model-margin", "auto"), "--model-margin"),
+        (("--plant", "st", "--curve-lateral-acceleration", "0"), "--curve-lateral-acceleration"),
+        (("--plant", "st", "--curve-lateral-acceleration", "fast"), "--curve-lateral-acceleration"),
+        (("--plant", "st", "--curve-lateral-acceleration", "inf"), "--curve-lateral-acceleration"),
+        (("--curve-lateral-acceleration", "3"), "--curve-lateral-acceleration"),
     ],
 )
 def test_bad_flags_give_one_line_naming_the_flag(argv: tuple[str, ...], flag: str) -> None:

@@ -183,3 +183,53 @@ def test_auto_margin_at_30_m_s_is_flagged_on_the_default_road() -> None:
     for r in records:
         assert r["model_margin"] >= DEFAULT_Y_MAX
         assert r["reason"] == "model_margin >= y_max" and r["violations"] is None
+
+
+def test_servo_aware_braking_error_against_solve_ivp() -> None:
+    """(M1) of ``prev-servo`` at 30 m/s, where the braking command swings the wheel at the
+    rate limit: the model behind the servo (S1) integrated by solve_ivp, the plant stepped on
+    its own, the stop once the angle has arrived; and far below the plain prediction's error,
+    which ignores the servo."""
+    road = make_road("straight", length=800.0)
+    model = VehicleModel()
+    v0, u_max = 30.0, 0.18
+    start = VehiclePlant(model, road, v0, DT)
+    state = start.state
+    state[4], state[6] = 0.004, np.arcsin(0.1 / v0)  # drifting left: braking steers right
+    error = braking_error(model, road, v0, DT, u_max, state, 0.0, servo=model.servo)
+    plain = braking_error(model, road, v0, DT, u_max, state, 0.0)
+
+    plant = VehiclePlant(model, road, v0, DT, state=state)
+    p, servo, c = plant.params, model.servo, -u_max
+    T, rate = servo.time_constant, -servo.rate_min
+    c_a = (plant.system.C @ plant.system.A)[0]
+
+    def rhs(_t, z):
+        return np.concatenate((p.A @ z[:4] + p.B[:, 0] * z[4], [servo.rate(z[4], c)]))
+
+    z = np.concatenate((plant.measurement, [0.0]))
+    x = plant.measurement
+    worst = 0.0
+    for _ in range(500):
+        z = solve_ivp(rhs, (0.0, DT), z, method="DOP853", rtol=1e-11, atol=1e-12).y[:, -1]
+        x = plant.step(x, np.array([c]), None, None)
+        worst = max(worst, abs(x[0] - z[0]))
+        if abs(z[4] - c) <= rate * T * (1 + 1e-9) and c_a @ z[:4] <= 0.0:
+            break
+    assert error == pytest.approx(worst, rel=0.02, abs=2e-5)
+    assert error < plain  # the servo is what the plain prediction misses
+
+
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_auto_margin_of_the_servo_aware_filter_holds_at_30_m_s() -> None:
+    """Where the plain Prev-CBF's calibration diverges (30 m/s, band 0.6 m), ``prev-servo``'s
+    own (its braking through the servo) stays small; with it ``prev-servo`` leaves the band on
+    neither the default road (where it does without a margin) nor random road 192."""
+    records = _margin_study([192], 30.0, DEFAULT_Y_MAX, filters=("prev-servo",))
+    assert [r["road"] for r in records] == ["default", "random:192"]
+    for r in records:
+        assert 0.0 < r["model_margin"] < 0.05 and r["model_margin_choice"] == "auto"
+        assert r["violations"] == 0 and r["infeasible_steps"] == 0
+        assert r["intervention_l1"] > 0.0
+    bare = VehicleScenario(*_road(None), 30.0).run("prev-servo", 0.18)[0]
+    assert bare["violations"] > 0  # the margin is what removes them

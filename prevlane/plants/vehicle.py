@@ -36,7 +36,11 @@ servo of :mod:`prevlane.plants.steering` (first-order lag, then the rate and ang
 Speed: held at ``v0`` by a continuous speed loop in the longitudinal input,
 ``a_x = k_v (v0 - v)`` (``k_v`` = :attr:`VehicleModel.speed_gain`, 1/s; ``v`` the speed at the
 centre of mass), clipped by the model's acceleration limits. On ``st`` (``v' = a_x``) it holds
-``v = v0`` exactly; on ``std`` and ``mb`` it makes up for the drag of the tyres' slip.
+``v = v0`` exactly; on ``std`` and ``mb`` it makes up for the drag of the tyres' slip. With a
+``speed_profile`` (:class:`roads.speed.SpeedProfile`, slowing for curves) the loop follows the
+profile at the car's own station instead: over each control period it holds the target
+``v_ref(s_k)`` and the feedforward ``a_ref(s_k)`` of the station ``s_k`` at the period's start,
+``a_x = a_ref(s_k) + k_v (v_ref(s_k) - v)``, and the car starts at ``v_ref(s0)``.
 
 Integration
 -----------
@@ -283,12 +287,17 @@ class VehicleModel:
             return float(x[10])
         return float(x[3] * math.sin(x[6]))
 
-    def rhs(self, x: np.ndarray, command: float, v0: float) -> list[float]:
+    def rhs(
+        self, x: np.ndarray, command: float, v0: float, feedforward: float = 0.0
+    ) -> list[float]:
         """``dx/dt`` of the model with the servo's steering rate for the held ``command`` (rad)
-        and the speed loop's acceleration towards ``v0`` (m/s)."""
+        and the speed loop's acceleration ``feedforward + k_v (v0 - v)`` towards ``v0`` (m/s;
+        ``feedforward`` m/s^2, that of a speed profile)."""
         state = x.tolist()  # the package reads lists and writes to some entries
         rate = self.servo.rate(state[2], command)
         accel = self.speed_gain * (v0 - self.speed(x))
+        if feedforward:
+            accel += feedforward
         return self.dynamics(state, [rate, accel], self.parameters)
 
     def lateral_acceleration(self, x: np.ndarray, dx: Any) -> float:
@@ -364,6 +373,9 @@ class VehiclePlant:
     state : the model's global state to start from instead (for example a row of
         :attr:`VehicleHistory.state`), with ``s0`` its station (the projection's starting
         guess) and ``command`` the steering command held before (rad).
+    speed_profile : a :class:`roads.speed.SpeedProfile` for the speed loop to follow at the
+        car's station (slowing for curves; the car starts at its speed at ``s0``); None: the
+        speed is held at ``v0``. :attr:`system` stays the model at ``v0``.
     """
 
     def __init__(
@@ -380,6 +392,7 @@ class VehiclePlant:
         method: str = METHOD,
         rtol: float = RTOL,
         atol: float = ATOL,
+        speed_profile: Any = None,
     ) -> None:
         if not isinstance(vehicle, VehicleModel):
             raise ConfigurationError(
@@ -394,9 +407,19 @@ class VehiclePlant:
         self.method = method
         self.rtol = positive_float("rtol", rtol)
         self.atol = positive_float("atol", atol)
+        if speed_profile is not None and not callable(getattr(speed_profile, "speed", None)):
+            raise ConfigurationError(
+                f"speed_profile must be a roads.speed.SpeedProfile or None, got "
+                f"{type(speed_profile).__name__}",
+                field="speed_profile",
+            )
+        self.speed_profile = speed_profile
+        self._target = (self.v0, 0.0)
+        if speed_profile is not None:
+            self._target = self._profile_target(float(s0))
         if state is None:
             px, py, heading = road.pose(float(s0))
-            self._x = vehicle.initial_state(px, py, heading, self.v0)
+            self._x = vehicle.initial_state(px, py, heading, self._target[0])
         else:
             n = vehicle.initial_state(0.0, 0.0, 0.0, self.v0).size
             self._x = finite_vector("state", state, n, f"the {vehicle.model} model's state")
@@ -427,6 +450,16 @@ class VehiclePlant:
         """The true station ``s`` (m) now."""
         return self._s
 
+    @property
+    def speed(self) -> float:
+        """The speed of the centre of mass (m/s) now, as a speedometer gives it."""
+        return self.vehicle.speed(self._x)
+
+    def _profile_target(self, s: float) -> tuple[float, float]:
+        """The speed loop's target (m/s) and feedforward (m/s^2) of the profile at ``s`` (m)."""
+        profile = self.speed_profile
+        return float(profile.speed(s)), float(profile.acceleration(s))
+
     def measure(self) -> np.ndarray:
         """:attr:`measurement` (the sensor reading of the current state)."""
         return self._last
@@ -436,9 +469,11 @@ class VehiclePlant:
         vehicle, x = self.vehicle, self._x
         s, lateral = self.road.project(float(x[0]), float(x[1]), s_hint=self._s)
         self._s = float(s)
+        if self.speed_profile is not None:  # the speed loop's target over the next period
+            self._target = self._profile_target(self._s)
         psi = _wrap(float(x[4]) - float(self.road.heading(self._s)))
         measured = np.array([float(lateral), vehicle.lateral_velocity(x), psi, float(x[5])])
-        dx = vehicle.rhs(x, self._command, self.v0)
+        dx = vehicle.rhs(x, self._command, *self._target)
         slip = vehicle.slip_angles(x)
         self._rows.append(
             (
@@ -471,11 +506,11 @@ class VehiclePlant:
         """Hold the steering command ``u`` (rad; one number or (1,)) over one period, integrate
         and return the measurement at its end."""
         command = float(np.asarray(u, dtype=float).reshape(-1)[0])
-        vehicle, v0 = self.vehicle, self.v0
+        vehicle, (target, feedforward) = self.vehicle, self._target
         t0 = self._t
 
         def rhs(_t: float, x: np.ndarray) -> list[float]:
-            return vehicle.rhs(x, command, v0)
+            return vehicle.rhs(x, command, target, feedforward)
 
         sol = solve_ivp(
             rhs, (t0, t0 + self.dt), self._x, method=self.method, rtol=self.rtol, atol=self.atol
