@@ -32,7 +32,6 @@ from prevlane.experiments.cli_args import (
     run_recorded,
 )
 
-from prevlane.errors import ConfigurationError
 from prevlane.servo_filter import SERVO_FILTER
 
 
@@ -94,8 +93,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     return parser
 
 
-def header(experiment) -> str:
-    """The line printed above the table: road, v0, LQR weights and the F0 bound."""
+def header(experiment, scenario=None) -> str:
+    """The lines printed above the table: road, v0, LQR weights and the F0 bound; with a
+    CommonRoad plant (its :class:`~experiments.vehicle_study.VehicleScenario` ``scenario``) a
+    line on the plant and the speed."""
     q = ", ".join(f"{v:g}" for v in experiment.lqr.q)
     bound = experiment.f0_bound
     if bound == "state-bounds":
@@ -108,15 +109,38 @@ def header(experiment) -> str:
         how = "trajectory (max |F0| of the LQR-alone run)"
     else:
         how = "given"
+    if scenario is None:
+        duration = experiment.config().n_steps * experiment.dt
+    else:
+        duration = scenario.timing.n_steps * scenario.dt
     return (
         f"Lane keeping (paper IV-B): road {experiment.road_label}, "
         f"{experiment.road_geometry.length:g} m; v0 = {experiment.v0:g} m/s; "
-        f"dt = {experiment.dt:g} s, {experiment.config().n_steps * experiment.dt:g} s; "
+        f"dt = {experiment.dt:g} s, {duration:g} s; "
         f"preview {experiment.preview_horizon:g} s{knowledge_text(experiment)}; "
         f"alpha(h) = {experiment.alpha:g} h\n"
         f"LQR Q = diag({q}), R = {experiment.lqr.r:g}, K = "
         f"[{', '.join(f'{k:.4g}' for k in experiment.gain[0])}]; "
         f"F0 bound {how}: F0_max = {experiment.f0_max:.0f} N{legacy_text(experiment)}"
+    ) + ("" if scenario is None else "\n" + plant_text(scenario))
+
+
+def plant_text(scenario) -> str:
+    """The plant line of :func:`header`: model, parameter set, friction, and the speed."""
+    from prevlane.plants.vehicle import VEHICLES
+
+    vehicle = scenario.vehicle
+    text = (
+        f"plant {vehicle.model} (CommonRoad, set {vehicle.vehicle} {VEHICLES[vehicle.vehicle]}, "
+        f"friction {vehicle.friction:g}); the LQR and filters on the identified linear model"
+    )
+    profile = scenario.speed_profile
+    if profile is None:
+        return text + f" at {scenario.v0:g} m/s"
+    return text + (
+        f", scheduled over the measured speed; slowing for curves to "
+        f"{scenario.curve_lateral_acceleration:g} m/s^2 (reference speed {profile.min_speed:.3g}"
+        f" to {profile.cruise_speed:.3g} m/s)"
     )
 
 
@@ -153,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
 
     lqr = given(q=None if args.lqr_q is None else tuple(args.lqr_q), r=args.lqr_r)
     from prevlane.experiments.vehicle_study import (
+        composition_filters,
         run_vehicle_experiment,
         vehicle_options,
         vehicle_scenario,
@@ -160,15 +185,8 @@ def run(args: argparse.Namespace) -> int:
 
     vehicle, margin, curve = vehicle_options(args)
     asked = None if args.filters is None else tuple(dict.fromkeys(args.filters))
-    if asked is not None and SERVO_FILTER in asked:
-        if vehicle is None:
-            raise ConfigurationError(
-                f"--filters {SERVO_FILTER} needs a CommonRoad plant (--plant st, std or mb): it "
-                f"reads the wheel angle of the vehicle's steering servo",
-                field="--filters",
-            )
-        # the experiment holds the compositions; prev-servo runs on the vehicle beside them
-        args.filters = [name for name in asked if name != SERVO_FILTER] or ["none"]
+    if asked is not None:  # the experiment holds the compositions; prev-servo runs beside them
+        args.filters = list(composition_filters(asked, vehicle))
     with naming_flags({**KNOWLEDGE_FLAGS, **LEGACY_FLAGS}):
         experiment = _experiment(args, lqr)
         scenario = None if vehicle is None else vehicle_scenario(experiment, vehicle, curve)
@@ -194,9 +212,18 @@ def run(args: argparse.Namespace) -> int:
     if args.html:
         from prevlane.experiments.html_report import lane_keeping_html
 
-        page = lane_keeping_html(experiment, records, figures, out, header=header(experiment))
+        page = lane_keeping_html(
+            experiment,
+            records,
+            figures,
+            out,
+            header=header(experiment, scenario),
+            vehicle=vehicle,
+            model_margin=margin,
+            curve_lateral_acceleration=curve,
+        )
     status = print_results(
-        records, out, figures, args.json, header(experiment), lane_keeping_table(records)
+        records, out, figures, args.json, header(experiment, scenario), lane_keeping_table(records)
     )
     if page is not None and not args.json:
         print(f"html:    {page}")

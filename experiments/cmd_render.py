@@ -123,7 +123,11 @@ def run(args: argparse.Namespace) -> int:
     :class:`prevlane.errors.ConfigurationError` before anything is simulated (the ``prevlane``
     entry point prints them as one line, exit status 2)."""
     import numpy as np
-    from prevlane.experiments.vehicle_study import vehicle_options, vehicle_scenario
+    from prevlane.experiments.vehicle_study import (
+        composition_filters,
+        vehicle_options,
+        vehicle_scenario,
+    )
 
     from prevlane.envs.video import check_mp4_path
     from prevlane.errors import ConfigurationError
@@ -132,12 +136,6 @@ def run(args: argparse.Namespace) -> int:
     filters = args.filters or (["none", "prev"] if args.side_by_side else ["prev"])
     check_mp4_path(args.out, "--out")
     vehicle, margin, curve = vehicle_options(args)
-    if curve is not None:
-        raise ConfigurationError(
-            "--curve-lateral-acceleration is not available in render: the environment drives "
-            "at a constant speed (use prevlane lane-keeping)",
-            field="--curve-lateral-acceleration",
-        )
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise ConfigurationError(f"--fps must be a finite number > 0, got {args.fps}")
     with naming_flags():
@@ -145,12 +143,20 @@ def run(args: argparse.Namespace) -> int:
             u_max_values = (args.u_max,)
         else:  # a scenario's own bound, else the library's default steering bound
             u_max_values = None if args.scenario is not None else (DEFAULT_U_MAX,)
+        compositions = composition_filters(filters, vehicle)
         experiment = lane_keeping_experiment(
-            args, **given(u_max_values=u_max_values, filters=tuple(filters))
+            args, **given(u_max_values=u_max_values, filters=compositions)
         )
         if vehicle is not None:  # the options a vehicle plant does not take, before any work
-            vehicle_scenario(experiment, vehicle)
-    results = render_videos(experiment, filters, args, vehicle=vehicle, model_margin=margin)
+            vehicle_scenario(experiment, vehicle, curve)
+    results = render_videos(
+        experiment,
+        filters,
+        args,
+        vehicle=vehicle,
+        model_margin=margin,
+        curve_lateral_acceleration=curve,
+    )
     y_max = experiment.params.y_max
     for result in results:
         w, h = result["size"]
@@ -175,18 +181,19 @@ def render_videos(
     *,
     vehicle=None,
     model_margin="none",
+    curve_lateral_acceleration=None,
 ) -> list[dict]:
     """Render the requested videos; returns :func:`prevlane.envs.video.record`'s results.
     Each panel is :func:`prevlane.experiments.run_videos.experiment_panel`: the run the
     experiment's table measures, with its own copy of the legacy driver; ``vehicle`` (a
     :class:`prevlane.plants.vehicle.VehicleModel`, None: the linear plant) and
-    ``model_margin`` as that function takes them."""
-    from prevlane.experiments.run_videos import experiment_panel
+    ``model_margin`` and ``curve_lateral_acceleration`` as that function takes them."""
+    from prevlane.experiments.run_videos import experiment_panel, panel_duration
 
     from prevlane.envs.video import record
 
     u_max = float(experiment.u_max_values[0])
-    duration = experiment.derived_duration
+    duration = panel_duration(experiment, vehicle, curve_lateral_acceleration)
     width, height = args.size
     scene = given(lanes=args.lanes, traffic=args.traffic)
 
@@ -202,6 +209,7 @@ def render_videos(
             scene=scene,
             vehicle=vehicle,
             model_margin=model_margin,
+            curve_lateral_acceleration=curve_lateral_acceleration,
         )
         a_max = getattr(made.env, "a_max", None)
         if name == "standard" and a_max is not None and a_max <= 0.0:

@@ -278,10 +278,15 @@ def lane_keeping_html(
     videos: bool = True,
     fps: float = 25.0,
     progress: bool = False,
+    vehicle: Any = None,
+    model_margin: Any = "none",
+    curve_lateral_acceleration: float | None = None,
 ) -> Path:
     """``out_dir/index.html`` of a ``prevlane lane-keeping`` run: the records' table, the
     figures, and (``videos``) the two side-by-side videos of :mod:`this module <.html_report>`
-    rendered to ``out_dir/videos/``. Returns the page's path."""
+    rendered to ``out_dir/videos/``, on the run's plant (``vehicle``, ``model_margin`` and
+    ``curve_lateral_acceleration`` as :func:`~experiments.run_videos.experiment_panel` takes
+    them; None: the linear plant). Returns the page's path."""
     out = Path(out_dir)
     items: list[HtmlVideo] = []
     notes: list[str] = []
@@ -322,6 +327,9 @@ def lane_keeping_html(
                 fps=fps,
                 progress=progress,
                 poster_time=poster_time,
+                vehicle=vehicle,
+                model_margin=model_margin,
+                curve_lateral_acceleration=curve_lateral_acceleration,
             )
             for names in pairs
         ]
@@ -418,6 +426,7 @@ def sweep_videos(
             progress=progress,
             vehicle=vehicle_model(run),  # None: the linear plant
             model_margin=run.params.get("model_margin") or "none",
+            curve_lateral_acceleration=run.params.get("curve_lateral_acceleration"),
         )
         done[(run_id, names)] = video
         items.append(video)

@@ -27,6 +27,7 @@ PANEL_LABELS = {
     "prev": "LQR + Prev-CBF",
     "prev-ct": "LQR + Prev-CBF (continuous-time)",
     "mpc": "LQR + MPC safety filter",
+    "prev-servo": "LQR + Prev-CBF (servo-aware)",
 }
 
 
@@ -49,6 +50,7 @@ def experiment_panel(
     scene: dict[str, Any] | None = None,
     vehicle: Any = None,
     model_margin: Any = "none",
+    curve_lateral_acceleration: float | None = None,
 ) -> Any:
     """A :class:`prevlane.envs.video.Panel` of composition ``name`` at ``u_max`` (rad),
     ``width x height`` px, on the experiment's road, speed, period, preview, initial state and
@@ -62,7 +64,10 @@ def experiment_panel(
     run of :func:`experiments.vehicle_study.run_vehicle_experiment`: its LQR and filter on the
     identified model (:meth:`~experiments.vehicle_study.VehicleScenario.safety_filter`), the
     filter's band narrowed by ``model_margin`` (``none``, ``auto`` or metres,
-    :func:`~experiments.vehicle_study.parse_model_margin`)."""
+    :func:`~experiments.vehicle_study.parse_model_margin`), slowing for curves to
+    ``curve_lateral_acceleration`` (m/s^2; None: at constant speed) with the LQR and filter
+    scheduled over the speed (:meth:`~experiments.vehicle_study.VehicleScenario.controllers`;
+    ``prev-servo`` reads the wheel angle of the environment's plant)."""
     import gymnasium as gym
 
     import prevlane.envs as penvs
@@ -72,7 +77,7 @@ def experiment_panel(
     if vehicle is not None:
         from prevlane.experiments.vehicle_study import parse_model_margin, vehicle_scenario
 
-        scenario = vehicle_scenario(experiment, vehicle)
+        scenario = vehicle_scenario(experiment, vehicle, curve_lateral_acceleration)
         choice = parse_model_margin(model_margin)
     config = {
         "road": experiment.road_geometry,
@@ -93,6 +98,9 @@ def experiment_panel(
         config["departure_warning"] = True
     if vehicle is not None:
         config.update(plant=vehicle.model, vehicle=vehicle.vehicle, friction=vehicle.friction)
+        if scenario.curve_lateral_acceleration is not None:  # slowing for curves
+            config["curve_lateral_acceleration"] = scenario.curve_lateral_acceleration
+            config["duration"] = scenario.timing.duration
         config["label"] += f" ({vehicle.model}, set {vehicle.vehicle}, mu {vehicle.friction:g})"
     env = gym.make(penvs.ENV_ID, render_mode="rgb_array", config=config)
     base = env.unwrapped
@@ -110,16 +118,29 @@ def experiment_panel(
                 field="vehicle",
             )
         margin = 0.0 if name == "none" else scenario.margin(choice, u_max, name)
-        safety_filter = scenario.safety_filter(name, base.system, u_max, margin)
+        safety_filter, legacy = scenario.controllers(
+            name, base.system, u_max, margin, vehicle_plant=lambda: base.plant
+        )
         if safety_filter is not None:
             env = penvs.SafetyFilterWrapper(env, safety_filter)
-        legacy = scenario.legacy
 
     def policy(observation):
         x, preview = base.decode(observation)
         return legacy(base.t, x, preview)
 
     return Panel(env, policy, reset={"seed": seed})
+
+
+def panel_duration(
+    experiment: Any, vehicle: Any = None, curve_lateral_acceleration: float | None = None
+) -> float:
+    """The duration (s) of an :func:`experiment_panel`'s episode: the experiment's, or with a
+    speed profile the time the profile takes to drive the road."""
+    if vehicle is None or curve_lateral_acceleration is None:
+        return experiment.derived_duration
+    from prevlane.experiments.vehicle_study import vehicle_scenario
+
+    return vehicle_scenario(experiment, vehicle, curve_lateral_acceleration).timing.duration
 
 
 def render_comparison(
@@ -135,11 +156,13 @@ def render_comparison(
     departure_warning: bool = False,
     vehicle: Any = None,
     model_margin: Any = "none",
+    curve_lateral_acceleration: float | None = None,
 ) -> dict[str, Any]:
     """Render the compositions ``names`` side by side at ``u_max`` to ``path`` (.mp4) with the
     poster ``path.with_suffix(".png")`` at ``poster_time`` (s; None: the middle), with the
     early departure warning in the HUD if ``departure_warning``, on the CommonRoad ``vehicle``
-    with ``model_margin`` if given (:func:`experiment_panel`); returns
+    with ``model_margin`` and ``curve_lateral_acceleration`` if given (:func:`experiment_panel`);
+    returns
     :func:`prevlane.envs.video.record`'s result plus ``"filters"``."""
     from prevlane.envs.video import check_mp4_path, record
 
@@ -156,6 +179,7 @@ def render_comparison(
             departure_warning=departure_warning,
             vehicle=vehicle,
             model_margin=model_margin,
+            curve_lateral_acceleration=curve_lateral_acceleration,
         )
         for n in names
     ]
@@ -163,7 +187,7 @@ def render_comparison(
         result = record(
             panels,
             path,
-            duration=experiment.derived_duration,
+            duration=panel_duration(experiment, vehicle, curve_lateral_acceleration),
             fps=fps,
             progress=progress,
             description=f"render {path.name}",

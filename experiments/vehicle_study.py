@@ -267,22 +267,7 @@ class VehicleScenario:
             speed_profile=self.speed_profile,
         )
         system = plant.system
-        actuator = lambda: plant.steering_angle  # noqa: E731
-        if self.speed_profile is None:
-            safety_filter = self.safety_filter(name, system, u_max, margin, a_max, actuator)
-            legacy: Any = LaneKeepingLQR(self.gain)
-        else:
-            grid = SpeedGrid(self.v0, self.speed_step)
-            speed = lambda: plant.speed  # noqa: E731
-
-            def member(v: float) -> Any:
-                at_v = self.at_speed(v)
-                model = system if v == self.v0 else lateral_system(at_v.params)
-                a_max_v = at_v.a_max(u_max) if name == "standard" else None
-                return at_v.safety_filter(name, model, u_max, margin, a_max_v, actuator)
-
-            safety_filter = None if name == "none" else ScheduledFilter(member, grid, speed)
-            legacy = ScheduledLegacy(lambda v: self.at_speed(v).legacy, grid, speed)
+        safety_filter, legacy = self.controllers(name, system, u_max, margin, a_max, lambda: plant)
         traj = simulate(
             system,
             plant.measurement,
@@ -298,6 +283,41 @@ class VehicleScenario:
         if isinstance(safety_filter, ScheduledFilter):
             record["scheduled_speeds"] = len(safety_filter.speeds)
         return record, traj, history
+
+    def controllers(
+        self,
+        name: str,
+        system: Any,
+        u_max: float,
+        margin: float = 0.0,
+        a_max: float | None = None,
+        vehicle_plant: Callable[[], VehiclePlant] | None = None,
+    ) -> tuple[Any, Any]:
+        """The filter (None for ``none``) and the legacy controller of a run whose identified
+        model is ``system``: :meth:`safety_filter` and :attr:`legacy`; with a speed profile
+        both scheduled over the measured speed (:mod:`prevlane.scheduled`), each member the one
+        of :meth:`at_speed`. ``vehicle_plant()`` gives the
+        :class:`~prevlane.plants.vehicle.VehiclePlant` being stepped (an environment makes a
+        new one at each reset), whose speed and wheel angle the members read."""
+
+        def actuator() -> float:
+            return vehicle_plant().steering_angle
+
+        if self.speed_profile is None:
+            return self.safety_filter(name, system, u_max, margin, a_max, actuator), self.legacy
+        grid = SpeedGrid(self.v0, self.speed_step)
+
+        def speed() -> float:
+            return vehicle_plant().speed
+
+        def member(v: float) -> Any:
+            at_v = self.at_speed(v)
+            model = system if v == self.v0 else lateral_system(at_v.params)
+            a_max_v = at_v.a_max(u_max) if name == "standard" else None
+            return at_v.safety_filter(name, model, u_max, margin, a_max_v, actuator)
+
+        safety_filter = None if name == "none" else ScheduledFilter(member, grid, speed)
+        return safety_filter, ScheduledLegacy(lambda v: self.at_speed(v).legacy, grid, speed)
 
     def safety_filter(
         self,
@@ -777,6 +797,21 @@ def vehicle_options(
     if curve is not None:
         curve = parse_curve_lateral_acceleration(curve, "--curve-lateral-acceleration")
     return VehicleModel(model=plant, vehicle=vehicle, friction=friction), margin, curve
+
+
+def composition_filters(filters: Sequence[str], vehicle: VehicleModel | None) -> tuple[str, ...]:
+    """``filters`` with ``prev-servo`` (a filter of the vehicle runs, not a composition of the
+    lane-keeping experiment) left out, ``("none",)`` if nothing is left: what the experiment
+    object holds beside it. ``prev-servo`` without a CommonRoad ``vehicle`` is a one-line
+    :class:`~prevlane.errors.ConfigurationError` naming ``--filters``."""
+    if SERVO_FILTER in filters and vehicle is None:
+        raise ConfigurationError(
+            f"--filters {SERVO_FILTER} needs a CommonRoad plant (--plant {', '.join(MODELS)}): "
+            f"it reads the wheel angle of the vehicle's steering servo",
+            field="--filters",
+        )
+    kept = tuple(dict.fromkeys(name for name in filters if name != SERVO_FILTER))
+    return kept or ("none",)
 
 
 def parse_curve_lateral_acceleration(value: Any, field: str) -> float | None:

@@ -168,6 +168,8 @@ def _peak(
 class ServoPreviewFilter:
     """The sampled-data Prev-CBF of a plant behind a steering servo (see the module docstring).
 
+    It is its own barrier (:attr:`barrier`), named :data:`SERVO_FILTER` (``filter_name``).
+
     Parameters
     ----------
     system : the plant's linear model, one input (the servo's angle, rad).
@@ -237,6 +239,9 @@ class ServoPreviewFilter:
         self._brake[-1.0] = -self._brake[1.0]
         self._discretise()
         self._responses: dict[int, tuple[np.ndarray, ...]] = {}
+
+    #: The filter's name in the experiments and the environment's info (:data:`SERVO_FILTER`).
+    filter_name = SERVO_FILTER
 
     @property
     def barrier(self) -> ServoPreviewFilter:

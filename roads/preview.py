@@ -19,6 +19,7 @@ from prevlane.roads._checks import finite_float, nonnegative_float
 from prevlane.preview import Preview, PreviewGrid
 
 __all__ = [
+    "ProfileSpeedSignal",
     "ProfiledCurvatureSignal",
     "RoadCurvatureSignal",
     "curvature_preview",
@@ -97,7 +98,7 @@ class RoadCurvatureSignal:
 class ProfiledCurvatureSignal:
     """The previewable disturbance ``d(t) = v(t) kappa(s(t))`` (rad/s) of a road driven at a
     speed profile (:class:`roads.speed.SpeedProfile`): ``s(t)`` and ``v(t)`` the profile's
-    station and speed ``t`` seconds after it was at ``s = 0``.
+    station and speed ``t`` seconds after it was at the station ``s0`` (m).
 
     The counterpart of :class:`RoadCurvatureSignal` (same interface) for a car that slows for
     curves; ``yaw_rate=False`` gives ``kappa(s(t))`` (1/m).
@@ -105,19 +106,49 @@ class ProfiledCurvatureSignal:
 
     road: _HasCurvature
     profile: Any
+    s0: float = 0.0
     yaw_rate: bool = True
 
     @property
     def n_disturbances(self) -> int:
         return 1
 
+    def profile_time(self, t: Any) -> Any:
+        """The profile's own time (s, from its station 0) ``t`` seconds after ``s0``."""
+        t = np.asarray(t, dtype=float)
+        return t if self.s0 == 0.0 else t + self.profile.time_at(self.s0)
+
     def arc_length(self, t: Any) -> Any:
         """``s(t)`` (m) of the profile."""
-        return self.profile.station_at(t)
+        return self.profile.station_at(self.profile_time(t))
+
+    def speed(self, t: Any) -> Any:
+        """``v(t)`` (m/s) of the profile."""
+        return self.profile.speed_at(self.profile_time(t))
 
     def __call__(self, t: Any) -> Any:
-        kappa = np.asarray(self.road.curvature(self.arc_length(t)), dtype=float)
-        out = np.asarray(self.profile.speed_at(t)) * kappa if self.yaw_rate else kappa
+        tau = self.profile_time(t)
+        kappa = np.asarray(self.road.curvature(self.profile.station_at(tau)), dtype=float)
+        out = np.asarray(self.profile.speed_at(tau)) * kappa if self.yaw_rate else kappa
+        return float(out) if out.ndim == 0 else out
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return self(np.asarray(times, dtype=float)).reshape(-1, 1)
+
+
+@dataclass(frozen=True, eq=False)
+class ProfileSpeedSignal:
+    """The reference speed ``v(t)`` (m/s) of a :class:`ProfiledCurvatureSignal` as a signal of
+    its own (``sample`` at the same times gives the factor of its yaw rate, bit for bit)."""
+
+    signal: ProfiledCurvatureSignal
+
+    @property
+    def n_disturbances(self) -> int:
+        return 1
+
+    def __call__(self, t: Any) -> Any:
+        out = np.asarray(self.signal.speed(t), dtype=float)
         return float(out) if out.ndim == 0 else out
 
     def sample(self, times: np.ndarray) -> np.ndarray:

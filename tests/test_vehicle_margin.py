@@ -233,3 +233,19 @@ def test_auto_margin_of_the_servo_aware_filter_holds_at_30_m_s() -> None:
         assert r["intervention_l1"] > 0.0
     bare = VehicleScenario(*_road(None), 30.0).run("prev-servo", 0.18)[0]
     assert bare["violations"] > 0  # the margin is what removes them
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::prevlane.experiments.vehicle_study.FrictionLimitWarning")
+def test_auto_margin_of_the_servo_aware_filter_on_200_roads_at_30_m_s() -> None:
+    """``prev-servo`` with its own ``auto`` margin at 30 m/s, band 0.6 m, on the default and 200
+    random roads: at u_max 0.18 rad no run leaves the band (the filter acting on some); at 0.5
+    rad the braking plan itself (a full 0.5 rad at 30 m/s) lies far outside the linear model,
+    the calibration exceeds the band, and every run is refused and flagged."""
+    records = _margin_study(range(200), 30.0, DEFAULT_Y_MAX, (0.18, 0.5), ("prev-servo",))
+    assert len(records) == 201 * 2
+    small = [r for r in records if r["u_max"] == 0.18]
+    _assert_auto_keeps_the_band(small, min_acting=20)
+    for r in records:
+        if r["u_max"] == 0.5:
+            assert r["reason"] == "model_margin >= y_max" and r["violations"] is None

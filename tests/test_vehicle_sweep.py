@@ -1,4 +1,5 @@
-"""The sweep axes of the true plant: grid ``plant``, ``vehicle``, ``friction``, ``model_margin``."""
+"""The sweep axes of the true plant: grid ``plant``, ``vehicle``, ``friction``, ``model_margin``,
+``curve_lateral_acceleration``."""
 
 from __future__ import annotations
 
@@ -74,6 +75,24 @@ def test_the_axes_expand_and_fill_in_their_defaults() -> None:
         ({"plant": "st", "model_margin": -0.1}, None, "grid.model_margin", ">= 0"),
         ({"friction": 0.6}, None, "grid.friction", "needs a CommonRoad grid.plant"),
         ({"plant": "linear", "vehicle": 2}, None, "grid.vehicle", "needs a CommonRoad"),
+        (
+            {"plant": "st", "curve_lateral_acceleration": 0},
+            None,
+            "grid.curve_lateral_acceleration",
+            "> 0",
+        ),
+        (
+            {"plant": "st", "curve_lateral_acceleration": "slow"},
+            None,
+            "grid.curve_lateral_acceleration",
+            "lateral acceleration",
+        ),
+        (
+            {"curve_lateral_acceleration": 3.0},
+            None,
+            "grid.curve_lateral_acceleration",
+            "needs a CommonRoad",
+        ),
         ({"plant": "st"}, {"curvature_bound": 0.02}, "options[0].curvature_bound", "not available"),
     ],
 )
@@ -193,3 +212,35 @@ def test_the_html_report_videos_of_a_vehicle_sweep_show_the_vehicle(tmp_path: Pa
         )
     shown = iio.imread(videos[0].path, index=30)
     assert np.array_equal(shown, iio.imread(again["path"], index=30))
+
+
+def test_the_curve_axis_runs_the_speed_profile_and_keeps_constant_speed_ids(tmp_path) -> None:
+    """``curve_lateral_acceleration = ["none", 3.0]``: the constant-speed runs keep the ids of a
+    spec without the axis, the others carry the axis and are the library's runs slowing for
+    curves, and a stored row rebuilds its run."""
+    from prevlane.experiments.vehicle_study import vehicle_scenario
+
+    plain = {"u_max": [0.5], "filters": ["prev"], "plant": ["st"]}
+    grid = {**plain, "curve_lateral_acceleration": ["none", 3.0]}
+    spec = parse_spec(_spec(grid, duration=3.0))
+    runs = spec.runs()
+    assert len(runs) == 2
+    base_ids = [r.run_id for r in parse_spec(_spec(plain, duration=3.0)).runs()]
+    constant = [r for r in runs if "curve_lateral_acceleration" not in r.params]
+    assert [r.run_id for r in constant] == base_ids
+    clear_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run_sweep(spec, tmp_path / "out", progress=False)
+        assert (result.ok, result.failed) == (2, 0)
+        frame = read_results(tmp_path / "out")
+        (row,) = frame[frame["curve_lateral_acceleration"] == 3.0].to_dict("records")
+        run = run_from_row(row)
+        assert run.params["curve_lateral_acceleration"] == 3.0
+        assert run.run_id == next(r.run_id for r in runs if r not in constant)
+        experiment = build_experiment(run)
+        scenario = vehicle_scenario(experiment, vehicle_model(run), 3.0)
+        (record,), _ = run_vehicle_experiment(
+            experiment, vehicle_model(run), pairs=[("prev", 0.5)], scenario=scenario
+        )
+    assert row["max_abs_y"] == record["max_abs_y"] and row["min_speed"] == record["min_speed"]

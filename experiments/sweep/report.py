@@ -242,6 +242,7 @@ def render_run_videos(
             args,
             vehicle=vehicle_model(run),  # None: the linear plant
             model_margin=run.params.get("model_margin") or "none",
+            curve_lateral_acceleration=run.params.get("curve_lateral_acceleration"),
         )
         paths.append(path)
     return paths

@@ -26,6 +26,8 @@ A spec is a TOML file (read with :mod:`tomllib`)::
     vehicle = [2]               # model st, std, mb with its parameter set 1, 2, 3 (default 2),
     friction = [1.0, 0.6]       # tyre peak-friction scale (default 1) and band margin for model
     model_margin = ["none", "auto"]   # error: none (default), auto or metres (vehicle_study)
+    curve_lateral_acceleration = ["none", 3.0]   # CommonRoad: constant speed (none, default)
+                                # or slowing for curves to this lateral acceleration (m/s^2)
 
     [options]                   # plant options ([[options]] to sweep several configurations)
     f0_bound = "state-bounds"   # lane keeping: f0_bound, lqr = {q = [...], r = ...}, nu_max,
@@ -41,8 +43,9 @@ A spec is a TOML file (read with :mod:`tomllib`)::
 One *run* is one options table x road x v0 x dt x preview_horizon x alpha x plant x u_max x
 filter, where a CommonRoad plant is one (plant, vehicle, friction, model_margin) of the grid and
 the linear plant is one run whatever those three axes list. A CommonRoad run's parameters carry
-``plant_model``, ``vehicle``, ``friction`` and ``model_margin`` (defaults filled in); a linear
-run's carry none of them, so a spec without these axes keeps its run ids. Its
+``plant_model``, ``vehicle``, ``friction`` and ``model_margin`` (defaults filled in), and
+``curve_lateral_acceleration`` only when it slows for curves; a linear run's carry none of them,
+so a spec without these axes keeps its run ids. Its
 :attr:`Run.params` (a JSON-able dict of every parameter, defaults filled in, so that writing a
 default explicitly gives the same run) identifies it: :attr:`Run.run_id` is the first 16 hex
 digits of the SHA-256 of its canonical JSON (sorted keys, no spaces). A road file enters the id by
@@ -102,7 +105,7 @@ TOP_KEYS = ("name", "description", "plant", "duration", "preview_step", "road", 
 ROAD_KEYS = ("generator", "seeds", "params", "files")
 #: The lane-keeping grid keys of the true plant (a CommonRoad vehicle), run-id bearing only for
 #: a CommonRoad plant.
-VEHICLE_AXES = ("plant", "vehicle", "friction", "model_margin")
+VEHICLE_AXES = ("plant", "vehicle", "friction", "model_margin", "curve_lateral_acceleration")
 GRID_KEYS = {
     "lane-keeping": ("v0", "u_max", "filters", "alpha", "dt", "preview_horizon", *VEHICLE_AXES),
     "exoskeleton": ("u_max", "filters", "alpha", "dt", "preview_horizon"),
@@ -493,12 +496,16 @@ def parse_spec(
 
 def _vehicle_axes(grid: Mapping[str, Any]) -> tuple[dict[str, Any], ...]:
     """The true plants of ``grid.plant`` x ``grid.vehicle`` x ``grid.friction`` x
-    ``grid.model_margin``: ``{}`` for ``linear`` (once, whatever the other three list), else the
-    id-bearing ``{"plant_model", "vehicle", "friction", "model_margin"}`` with the defaults of
-    :mod:`prevlane.plants.vehicle` filled in. A bad value raises :class:`SpecError` naming its
-    key; ``vehicle``, ``friction`` or ``model_margin`` without a CommonRoad plant too."""
+    ``grid.model_margin`` x ``grid.curve_lateral_acceleration``: ``{}`` for ``linear`` (once,
+    whatever the others list), else the id-bearing ``{"plant_model", "vehicle", "friction",
+    "model_margin"}`` with the defaults of :mod:`prevlane.plants.vehicle` filled in, plus
+    ``curve_lateral_acceleration`` (m/s^2) when not ``"none"``. A bad value raises
+    :class:`SpecError` naming its key; any of those axes without a CommonRoad plant too."""
     from prevlane.experiments.vehicle_study import PLANTS as VEHICLE_PLANTS
-    from prevlane.experiments.vehicle_study import parse_model_margin
+    from prevlane.experiments.vehicle_study import (
+        parse_curve_lateral_acceleration,
+        parse_model_margin,
+    )
 
     from prevlane.plants.vehicle import (
         DEFAULT_FRICTION,
@@ -524,12 +531,16 @@ def _vehicle_axes(grid: Mapping[str, Any]) -> tuple[dict[str, Any], ...]:
             field=where,
         )
 
+    def curve(value: Any, where: str) -> float | None:
+        return None if value == "none" else parse_curve_lateral_acceleration(value, where)
+
     models = checked("plant", model, "linear")
     vehicles = checked("vehicle", check_vehicle, DEFAULT_VEHICLE)
     frictions = checked("friction", check_friction, DEFAULT_FRICTION)
     margins = checked("model_margin", parse_model_margin, "none")
+    curves = checked("curve_lateral_acceleration", curve, "none")
     if all(m == "linear" for m in models):
-        given = [key for key in ("vehicle", "friction", "model_margin") if key in grid]
+        given = [key for key in VEHICLE_AXES[1:] if key in grid]
         if given:
             raise SpecError(
                 f"grid.{given[0]} needs a CommonRoad grid.plant ({' or '.join(MODELS)}), got "
@@ -541,15 +552,16 @@ def _vehicle_axes(grid: Mapping[str, Any]) -> tuple[dict[str, Any], ...]:
         if name == "linear":
             out.append({})
             continue
-        for vehicle, friction, margin in product(vehicles, frictions, margins):
-            out.append(
-                {
-                    "plant_model": name,
-                    "vehicle": vehicle,
-                    "friction": friction,
-                    "model_margin": margin,
-                }
-            )
+        for vehicle, friction, margin, a_lat in product(vehicles, frictions, margins, curves):
+            axes = {
+                "plant_model": name,
+                "vehicle": vehicle,
+                "friction": friction,
+                "model_margin": margin,
+            }
+            if a_lat is not None:  # constant speed keeps the run ids of specs without the axis
+                axes["curve_lateral_acceleration"] = a_lat
+            out.append(axes)
     return tuple(out)
 
 

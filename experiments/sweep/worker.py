@@ -157,6 +157,8 @@ def run_from_row(row: Mapping[str, Any]) -> Run:
             friction=float(row["friction"]),
             model_margin=parse_model_margin(value("model_margin_choice")),
         )
+        if value("curve_lateral_acceleration") is not None:
+            params["curve_lateral_acceleration"] = float(row["curve_lateral_acceleration"])
     return Run(str(row.get("run_id", "")), params, value("road_path"), str(row.get("sweep", "")))
 
 
@@ -215,7 +217,7 @@ def build_experiment(runs: Run | Sequence[Run]) -> Any:
         if vehicle is not None:  # the options a CommonRoad plant does not take are refused
             from prevlane.experiments.vehicle_study import parse_model_margin, vehicle_scenario
 
-            vehicle_scenario(experiment, vehicle)
+            vehicle_scenario(experiment, vehicle, p.get("curve_lateral_acceleration"))
             parse_model_margin(p["model_margin"])
         return experiment
     if p["plant"] == "exoskeleton":
@@ -263,7 +265,9 @@ def _run_record(run: Run) -> dict[str, Any]:
 
     key = run.group_key
     if key not in _SCENARIOS:
-        _SCENARIOS[key] = vehicle_scenario(experiment, vehicle)
+        _SCENARIOS[key] = vehicle_scenario(
+            experiment, vehicle, run.params.get("curve_lateral_acceleration")
+        )
         while len(_SCENARIOS) > CACHE_SIZE:
             _SCENARIOS.popitem(last=False)
     records, _ = run_vehicle_experiment(

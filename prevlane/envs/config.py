@@ -38,6 +38,14 @@ Scenario
                     A CommonRoad plant does not take ``preview_error`` or ``input_delay``, and
                     its ``initial_state`` is ``[y, 0, psi, 0]`` (the car placed at lateral
                     offset ``y`` with relative heading ``psi``, driving straight at ``v0``).
+``curve_lateral_acceleration`` with a CommonRoad plant: slow for curves to this lateral
+                    acceleration (m/s^2, > 0; :func:`roads.speed.curve_speed_profile` with the
+                    cruise speed ``v0``; the car starts at the profile's speed), None: drive at
+                    ``v0``. The preview is then ``v_ref kappa`` along the profile, the
+                    observation ends with the profile's speeds at the preview's times
+                    (m/s; :meth:`LaneKeepingEnv.decode` multiplies them in), ``duration`` None
+                    is the profile's time to drive the road, and
+                    :attr:`LaneKeepingEnv.speed_profile` is the profile.
 ``dt``              control period = simulation period (s), 0.01.
 ``duration``        episode length (s); None: ``min(road.length / v0, 120)``.
 ``preview_horizon`` / ``preview_step``: the preview grid (s), 3 and 0.01. The timing is checked
@@ -158,6 +166,7 @@ class LaneKeepingConfig:
     plant: str = "linear"
     vehicle: Mapping[str, float] | int | None = None
     friction: float | None = None
+    curve_lateral_acceleration: float | None = None
     dt: float = DEFAULT_DT
     duration: float | None = None
     preview_horizon: float = DEFAULT_PREVIEW_HORIZON
@@ -256,6 +265,17 @@ class LaneKeepingConfig:
             )
         if model is not None:
             self._check_vehicle_plant_keys()
+        if self.curve_lateral_acceleration is not None:
+            if model is None:
+                raise ConfigurationError(
+                    f"{_key('curve_lateral_acceleration')} needs a CommonRoad plant "
+                    f"(config['plant'] {' or '.join(MODELS)}), got plant 'linear'",
+                    field=_key("curve_lateral_acceleration"),
+                )
+            a_lat = positive_float(
+                _key("curve_lateral_acceleration"), self.curve_lateral_acceleration, unit="m/s^2"
+            )
+            set_(self, "curve_lateral_acceleration", a_lat)
         for name in ("initial_offset", "off_road_penalty", "trail"):
             set_(self, name, nonnegative_float(_key(name), getattr(self, name)))
         set_(self, "traffic", integer(_key("traffic"), self.traffic, minimum=0))

@@ -19,7 +19,12 @@ state ``x`` observed is the measured road-frame ``[y, nu, psi, r]`` (projection 
 ``v0`` (what a safety filter is built on), the disturbance schedule is unchanged (the
 station ``v0 t``), and :attr:`LaneKeepingEnv.s` is the car's true station. An episode driven by
 the same inputs reproduces :func:`prevlane.experiments.vehicle_study.run_vehicle_experiment`'s
-measured trajectory (``tests/test_vehicle_env.py``).
+measured trajectory (``tests/test_vehicle_env.py``). With
+``config["curve_lateral_acceleration"]`` the car also slows for curves: its speed loop follows
+the speed profile :attr:`LaneKeepingEnv.speed_profile` (:mod:`roads.speed`, rebuilt for each
+episode's road) at its own station, and the disturbance schedule is ``v_ref kappa`` along the
+profile; a filter and an LQR scheduled over the speed (:mod:`prevlane.scheduled`) read the
+car's speed from ``env.unwrapped.plant.speed``.
 
 highway-env is used for the scene: the road's lanes (:mod:`prevlane.envs.lanes`), a road network,
 vehicles and their drawing. The ego is a highway-env vehicle whose pose is *set* from our state at
@@ -43,7 +48,9 @@ the road-frame state followed by the curvature preview (1/m) at the preview time
 default: 3 s at 10 ms, 60 m of road at 20 m/s). The disturbance of the model is
 ``r_d = v0 * kappa``; :meth:`LaneKeepingEnv.preview` is that preview as a
 :class:`prevlane.Preview` (what a safety filter needs) and :meth:`LaneKeepingEnv.decode`
-splits an observation into ``(x, preview)``.
+splits an observation into ``(x, preview)``. With ``config["curve_lateral_acceleration"]``
+the observation has ``4 + 2 (N + 1)`` values: the profile's speeds ``v_ref`` (m/s) at the same
+preview times follow the curvatures, and ``r_d = v_ref kappa``.
 
 What is observed and when the action acts
 -----------------------------------------
@@ -111,14 +118,16 @@ from highway_env.vehicle.kinematics import Vehicle
 from prevlane._validation import reject_unknown_keys
 from prevlane.envs.config import MAX_DURATION, LaneKeepingConfig, _key
 from prevlane.envs.lanes import END, START, highway_lane_id, road_network
+from prevlane.envs.wrapper import is_safety_filter
 from prevlane.errors import ConfigurationError, PrevlaneRuntimeError, ShapeError
 from prevlane.filter import SafetyFilter
 from prevlane.loop import ClosedLoop, check_filter_delay, check_filter_period, delay_steps
-from prevlane.mpc import MpcSafetyFilter
 from prevlane.plants.bicycle import LateralState, lateral_system
 from prevlane.plants.vehicle import VehiclePlant
 from prevlane.preview import Preview, PreviewGrid
 from prevlane.roads import Road, RoadCurvatureSignal, load_road, make_road
+from prevlane.roads.preview import ProfiledCurvatureSignal, ProfileSpeedSignal
+from prevlane.roads.speed import SpeedProfile, curve_speed_profile
 from prevlane.schedule import PreviewSchedule
 from prevlane.sim import ExactStepper
 from prevlane.warning import DepartureWarning
@@ -227,7 +236,10 @@ class LaneKeepingEnv(gym.Env):
         self.road_geometry: Road = (
             self._fixed_road if self._fixed_road is not None else self._build_road(0)
         )
+        self.speed_profile: SpeedProfile | None = None
         n_obs = len(LateralState) + self.grid.n_samples
+        if cfg.curve_lateral_acceleration is not None:
+            n_obs += self.grid.n_samples  # the profile's speeds at the preview's times
         self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n_obs,), dtype=np.float64)
         self.action_space = spaces.Box(low=-cfg.u_max, high=cfg.u_max, shape=(1,), dtype=np.float64)
         self._renderer = None
@@ -285,7 +297,9 @@ class LaneKeepingEnv(gym.Env):
         """Steps per episode: ``max(1, round(duration / dt))``."""
         cfg = self.config
         duration = cfg.duration
-        if duration is None:
+        if duration is None and self.speed_profile is not None:
+            duration = min(self.speed_profile.duration, MAX_DURATION)
+        elif duration is None:
             duration = min(self.road_geometry.length / cfg.v0, MAX_DURATION)
         return max(1, round(duration / cfg.dt))
 
@@ -398,24 +412,39 @@ class LaneKeepingEnv(gym.Env):
         return self.config.knowledge.filter_options(self.v0)
 
     def decode(self, observation: np.ndarray) -> tuple[np.ndarray, Preview]:
-        """Split an observation into the state ``x`` (4,) and the preview of ``r_d`` (rad/s)."""
+        """Split an observation into the state ``x`` (4,) and the preview of ``r_d`` (rad/s):
+        ``v0 kappa``, or with a speed profile the observed speeds times the curvatures (the
+        loop's own preview, bit for bit)."""
         obs = np.asarray(observation, dtype=float)
         if obs.shape != self.observation_space.shape:
             raise ShapeError(
                 f"observation must have shape {self.observation_space.shape}, got {obs.shape}"
             )
         n = len(LateralState)
-        return obs[:n].copy(), Preview(self.grid, self.v0 * obs[n:])
+        if self.config.curve_lateral_acceleration is None:
+            return obs[:n].copy(), Preview(self.grid, self.v0 * obs[n:])
+        m = n + self.grid.n_samples
+        return obs[:n].copy(), Preview(self.grid, obs[m:] * obs[n:m])
 
     def _build_schedules(self) -> None:
         # The experiment runner's signal and schedule (prevlane.sim.simulate), so that the
         # disturbance samples agree bit for bit: v0 * kappa(s0 + v0 (t0 + i dt)).
-        signal = RoadCurvatureSignal(self.road_geometry, self.v0, self.s0)
+        a_lat = self.config.curve_lateral_acceleration
+        if a_lat is None:
+            signal = RoadCurvatureSignal(self.road_geometry, self.v0, self.s0)
+        else:
+            self.speed_profile = curve_speed_profile(self.road_geometry, self.v0, a_lat)
+            signal = ProfiledCurvatureSignal(self.road_geometry, self.speed_profile, self.s0)
         n_steps = self.n_steps
         self._yaw_rates = PreviewSchedule(signal, self.grid, self.t0, self.dt, n_steps)
         self._curvatures = PreviewSchedule(
             replace(signal, yaw_rate=False), self.grid, self.t0, self.dt, n_steps
         )
+        self._speed_schedule = None
+        if a_lat is not None:
+            self._speed_schedule = PreviewSchedule(
+                ProfileSpeedSignal(signal), self.grid, self.t0, self.dt, n_steps
+            )
         knowledge = self.config.knowledge
         self._observed_rates = knowledge.observed(self._yaw_rates, self.v0)
         observed_kappa = knowledge.observed(self._curvatures, 1.0)
@@ -456,16 +485,30 @@ class LaneKeepingEnv(gym.Env):
         if x0[LateralState.Y] or x0[LateralState.PSI]:
             px, py = road.position(self.s0, float(x0[LateralState.Y]))
             heading = float(road.heading(self.s0)) + float(x0[LateralState.PSI])
-            state = vehicle.initial_state(px, py, heading, self.v0)
-        return VehiclePlant(vehicle, road, self.v0, self.dt, self.y_max, s0=self.s0, state=state)
+            speed = self.v0 if self.speed_profile is None else self.speed_profile.speed(self.s0)
+            state = vehicle.initial_state(px, py, heading, speed)
+        return VehiclePlant(
+            vehicle,
+            road,
+            self.v0,
+            self.dt,
+            self.y_max,
+            s0=self.s0,
+            state=state,
+            speed_profile=self.speed_profile,
+        )
 
     def _follow_loop(self) -> None:
         """The loop's state, step and preview as the environment's, with the curvatures."""
         loop = self._loop
         self._x, self._k, self._preview = loop.x, loop.k, loop.preview
         self._kappa = self._observed_kappa.values(loop.k)[:, 0]
+        if self._speed_schedule is not None:
+            self._speeds = self._speed_schedule.values(loop.k)[:, 0]
 
     def _observation(self) -> np.ndarray:
+        if self._speed_schedule is not None:
+            return np.concatenate((self._x, self._kappa, self._speeds))
         return np.concatenate((self._x, self._kappa))
 
     def _place_ego(self) -> None:
@@ -553,10 +596,11 @@ class LaneKeepingEnv(gym.Env):
         not hold at this environment's sampling instants. Likewise an ``input_delay`` the
         barrier declares must be ``config["input_delay"]`` (:func:`prevlane.loop.
         check_filter_delay`)."""
-        if not isinstance(safety_filter, SafetyFilter | MpcSafetyFilter):
+        if not is_safety_filter(safety_filter):
             raise ConfigurationError(
-                f"the safety filter must be a prevlane.SafetyFilter or a "
-                f"prevlane.mpc.MpcSafetyFilter, got {type(safety_filter).__name__}"
+                f"the safety filter must be a prevlane.SafetyFilter, a "
+                f"prevlane.mpc.MpcSafetyFilter or an object with their barrier and step, got "
+                f"{type(safety_filter).__name__}"
             )
         barrier = safety_filter.barrier
         system = barrier.system
@@ -651,7 +695,7 @@ class LaneKeepingEnv(gym.Env):
             r_d=float(self._preview.values[0, 0]),
             kappa_preview=self._kappa,
             preview_times=self.grid.times,
-            v0=self.v0,
+            v0=self.v0 if self._speed_schedule is None else float(self._speeds[0]),
             y_max=self.y_max,
             u_max=self.u_max,
             filter_info=dict(self._filter_info()),

@@ -42,7 +42,23 @@ from prevlane.filter import FilterResult, SafetyFilter
 from prevlane.mpc import MpcSafetyFilter
 from prevlane.standard import StandardCBF
 
-__all__ = ["FILTER_INFO_KEYS", "WRAPPER_FILTERS", "SafetyFilterWrapper"]
+__all__ = ["FILTER_INFO_KEYS", "WRAPPER_FILTERS", "SafetyFilterWrapper", "is_safety_filter"]
+
+
+def is_safety_filter(value: Any) -> bool:
+    """Whether ``value`` is a safety filter built elsewhere: a :class:`prevlane.SafetyFilter`,
+    a :class:`prevlane.mpc.MpcSafetyFilter`, or any object with their interface (``barrier``
+    and ``step(x, preview, u_legacy) -> FilterResult``), such as a
+    :class:`prevlane.scheduled.ScheduledFilter` or a
+    :class:`prevlane.servo_filter.ServoPreviewFilter`."""
+    if isinstance(value, SafetyFilter | MpcSafetyFilter):
+        return True
+    return (
+        not isinstance(value, str)
+        and callable(getattr(value, "step", None))
+        and (hasattr(value, "barrier"))
+    )
+
 
 #: Filter names accepted by :class:`SafetyFilterWrapper`.
 WRAPPER_FILTERS = ("prev", "prev-ct", "standard", "mpc")
@@ -99,7 +115,7 @@ class SafetyFilterWrapper(gym.Wrapper):
                 f"SafetyFilterWrapper needs a LaneKeepingEnv (prevlane/LaneKeeping-v0), got "
                 f"{type(base).__name__}"
             )
-        if isinstance(filter, SafetyFilter | MpcSafetyFilter):
+        if is_safety_filter(filter):
             options = {"u_max": u_max, "alpha": alpha, "a_max": a_max, "f0_max": f0_max}
             given = [name for name, value in options.items() if value is not None]
             given += ["solver"] if solver != "auto" else []
@@ -132,8 +148,9 @@ class SafetyFilterWrapper(gym.Wrapper):
         barrier = safety_filter.barrier
         if isinstance(safety_filter, MpcSafetyFilter):
             name = "mpc"  # its barrier is the Prev-CBF whose set is its terminal set
-        else:
-            name = filter_name_of(barrier) or type(barrier).__name__
+        else:  # a barrier may name itself (the servo-aware Prev-CBF)
+            name = getattr(barrier, "filter_name", None) or filter_name_of(barrier)
+            name = name or type(barrier).__name__
         self.filter_name = name
         self.label = FILTER_LABELS.get(name, name)
         self.a_max = float(barrier.a_max) if isinstance(barrier, StandardCBF) else None
