@@ -224,13 +224,13 @@ def test_servo_aware_braking_error_against_solve_ivp() -> None:
 def test_auto_margin_of_the_servo_aware_filter_holds_at_30_m_s() -> None:
     """Where the plain Prev-CBF's calibration diverges (30 m/s, band 0.6 m), ``prev-servo``'s
     own (its braking through the servo) stays small; with it ``prev-servo`` leaves the band on
-    neither the default road (where it does without a margin) nor random road 192."""
-    records = _margin_study([192], 30.0, DEFAULT_Y_MAX, filters=("prev-servo",))
-    assert [r["road"] for r in records] == ["default", "random:192"]
-    for r in records:
-        assert 0.0 < r["model_margin"] < 0.05 and r["model_margin_choice"] == "auto"
-        assert r["violations"] == 0 and r["infeasible_steps"] == 0
-        assert r["intervention_l1"] > 0.0
+    none of the default and 20 random roads (u_max 0.18 rad), the default road included, which
+    it leaves without a margin."""
+    records = _margin_study(range(20), 30.0, DEFAULT_Y_MAX, filters=("prev-servo",))
+    assert len(records) == 21
+    assert all(0.0 < r["model_margin"] < 0.05 for r in records)
+    assert all(r["infeasible_steps"] == 0 for r in records)
+    _assert_auto_keeps_the_band(records, min_acting=3)
     bare = VehicleScenario(*_road(None), 30.0).run("prev-servo", 0.18)[0]
     assert bare["violations"] > 0  # the margin is what removes them
 
