@@ -298,13 +298,22 @@ class VehicleScenario:
         both scheduled over the measured speed (:mod:`prevlane.scheduled`), each member the one
         of :meth:`at_speed`. ``vehicle_plant()`` gives the
         :class:`~prevlane.plants.vehicle.VehiclePlant` being stepped (an environment makes a
-        new one at each reset), whose speed and wheel angle the members read."""
+        new one at each reset), whose speed and wheel angle the members read; None: neither
+        can be read (no ``prev-servo``, no speed profile)."""
+        actuator = None
+        if vehicle_plant is not None:
 
-        def actuator() -> float:
-            return vehicle_plant().steering_angle
+            def actuator() -> float:
+                return vehicle_plant().steering_angle
 
         if self.speed_profile is None:
             return self.safety_filter(name, system, u_max, margin, a_max, actuator), self.legacy
+        if vehicle_plant is None:
+            raise ConfigurationError(
+                "a run that slows for curves schedules its LQR and filter over the measured "
+                "speed: give vehicle_plant, the plant being stepped",
+                field="vehicle_plant",
+            )
         grid = SpeedGrid(self.v0, self.speed_step)
 
         def speed() -> float:

@@ -68,7 +68,8 @@ class SpeedGrid:
         object.__setattr__(self, "step", positive_float("speed_step", self.step, unit="m/s"))
 
     def index(self, speed: float) -> int:
-        """``k`` of the grid speed nearest ``speed`` (m/s) (the lowest grid speed below it)."""
+        """``k`` of the grid speed nearest ``speed`` (m/s); below the lowest grid speed, the
+        lowest."""
         k = round((self.reference - speed) / self.step)
         lowest = int(np.floor((self.reference - MIN_GRID_SPEED) / self.step + 1e-9))
         return min(k, lowest)
