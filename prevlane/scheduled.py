@@ -71,8 +71,16 @@ class SpeedGrid:
         """``k`` of the grid speed nearest ``speed`` (m/s); below the lowest grid speed, the
         lowest."""
         k = round((self.reference - speed) / self.step)
-        lowest = int(np.floor((self.reference - MIN_GRID_SPEED) / self.step + 1e-9))
-        return min(k, lowest)
+        return min(k, self.lowest_index)
+
+    @property
+    def lowest_index(self) -> int:
+        """``k`` of the lowest grid speed: the largest ``k`` whose :meth:`speed` is at least
+        :data:`MIN_GRID_SPEED` as computed (so that rounding cannot put it below)."""
+        k = int(np.floor((self.reference - MIN_GRID_SPEED) / self.step)) + 1
+        while self.speed(k) < MIN_GRID_SPEED:
+            k -= 1
+        return k
 
     def speed(self, index: int) -> float:
         """The grid speed ``v_ref - k dv`` (m/s) of ``index`` ``k``."""

@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from prevlane.controllers.lqr import LaneKeepingLQR, lane_keeping_lqr
 from prevlane.experiments.vehicle_study import (
@@ -189,6 +189,7 @@ def test_without_a_profile_the_speed_loop_is_unchanged() -> None:
 
 
 @given(reference=st.floats(2.0, 40.0), step=st.floats(0.1, 3.0), speed=st.floats(0.0, 50.0))
+@example(reference=2.999999999999993, step=1.0, speed=0.0)  # the lowest grid speed by rounding
 def test_the_grid_speed_is_the_nearest(reference: float, step: float, speed: float) -> None:
     grid = SpeedGrid(reference, step)
     k = grid.index(speed)
