@@ -866,6 +866,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="slow for curves to this lateral acceleration (m/s^2; default: constant speed)",
     )
     parser.add_argument("--records", help="write every record to this JSON-lines file")
+    parser.add_argument(
+        "--figures",
+        metavar="DIR",
+        help="write the study's figures to DIR (experiments/vehicle_figures.py)",
+    )
     args = parser.parse_args(argv)
     sink = open(args.records, "w") if args.records else None  # noqa: SIM115
     try:
@@ -878,6 +883,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             sink.close()
     for row in summarize(records):
         print(json.dumps(row))
+    if args.figures:
+        from prevlane.experiments.vehicle_figures import vehicle_figures
+
+        scenario = None
+        if args.curve_lateral_acceleration is not None:  # the default road's speed profile
+            scenario = VehicleScenario(
+                *_road(None),
+                args.v0[0],
+                VehicleModel(model=args.plant, vehicle=args.vehicle),
+                curve_lateral_acceleration=args.curve_lateral_acceleration,
+            )
+        for path in vehicle_figures(records, args.figures, scenario):
+            print(f"figure: {path}")
     return 0
 
 
