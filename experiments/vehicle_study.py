@@ -219,7 +219,10 @@ class VehicleScenario:
         return float(np.max(profile.speeds**2 * kappa))
 
     def a_max(self, u_max: float) -> float:
-        """The standard CBF's ``a_max`` (m/s^2) from the ``"state-bounds"`` F0 bound."""
+        """The standard CBF's ``a_max`` (m/s^2) from the ``"state-bounds"`` F0 bound (of the LQR
+        alone at ``v0``; slowing for curves, that of the scheduled member at ``v0``)."""
+        if self.speed_profile is not None:
+            return self.at_speed(self.v0).a_max(u_max)
         x = self.reference.x
         nu = float(np.max(np.abs(x[:, LateralState.NU])))
         r = float(np.max(np.abs(x[:, LateralState.R])))

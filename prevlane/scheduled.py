@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Generic, TypeVar
 
 import numpy as np
@@ -73,7 +74,7 @@ class SpeedGrid:
         k = round((self.reference - speed) / self.step)
         return min(k, self.lowest_index)
 
-    @property
+    @cached_property
     def lowest_index(self) -> int:
         """``k`` of the lowest grid speed: the largest ``k`` whose :meth:`speed` is at least
         :data:`MIN_GRID_SPEED` as computed (so that rounding cannot put it below)."""

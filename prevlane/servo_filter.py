@@ -91,7 +91,7 @@ from prevlane.preview import Preview
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
-__all__ = ["BISECTION_STEPS", "SERVO_FILTER", "ServoPreviewFilter", "servo_angle"]
+__all__ = ["BISECTION_STEPS", "SERVO_FILTER", "ServoPreviewFilter", "servo_angle", "servo_arrival"]
 
 #: The name of this filter in the experiments and on the command line.
 SERVO_FILTER = "prev-servo"
@@ -119,6 +119,16 @@ def servo_angle(servo: SteeringServo, delta0: float, command: float, t: Any) -> 
     ramp = delta0 + sign * rate * np.minimum(t, ramp_end)
     tail = target - error1 * np.exp(-np.maximum(t - ramp_end, 0.0) / T)
     return np.where(t <= ramp_end, ramp, tail)
+
+
+def servo_arrival(servo: SteeringServo, angles: np.ndarray, command: float) -> int:
+    """The first index of ``angles`` (rad; the servo's angles at the instants under the held
+    ``command``, rad, from ``angles[0]``) at which the angle has arrived: within ``v T`` of the
+    clipped command, where the ramp at the rate limit ends; ``len(angles)`` if it never does."""
+    target = min(max(command, servo.angle_min), servo.angle_max)
+    rate = servo.rate_max if target > angles[0] else -servo.rate_min
+    near = np.flatnonzero(np.abs(angles - target) <= rate * servo.time_constant * (1 + 1e-9))
+    return int(near[0]) if near.size else len(angles)
 
 
 def _hermite_max(p0: float, p1: float, m0: float, m1: float) -> float:
@@ -314,10 +324,7 @@ class ServoPreviewFilter:
         y[1:] += np.convolve(in_y[:, 1], delta[1:])[: len(y) - 1]
         v[1:] += np.convolve(in_v[:, 0], delta[:-1])[: len(v) - 1]
         v[1:] += np.convolve(in_v[:, 1], delta[1:])[: len(v) - 1]
-        brake = self._brake[s]
-        rate = self.servo.rate_max if brake > delta[0] else -self.servo.rate_min
-        near = np.flatnonzero(np.abs(delta - brake) <= rate * self.servo.time_constant * (1 + 1e-9))
-        settle = int(near[0]) if near.size else len(delta)
+        settle = servo_arrival(self.servo, delta, self._brake[s])
         peak, stop, rising = _peak(y, v, s, start, self.period, settle)
         return self.y_max - peak, stop, rising
 

@@ -176,14 +176,20 @@ def test_the_plant_follows_the_profile_at_its_own_station() -> None:
     assert np.max(np.abs(history.station - profile.station_at(history.t))) < 2.0  # m
 
 
-def test_without_a_profile_the_speed_loop_is_unchanged() -> None:
-    road = RoadSource().build()
+def test_a_profile_that_never_slows_is_the_constant_speed_loop() -> None:
+    """On a straight road the profile holds the cruise speed with no feedforward: the plant
+    following it is, bit for bit, the plant holding ``v0``."""
+    road = make_road("straight", length=300.0)
+    profile = curve_speed_profile(road, 20.0)
     a = VehiclePlant(VehicleModel(), road, 20.0, DT)
-    b = VehiclePlant(VehicleModel(), road, 20.0, DT, speed_profile=None)
+    b = VehiclePlant(VehicleModel(), road, 20.0, DT, speed_profile=profile)
     for k in range(50):
         a.advance(0.01 * np.sin(k / 7))
         b.advance(0.01 * np.sin(k / 7))
     np.testing.assert_array_equal(a.history().state, b.history().state)
+    np.testing.assert_array_equal(
+        a.history().lateral_acceleration, b.history().lateral_acceleration
+    )
     with pytest.raises(ConfigurationError, match="speed_profile"):
         VehiclePlant(VehicleModel(), road, 20.0, DT, speed_profile=25.0)
 
@@ -234,9 +240,11 @@ def test_the_scheduled_filter_is_the_filter_at_the_nearest_grid_speed() -> None:
         scheduled.step(x, preview, np.array([0.0]))
 
 
-def test_a_run_that_slows_for_curves_keeps_the_band() -> None:
+def test_a_run_that_slows_for_curves_follows_its_profile_with_the_scheduled_models() -> None:
     """At 30 m/s the default road needs 11.3 m/s^2 (more than the tyres' 10.3: the constant-speed
-    run is flagged); slowing for its curves to 3 m/s^2 the scheduled filter keeps the band."""
+    run is flagged); slowing for its curves to 3 m/s^2 the car stays in the band (the LQR alone
+    does here: the filter's action is tested with the narrow band below), follows the profile
+    and the filter steps through the models of ten speeds or more."""
     scenario = VehicleScenario(
         RoadSource().build(), "default", 30.0, curve_lateral_acceleration=3.0
     )

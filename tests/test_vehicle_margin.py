@@ -216,7 +216,7 @@ def test_servo_aware_braking_error_against_solve_ivp() -> None:
         worst = max(worst, abs(x[0] - z[0]))
         if abs(z[4] - c) <= rate * T * (1 + 1e-9) and c_a @ z[:4] <= 0.0:
             break
-    assert error == pytest.approx(worst, rel=0.02, abs=2e-5)
+    assert error == pytest.approx(worst, rel=1e-6)
     assert error < plain  # the servo is what the plain prediction misses
 
 

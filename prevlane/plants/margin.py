@@ -53,7 +53,7 @@ from prevlane.plants.bicycle import DEFAULT_Y_MAX, lateral_system
 from prevlane.plants.steering import SteeringServo
 from prevlane.plants.vehicle import VehicleModel, VehiclePlant
 from prevlane.scheduled import DEFAULT_SPEED_STEP, SpeedGrid
-from prevlane.servo_filter import servo_angle
+from prevlane.servo_filter import servo_angle, servo_arrival
 from prevlane.sim import ExactStepper
 from prevlane.system import LinearSystem
 
@@ -138,14 +138,11 @@ def _servo_plan(
     servo: SteeringServo, delta0: float, command: float, dt: float, steps: int
 ) -> tuple[list[float], int]:
     """The servo's angles (rad) at the instants ``k dt``, ``k = 0 .. steps``, under the held
-    ``command`` from ``delta0`` (:func:`prevlane.servo_filter.servo_angle`), and the first
-    instant at which the angle has arrived (within ``v T`` of the command: the ramp at the rate
-    limit is over), the rule of :class:`prevlane.servo_filter.ServoPreviewFilter`."""
+    ``command`` from ``delta0`` (:func:`prevlane.servo_filter.servo_angle`), and the instant
+    at which the angle has arrived (:func:`prevlane.servo_filter.servo_arrival`, the rule of
+    :class:`prevlane.servo_filter.ServoPreviewFilter`)."""
     angles = servo_angle(servo, delta0, command, dt * np.arange(steps + 1))
-    target = min(max(command, servo.angle_min), servo.angle_max)
-    rate = servo.rate_max if target > delta0 else -servo.rate_min
-    near = np.flatnonzero(np.abs(angles - target) <= rate * servo.time_constant * (1 + 1e-9))
-    return angles.tolist(), int(near[0]) if near.size else steps + 1
+    return angles.tolist(), servo_arrival(servo, angles, command)
 
 
 def braking_error_margin(
